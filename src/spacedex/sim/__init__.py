@@ -1,0 +1,1 @@
+"""MuJoCo tiered-shelf world: robot, shelf, objects, cameras, tactile and the Gymnasium env."""

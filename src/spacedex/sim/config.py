@@ -1,0 +1,78 @@
+"""Simulation config: physics, control rate, rendering, tactile sensor model, episode rules."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from spacedex.config import Config, check, check_choice, check_range, register_preset
+
+CAMERAS = ("left", "front", "right", "wrist")
+HEAD_CAMERAS = ("left", "front", "right")
+SPLITS = ("train", "unseen")
+CATEGORIES = ("cuboid", "cylinder", "deformable", "spherical")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig(Config):
+    # Physics. 2 ms steps; implicitfast + elliptic cones + noslip hold objects without creep.
+    # Scenes with a flex deformable switch to the discrete integrator (flex needs it in MuJoCo 4).
+    physics_dt: float = 0.002
+    control_hz: float = 20.0
+    integrator: str = "implicitfast"
+    noslip_iterations: int = 3
+    flex_impratio: float = 100.0
+    # Rendering (EGL, shadows/reflections/multisampling off).
+    image_size: int = 128
+    fovy_deg: float = 90.0
+    render_depth: bool = True
+    render_segmentation: bool = True
+    # Tactile sensor model (Hall-effect fingertip taxels).
+    tactile_resolution_n: float = 0.00071
+    tactile_saturation_n: float = 15.0
+    tactile_noise_n: float = 0.0
+    # Episode rules.
+    max_steps: int = 300
+    success_lift_m: float = 0.04
+    success_hold_s: float = 1.0
+    collision_force_n: float = 25.0
+    crush_threshold: float = 0.25
+    # Scenes.
+    occluded_fraction: float = 0.6
+    min_distractors: int = 2
+    max_distractors: int = 4
+    shelf_front_x: float = 0.42
+
+    def validate(self) -> None:
+        check_range("physics_dt", self.physics_dt, 1e-4, 0.002)
+        check_range("control_hz", self.control_hz, 1.0, 1.0 / self.physics_dt)
+        ratio = 1.0 / (self.control_hz * self.physics_dt)
+        check(
+            abs(ratio - round(ratio)) < 1e-6,
+            f"control_hz={self.control_hz} must divide the physics rate 1/physics_dt="
+            f"{1 / self.physics_dt:g} Hz into whole sub-steps",
+        )
+        check_choice("integrator", self.integrator, ["implicitfast", "implicit", "Euler", "RK4"])
+        check_range("noslip_iterations", self.noslip_iterations, 0, 50)
+        check_range("image_size", self.image_size, 16, 2048)
+        check_range("fovy_deg", self.fovy_deg, 10.0, 170.0)
+        check_range("tactile_resolution_n", self.tactile_resolution_n, 0.0)
+        check_range("tactile_saturation_n", self.tactile_saturation_n, 1e-3)
+        check_range("tactile_noise_n", self.tactile_noise_n, 0.0)
+        check_range("max_steps", self.max_steps, 1)
+        check_range("success_lift_m", self.success_lift_m, 0.0, 0.2)
+        check_range("success_hold_s", self.success_hold_s, 0.0)
+        check_range("occluded_fraction", self.occluded_fraction, 0.0, 1.0)
+        check_range("min_distractors", self.min_distractors, 0, 8)
+        check_range("max_distractors", self.max_distractors, self.min_distractors, 8)
+
+    @property
+    def n_substeps(self) -> int:
+        return round(1.0 / (self.control_hz * self.physics_dt))
+
+    @property
+    def control_dt(self) -> float:
+        return 1.0 / self.control_hz
+
+
+register_preset("sim", "cpu", lambda: SimConfig())
+register_preset("sim", "paper", lambda: SimConfig(image_size=518))
