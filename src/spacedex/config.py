@@ -106,7 +106,9 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
     if tp is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     if tp in (int, float, str, bool) and not isinstance(value, tp):
-        raise ConfigError(f"{where}={value!r} has type {type(value).__name__}; expected {tp.__name__}")
+        raise ConfigError(
+            f"{where}={value!r} has type {type(value).__name__}; expected {tp.__name__}"
+        )
     return value
 
 

@@ -40,7 +40,7 @@ class SimConfig(Config):
     occluded_fraction: float = 0.6
     min_distractors: int = 2
     max_distractors: int = 4
-    shelf_front_x: float = 0.42
+    shelf_front_x: float = 0.38
 
     def validate(self) -> None:
         check_range("physics_dt", self.physics_dt, 1e-4, 0.002)
