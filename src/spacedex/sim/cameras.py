@@ -19,7 +19,8 @@ _CAMERA_OFFSETS = {
     "front": (-0.55, 0.0, 0.55),
     "right": (-0.30, -0.80, 0.30),
 }
-_AIM_HEIGHT = 0.62  # between layers 1 and 3, so all three layers are in view
+_AIM_HEIGHT = 0.62
+_HIDDEN_GROUP = 5  # not drawn under MuJoCo's default visual options (groups 0-2 are)  # between layers 1 and 3, so all three layers are in view
 
 
 def camera_quat(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -113,6 +114,7 @@ class CameraRig:
         for (objtype, objid), index in seg_lookup.items():
             table[objtype, objid] = index
         self._seg_table = table
+        self._lookup = dict(seg_lookup)
 
     def rgb(self, data: mujoco.MjData, camera: str) -> np.ndarray:
         self.renderer.update_scene(data, camera=camera)
@@ -139,6 +141,30 @@ class CameraRig:
         out = np.full(objid.shape, -1, dtype=np.int32)
         out[valid] = self._seg_table[objtype[valid], objid[valid]]
         return out
+
+    def segmentation_alone(self, data: mujoco.MjData, camera: str, index: int) -> np.ndarray:
+        """Segmentation with every geom and flex but object ``index`` hidden: its unoccluded
+        silhouette, used to measure how much of it the other objects and the shelf hide."""
+        m = self.model
+        keep_geoms = [
+            i for (t, i), k in self._lookup.items() if k == index and t == mujoco.mjtObj.mjOBJ_GEOM
+        ]
+        keep_flex = [
+            i for (t, i), k in self._lookup.items() if k == index and t == mujoco.mjtObj.mjOBJ_FLEX
+        ]
+        geom_group, flex_group = m.geom_group.copy(), m.flex_group.copy()
+        try:
+            m.geom_group[:] = _HIDDEN_GROUP
+            m.geom_group[keep_geoms] = geom_group[keep_geoms]
+            m.flex_group[:] = _HIDDEN_GROUP
+            m.flex_group[keep_flex] = flex_group[keep_flex]
+            return self.segmentation(data, camera)
+        finally:
+            m.geom_group[:] = geom_group
+            m.flex_group[:] = flex_group
+
+    def count_alone(self, data: mujoco.MjData, camera: str, index: int) -> int:
+        return int((self.segmentation_alone(data, camera, index) == index).sum())
 
     def close(self) -> None:
         self.renderer.close()
