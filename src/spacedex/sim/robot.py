@@ -157,6 +157,12 @@ def _add_thumb(palm) -> None:
     base.pos = THUMB_BASE
     # Opposition: rotating about -z swings the thumb from lateral (+y) to in front of the palm (+x).
     _add_joint(base, "thumb_rot", (0, 0, -1), *THUMB_LIMITS[0], 0.02, 0.0008)
+    knuckle = base.add_geom()
+    knuckle.name = "thumb_0_geom"
+    knuckle.type = mujoco.mjtGeom.mjGEOM_SPHERE
+    knuckle.size = (FINGER_RADIUS + 0.003, 0, 0)
+    knuckle.rgba = HAND_RGBA
+    knuckle.density = 900
     direction = np.array([0.0, 0.8, 0.6])
     quat = _quat_from_axes(np.array([0.0, -0.6, 0.8]), direction)
     parent = base
