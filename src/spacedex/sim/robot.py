@@ -28,6 +28,7 @@ JOINTS = ARM_JOINTS + HAND_JOINTS
 N_ARM, N_HAND = len(ARM_JOINTS), len(HAND_JOINTS)
 TAXELS_PER_FINGER = 4
 ROBOT_CONTYPE = 2
+ROBOT_BASE = (0.0, 0.0, 0.45)  # on a pedestal; all three layers reachable through the open front
 
 ROBOT_RGBA = (0.82, 0.84, 0.88, 1.0)
 JOINT_RGBA = (0.25, 0.27, 0.32, 1.0)
@@ -216,7 +217,7 @@ def _add_hand(flange, wrist_fovy: float) -> None:
         _add_long_finger(hand, finger, base, lengths)
 
 
-def add_robot(spec: mujoco.MjSpec, base_pos=(0.0, 0.0, 0.45), *, wrist_fovy: float = 90.0) -> None:
+def add_robot(spec: mujoco.MjSpec, base_pos=ROBOT_BASE, *, wrist_fovy: float = 90.0) -> None:
     """Add the pedestal, arm, hand, the 22 position actuators and the wrist camera to ``spec``."""
     spec.compiler.degree = False  # every angle in SpaceDex is in radians
     world = spec.worldbody

@@ -1,0 +1,127 @@
+"""Arm inverse kinematics for the hand's grasp site, with mink (differential IK on MuJoCo).
+
+The IK runs on a kinematic copy of the robot and the scene's shelf (no free objects), so the
+solver never moves scene objects and can keep the arm clear of the boards.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import mink
+import mujoco
+import numpy as np
+
+from spacedex.sim.config import SimConfig
+from spacedex.sim.robot import N_ARM, ROBOT_BASE, RobotIndex, add_robot
+from spacedex.sim.shelf import add_shelf, get_variant
+
+
+@dataclasses.dataclass(frozen=True)
+class IKResult:
+    q: np.ndarray  # (22,) joint positions (hand joints copied from the seed)
+    position_error: float  # m
+    rotation_error: float  # rad
+    min_shelf_distance: float  # m, smallest robot–shelf signed distance (negative: penetrating)
+
+    @property
+    def ok(self) -> bool:
+        return self.position_error < 5e-3 and self.rotation_error < 0.05
+
+
+@functools.lru_cache(maxsize=8)
+def _ik_model(shelf_variant: str | None, shelf_front_x: float) -> mujoco.MjModel:
+    spec = mujoco.MjSpec()
+    spec.compiler.degree = False
+    add_robot(spec, ROBOT_BASE)
+    if shelf_variant is not None:
+        add_shelf(spec, get_variant(shelf_variant), shelf_front_x)
+    return spec.compile()
+
+
+class ArmIK:
+    """Solves for arm joints that put ``grasp_site`` at a pose; the hand joints are left as given."""
+
+    def __init__(
+        self,
+        shelf_variant: str | None = None,
+        cfg: SimConfig | None = None,
+        *,
+        posture_cost: float = 1e-2,
+        shelf_clearance: float = 0.01,
+    ) -> None:
+        cfg = cfg or SimConfig()
+        self.model = _ik_model(shelf_variant, cfg.shelf_front_x)
+        self.robot = RobotIndex.from_model(self.model)
+        self.configuration = mink.Configuration(self.model)
+        self.task = mink.FrameTask("grasp_site", "site", position_cost=1.0, orientation_cost=0.3)
+        self.posture = mink.PostureTask(self.model, cost=posture_cost)
+        self.limits: list = [mink.ConfigurationLimit(self.model)]
+        shelf_geoms = [
+            self.model.geom(g).name
+            for g in range(self.model.ngeom)
+            if self.model.geom(g).name.startswith("shelf/")
+        ]
+        if shelf_geoms:
+            hand_and_forearm = [
+                self.model.geom(g).name
+                for g in self.robot.geoms
+                if self.model.geom(g).name
+                and self.model.geom_bodyid[g] >= self.model.body("arm_link5").id
+            ]
+            self.limits.append(
+                mink.CollisionAvoidanceLimit(
+                    self.model,
+                    [(hand_and_forearm, shelf_geoms)],
+                    minimum_distance_from_collisions=shelf_clearance,
+                    collision_detection_distance=shelf_clearance + 0.05,
+                )
+            )
+        self._shelf_geoms = np.array([self.model.geom(n).id for n in shelf_geoms], dtype=int)
+
+    def solve(
+        self,
+        q_seed: np.ndarray,
+        position: np.ndarray,
+        rotation: np.ndarray,
+        *,
+        iterations: int = 150,
+        dt: float = 0.05,
+    ) -> IKResult:
+        q = np.zeros(self.model.nq)
+        q[self.robot.qpos] = q_seed
+        self.configuration.update(q)
+        self.posture.set_target(q)
+        target = mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(np.asarray(rotation)), np.asarray(position))
+        self.task.set_target(target)
+        tasks = [self.task, self.posture]
+        for _ in range(iterations):
+            v = mink.solve_ik(self.configuration, tasks, dt, "daqp", 1e-3, limits=self.limits)
+            v[self.robot.qvel[N_ARM:]] = 0.0  # the hand keeps its shape during reaching
+            self.configuration.integrate_inplace(v, dt)
+            err = self.task.compute_error(self.configuration)
+            if np.linalg.norm(err[:3]) < 1e-4 and np.linalg.norm(err[3:]) < 1e-3:
+                break
+        err = self.task.compute_error(self.configuration)
+        q_out = np.asarray(q_seed, dtype=float).copy()
+        q_out[:N_ARM] = self.configuration.q[self.robot.qpos[:N_ARM]]
+        return IKResult(
+            q=q_out,
+            position_error=float(np.linalg.norm(err[:3])),
+            rotation_error=float(np.linalg.norm(err[3:])),
+            min_shelf_distance=self._shelf_distance(),
+        )
+
+    def _shelf_distance(self) -> float:
+        if self._shelf_geoms.size == 0:
+            return float("inf")
+        d = self.configuration.data
+        mujoco.mj_forward(self.model, d)
+        best = float("inf")
+        fromto = np.zeros(6)
+        for g in self.robot.geoms:
+            for s in self._shelf_geoms:
+                dist = mujoco.mj_geomDistance(self.model, d, int(g), int(s), 0.05, fromto)
+                best = min(best, dist)
+        return best
