@@ -1,0 +1,73 @@
+"""The one interface every VLM back-end implements, and the parsing path they all share.
+
+A back-end only has to turn (view, image, instruction) into reply text plus the size of the image
+the model actually saw; ``query`` then parses that text with the same code for every back-end,
+so the simulator's answers go through the parser a real model's do.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+
+from spacedex.perception.answers import ViewAnswer
+from spacedex.perception.config import PlannerConfig
+from spacedex.perception.imaging import check_rgb, resize_rgb, send_size
+from spacedex.perception.parsing import parse_reply
+from spacedex.perception.prompts import planner_messages
+
+
+@dataclasses.dataclass(frozen=True)
+class Reply:
+    text: str
+    sent_wh: tuple[int, int]  # width, height of the image the model saw (its bbox_2d frame)
+
+
+class VLMBackend(abc.ABC):
+    """Answers "where is the target in this view, how sure, and what blocks it"."""
+
+    name: str = "vlm"
+
+    def query(
+        self,
+        view: str,
+        image: np.ndarray,
+        instruction: str,
+        scene_objects: Sequence[str] | None = None,
+    ) -> ViewAnswer:
+        image = check_rgb(f"image for view {view!r}", image)
+        reply = self.complete(view, image, instruction, scene_objects)
+        h, w = image.shape[:2]
+        return parse_reply(reply.text, view, reply.sent_wh, (w, h))
+
+    @abc.abstractmethod
+    def complete(
+        self,
+        view: str,
+        image: np.ndarray,
+        instruction: str,
+        scene_objects: Sequence[str] | None,
+    ) -> Reply:
+        """The model's raw reply text for one view; may raise on transport errors (retried)."""
+
+
+class PromptedVLM(VLMBackend, abc.ABC):
+    """Shared preparation for real models: resize to the sent size and fill the prompt files."""
+
+    def __init__(self, cfg: PlannerConfig) -> None:
+        self.cfg = cfg
+
+    def prepare(
+        self, image: np.ndarray, instruction: str, scene_objects: Sequence[str] | None
+    ) -> tuple[np.ndarray, str, str]:
+        c = self.cfg
+        hw = send_size(*image.shape[:2], c.send_long_side, c.resize_factor, c.min_send_side)
+        sent = resize_rgb(image, hw)
+        names = scene_objects if c.send_object_names else None
+        system, user = planner_messages(
+            c.system_prompt, c.user_prompt, instruction, hw[1], hw[0], names
+        )
+        return sent, system, user

@@ -1,0 +1,127 @@
+"""Planner config: which VLM back-end, how views are queried, and how masks are made and tracked.
+
+Secrets never live in a config: the OpenAI-compatible back-end reads its API key from the
+environment variable named by ``openai_api_key_env`` at call time, so ``repr``, ``to_dict`` and
+the resolved config written next to a run only ever show the variable's name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from spacedex.config import Config, check, check_choice, check_range, register_preset
+
+BACKENDS = ("sim", "openai", "transformers")
+SEGMENTERS = ("sim", "sam")
+TRACKERS = ("sim", "sam_propagation")
+HEAD_VIEWS = ("left", "front", "right")
+RELATION_SOURCES = ("all", "chosen")
+
+
+@dataclasses.dataclass(frozen=True)
+class MaskConfig(Config):
+    """Segmentation of the chosen view's box, per-frame mask tracking, and the RGBM hand-off."""
+
+    segmenter: str = "sim"
+    tracker: str = "sim"
+    # SAM checkpoint: a local directory or hub id (loaded with local_files_only unless allowed).
+    sam_model: str = "facebook/sam-vit-base"
+    device: str = "cpu"
+    # The SAM tracker re-prompts with the previous mask's box grown by this fraction per side,
+    # so an object that moved a little between frames stays inside the prompt.
+    track_box_dilation: float = 0.15
+    mask_threshold: float = 0.0
+    # Side of the square RGBM image given to the controller (paper: 518 = 37 DINOv2 patches).
+    rgbm_size: int = 518
+
+    def validate(self) -> None:
+        check_choice("masks.segmenter", self.segmenter, SEGMENTERS)
+        check_choice("masks.tracker", self.tracker, TRACKERS)
+        check_range("masks.track_box_dilation", self.track_box_dilation, 0.0, 2.0)
+        check_range("masks.rgbm_size", self.rgbm_size, 14, 4096)
+        uses_sam = self.segmenter == "sam" or self.tracker == "sam_propagation"
+        check(not uses_sam or bool(self.sam_model), "masks.sam_model must name a SAM checkpoint")
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig(Config):
+    backend: str = "sim"
+    views: tuple[str, ...] = HEAD_VIEWS
+    # v* = argmax_v c^v subject to c^{v*} > confidence_threshold (paper: 0.5, strict).
+    confidence_threshold: float = 0.5
+    # Per attempt, per view; a view that runs out of attempts is a failed view, not an error.
+    timeout_s: float = 60.0
+    max_retries: int = 1
+    retry_on_parse_failure: bool = True
+    # Images are resized before sending so both sides are multiples of resize_factor (Qwen2.5-VL's
+    # 28 px = 14 px patch x 2 merge) and the long side is about send_long_side; the model's
+    # absolute-pixel bbox_2d then refers to exactly the image we sent, and is scaled back.
+    send_long_side: int = 672
+    resize_factor: int = 28
+    min_send_side: int = 56
+    # Prompt template files under spacedex/perception/prompts/ (or absolute paths).
+    system_prompt: str = "planner_system.txt"
+    user_prompt: str = "planner_user.txt"
+    # Tell the VLM which object names exist (from scene truth or the caller); off for the paper.
+    send_object_names: bool = False
+    # Dependency graph: use blockers reported by every successful view, or only the chosen one.
+    relations_from: str = "all"
+    # Blockers without a box are located by querying the views for them (their own blockers
+    # join the graph), up to this many rounds.
+    locate_blockers: bool = True
+    max_blocker_depth: int = 3
+    # sim back-end (grounded in the renderer's segmentation, not a VLM).
+    sim_confidence_noise_std: float = 0.05
+    sim_latency_s: float = 0.0
+    seed: int = 0
+    # openai back-end: any OpenAI-compatible chat endpoint (e.g. vLLM serving Qwen2.5-VL).
+    openai_base_url: str = "http://127.0.0.1:8000/v1"
+    openai_model: str = "Qwen/Qwen2.5-VL-72B-Instruct"
+    openai_api_key_env: str = "SPACEDEX_VLM_API_KEY"
+    temperature: float = 0.0
+    max_new_tokens: int = 512
+    # transformers back-end: Qwen2.5-VL weights from a local directory (or a cached hub id).
+    transformers_model: str = "Qwen/Qwen2.5-VL-7B-Instruct"
+    transformers_device: str = "cpu"
+    transformers_dtype: str = "auto"
+    # Pretrained weights are never fetched at run time unless this is switched on.
+    allow_download: bool = False
+    masks: MaskConfig = dataclasses.field(default_factory=MaskConfig)
+
+    def validate(self) -> None:
+        check_choice("backend", self.backend, BACKENDS)
+        check(len(self.views) >= 1, "views must name at least one camera")
+        check(len(set(self.views)) == len(self.views), f"views={self.views} has repeats")
+        check_range("confidence_threshold", self.confidence_threshold, 0.0, 1.0)
+        check_range("timeout_s", self.timeout_s, 1e-3)
+        check_range("max_retries", self.max_retries, 0, 10)
+        check_range("resize_factor", self.resize_factor, 1, 256)
+        check_range("send_long_side", self.send_long_side, self.resize_factor, 8192)
+        check_range("min_send_side", self.min_send_side, self.resize_factor, self.send_long_side)
+        check_choice("relations_from", self.relations_from, RELATION_SOURCES)
+        check_range("max_blocker_depth", self.max_blocker_depth, 0, 10)
+        check_range("sim_confidence_noise_std", self.sim_confidence_noise_std, 0.0, 1.0)
+        check_range("sim_latency_s", self.sim_latency_s, 0.0, 600.0)
+        check_range("temperature", self.temperature, 0.0, 2.0)
+        check_range("max_new_tokens", self.max_new_tokens, 16, 8192)
+        check_choice(
+            "transformers_dtype",
+            self.transformers_dtype,
+            ["auto", "float32", "bfloat16", "float16"],
+        )
+        check(bool(self.openai_api_key_env), "openai_api_key_env must name an environment variable")
+
+
+register_preset("planner", "cpu", lambda: PlannerConfig(masks=MaskConfig(rgbm_size=128)))
+register_preset("planner", "sim", lambda: PlannerConfig())
+register_preset(
+    "planner",
+    "paper",
+    lambda: PlannerConfig(
+        backend="openai",
+        sim_confidence_noise_std=0.0,
+        masks=MaskConfig(
+            segmenter="sam", tracker="sam_propagation", sam_model="facebook/sam-vit-huge"
+        ),
+    ),
+)

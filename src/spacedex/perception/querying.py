@@ -1,0 +1,95 @@
+"""Ask every view at once, each with its own timeout and a bounded number of attempts.
+
+One event loop over futures (no thread per view waiting on another thread): all first attempts
+start together, a finished attempt is either final or retried, and an attempt that outlives its
+timeout is abandoned (its thread finishes in the background; its reply is ignored). The wall time
+of a plan is therefore about the slowest view, not the sum.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import time
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from spacedex.perception.answers import ViewAnswer
+from spacedex.perception.backends.base import VLMBackend
+
+
+def _attempt(
+    backend: VLMBackend,
+    view: str,
+    image: np.ndarray,
+    instruction: str,
+    objects: Sequence[str] | None,
+) -> ViewAnswer:
+    try:
+        return backend.query(view, image, instruction, objects)
+    except Exception as e:  # a transport or back-end error is this view's failure, not the plan's
+        return ViewAnswer.failed(view, f"{type(e).__name__}: {e}")
+
+
+def query_views(
+    backend: VLMBackend,
+    images: Mapping[str, np.ndarray],
+    instruction: str,
+    views: Sequence[str],
+    timeout_s: float,
+    max_retries: int,
+    retry_on_parse_failure: bool = True,
+    scene_objects: Sequence[str] | None = None,
+) -> dict[str, ViewAnswer]:
+    """One ViewAnswer per view, with ``attempts`` and ``elapsed_s`` (first start to final answer)."""
+    max_attempts = max_retries + 1
+    pool = cf.ThreadPoolExecutor(max_workers=len(views) * max_attempts, thread_name_prefix="vlm")
+    start: dict[str, float] = {}
+    attempts: dict[str, int] = dict.fromkeys(views, 0)
+    history: dict[str, list[str]] = {v: [] for v in views}
+    running: dict[cf.Future, tuple[str, float]] = {}  # future -> (view, deadline)
+    done: dict[str, ViewAnswer] = {}
+
+    def launch(view: str) -> None:
+        attempts[view] += 1
+        fut = pool.submit(_attempt, backend, view, images[view], instruction, scene_objects)
+        running[fut] = (view, time.perf_counter() + timeout_s)
+
+    def settle(view: str, answer: ViewAnswer) -> None:
+        retry = answer.status == "failed" and attempts[view] < max_attempts
+        if retry and (retry_on_parse_failure or answer.raw is None):
+            history[view].append(f"attempt {attempts[view]}: {answer.reason}")
+            launch(view)
+            return
+        done[view] = dataclasses.replace(
+            answer,
+            attempts=attempts[view],
+            elapsed_s=time.perf_counter() - start[view],
+            warnings=tuple(history[view]) + answer.warnings,
+        )
+
+    try:
+        for v in views:
+            start[v] = time.perf_counter()
+            launch(v)
+        while running:
+            next_deadline = min(d for _, d in running.values())
+            finished, _ = cf.wait(
+                running, timeout=max(0.0, next_deadline - time.perf_counter()),
+                return_when=cf.FIRST_COMPLETED,
+            )  # fmt: skip
+            now = time.perf_counter()
+            for fut in list(running):
+                view, deadline = running[fut]
+                if fut in finished:
+                    del running[fut]
+                    settle(view, fut.result())
+                elif now >= deadline:
+                    del running[fut]
+                    fut.cancel()
+                    msg = f"timeout: no reply within {timeout_s:g} s"
+                    settle(view, ViewAnswer.failed(view, msg))
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+    return {v: done[v] for v in views}
