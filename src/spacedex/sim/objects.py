@@ -62,7 +62,7 @@ class Shell:
     poisson: float
     damping: float
     content_stiffness: float  # N/m per vertex, radial spring standing in for the contents
-    content_yield: float  # N, radial spring force beyond which the shell dents permanently
+    content_yield: float  # m, radial spring travel beyond which the shell dents permanently
     core_fraction: float  # share of the mass on the root body (the rest on the vertices)
 
 
@@ -237,10 +237,16 @@ def _parts(kind: str, dims: np.ndarray) -> tuple[Part, ...]:
     return ()
 
 
-def _shell(kind: str) -> Shell:
+def _shell(kind: str, dims: np.ndarray) -> Shell:
+    # Edges of at most ~4 cm: a 3 x 3 x 4 (34 vertices) or 3 x 3 x 5 (42 vertices) grid. The wall
+    # is soft; the contents' radial springs set the grip stiffness and yield (measured in
+    # tests/sim/test_objects.py: dents under a normal grip, crushed for good past ~2x of it).
+    count = (3, 3, 4 if dims[2] <= 0.12 else 5)
+    n_verts = math.prod(count) - math.prod(c - 2 for c in count)
+    per_vertex = 34 / n_verts  # the contents' total stiffness does not depend on the mesh
     if kind == "carton":
-        return Shell((3, 3, 5), 3e6, 0.002, 0.3, 0.002, 60.0, 2.5, 0.3)
-    return Shell((3, 3, 5), 1e6, 0.001, 0.3, 0.002, 25.0, 1.2, 0.3)
+        return Shell(count, 1e5, 0.001, 0.3, 0.002, 300.0 * per_vertex, 0.004, 0.3)
+    return Shell(count, 1e5, 0.001, 0.3, 0.002, 100.0 * per_vertex, 0.008, 0.2)
 
 
 def _make(shape: _Shape, colour: str, split: str) -> ObjectSpec:
@@ -267,7 +273,7 @@ def _make(shape: _Shape, colour: str, split: str) -> ObjectSpec:
         friction=(round(float(f_slide), 4), friction[1], friction[2]),
         condim=condim,
         parts=parts,
-        shell=_shell(shape.kind) if _CATEGORY_OF_KIND[shape.kind] == "deformable" else None,
+        shell=_shell(shape.kind, dims) if _CATEGORY_OF_KIND[shape.kind] == "deformable" else None,
     )
 
 
