@@ -29,6 +29,7 @@ from spacedex.sim.config import CATEGORIES, SPLITS
 KINDS = ("box", "cube", "bottle", "can", "bag", "carton", "fruit")
 OBJECT_PRIORITY = 1  # objects' contact parameters win over the shelf's and the hand's
 REGISTRY_SEED = 20250101
+SHELL_RADIUS = 0.002  # flex collision radius of deformables' walls
 
 
 @dataclasses.dataclass(frozen=True)
@@ -414,7 +415,8 @@ def _add_shell(
     holder.inertia = [1e-8] * 3
     body = holder.add_body(name=body_name, quat=yaw_quat(yaw))
     body.add_joint(name=f"{body_name}/joint", type=mujoco.mjtJoint.mjJNT_BALL)
-    verts, tris = shell_mesh(shell.count, obj.extents)
+    # Vertices sit one flex radius inside the extents, so the collision surface matches them.
+    verts, tris = shell_mesh(shell.count, np.asarray(obj.extents) - 2 * SHELL_RADIUS)
     core_mass = obj.mass * shell.core_fraction
     vert_mass = obj.mass * (1 - shell.core_fraction) / len(verts)
     # The root carries part of the mass (contents) at the centre; it has no geom of its own.
@@ -445,7 +447,7 @@ def _add_shell(
         vertbody=names,
         vert=[0.0] * (3 * len(verts)),
         elem=tris.ravel().tolist(),
-        radius=0.002,
+        radius=SHELL_RADIUS,
         young=shell.young,
         poisson=shell.poisson,
         thickness=shell.thickness,
