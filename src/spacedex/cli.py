@@ -1,13 +1,121 @@
-"""The single `spacedex` command. Sub-commands are added as the parts land."""
+"""The single ``spacedex`` command.
+
+Each sub-command lives in the module that owns it; this file only routes. Errors that SpaceDex
+raises on purpose (bad config, bad input) print as one clear line, not a traceback.
+"""
 
 from __future__ import annotations
 
+import argparse
+import importlib
+import json
 import sys
+
+from spacedex.errors import SpaceDexError
+
+# Sub-commands whose argument parsing lives in their own module: name -> (module, help).
+_DELEGATED = {
+    "train": (
+        "spacedex.train",
+        "train a controller: spacedex train --preset cpu --data DIR --out DIR",
+    ),
+    "collect": ("spacedex.expert.collect", "collect expert demonstrations into a dataset"),
+    "plan": ("spacedex.perception.cli", "run the tier-aware planner on a simulated scene"),
+}
+
+
+def _sim_config(args: argparse.Namespace):
+    from spacedex.config import get_preset, parse_overrides
+
+    cfg = get_preset("sim", args.preset)
+    overrides = parse_overrides(args.set or [])
+    if args.image_size is not None:
+        overrides["image_size"] = args.image_size
+    return cfg.override(**overrides) if overrides else cfg
+
+
+def _add_sim_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="cpu", help="sim preset: cpu (128 px) or paper (518 px)")
+    p.add_argument("--image-size", type=int, default=None, help="override the camera resolution")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a SimConfig field")
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from spacedex.sim.inspect import world_info
+
+    info = world_info(_sim_config(args))
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        from rich.console import Console
+        from rich.pretty import Pretty
+
+        Console().print(Pretty(info))
+    return 0
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    from spacedex.sim.inspect import render_scene
+
+    summary = render_scene(args.seed, args.out, split=args.split, cfg=_sim_config(args))
+    print(
+        f"wrote {len(summary['files'])} images to {args.out} (contact sheet: {args.out}/contact_sheet.png)"
+    )
+    print(f"instruction: {summary['instruction']}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from spacedex.demo import run_demo
+
+    summary = run_demo(args.out, seed=args.seed, cfg=_sim_config(args), steps=args.steps)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="spacedex", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser(
+        "info", help="print the world as data (robot, shelves, cameras, tactile, objects)"
+    )
+    p.add_argument("--json", action="store_true", help="machine-readable JSON")
+    _add_sim_args(p)
+    p.set_defaults(func=_cmd_info)
+
+    p = sub.add_parser(
+        "render", help="render every camera of one scene to PNG with a contact sheet"
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--split", default="train", choices=["train", "unseen"])
+    p.add_argument("--out", required=True)
+    _add_sim_args(p)
+    p.set_defaults(func=_cmd_render)
+
+    p = sub.add_parser("demo", help="run the demo on the simulator and write a video")
+    p.add_argument("--seed", type=int, default=3)
+    p.add_argument("--out", default="outputs/demo")
+    p.add_argument("--steps", type=int, default=None, help="control steps (default: whole motion)")
+    _add_sim_args(p)
+    p.set_defaults(func=_cmd_demo)
+
+    for name, (_, help_text) in _DELEGATED.items():
+        sub.add_parser(name, help=help_text, add_help=False)
+    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    print("spacedex: sub-commands are being built; see README.md", file=sys.stderr)
-    return 0
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        if argv and argv[0] in _DELEGATED:
+            module = importlib.import_module(_DELEGATED[argv[0]][0])
+            return int(module.main(argv[1:]) or 0)
+        args = build_parser().parse_args(argv)
+        return int(args.func(args) or 0)
+    except SpaceDexError as e:
+        print(f"spacedex: error: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -64,25 +64,17 @@ def configure_fast_visuals(spec: mujoco.MjSpec) -> None:
     spec.visual.headlight.specular = (0.0, 0.0, 0.0)
 
 
-def ensure_headless_gl() -> str:
-    """Pick a headless GL back-end (EGL, else OSMesa) unless the user chose one."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
-        os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
-    return os.environ["MUJOCO_GL"]
-
-
 def _open_renderer(model: mujoco.MjModel, size: int) -> mujoco.Renderer:
-    ensure_headless_gl()
     try:
         return mujoco.Renderer(model, size, size)
-    except Exception as egl_error:  # fall back to OSMesa when EGL has no device
-        if os.environ.get("MUJOCO_GL") != "egl":
-            raise
+    except Exception as gl_error:
+        # MuJoCo binds its GL back-end when first imported, so this cannot be fixed from here.
         raise RuntimeError(
-            "headless rendering with EGL failed; install libegl1 and libgl1-mesa-dri, or set "
-            f"MUJOCO_GL=osmesa (needs libosmesa6) before starting Python: {egl_error}"
-        ) from egl_error
+            f"could not open a {os.environ.get('MUJOCO_GL', 'default')!r} GL context for "
+            "rendering. Headless machines need MUJOCO_GL=egl (libegl1, libgl1-mesa-dri) or "
+            "MUJOCO_GL=osmesa (libosmesa6) set before mujoco is first imported: export it, or "
+            f"import spacedex before mujoco. Cause: {gl_error}"
+        ) from gl_error
 
 
 class CameraRig:

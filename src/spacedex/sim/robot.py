@@ -299,9 +299,9 @@ def _add_position_actuator(spec, joint: str, kp: float, kv: float, torque: float
 
 
 def home_qpos() -> np.ndarray:
-    """A retracted pose: forearm horizontal towards the shelf, hand open, palm facing +x."""
+    """Retracted ready pose: elbow back, hand raised clear of the shelf, palm forward, open."""
     q = np.zeros(len(JOINTS))
-    q[:7] = [0.0, -0.35, 0.0, 2.1, 0.0, -0.25, 0.0]
+    q[:7] = [0.0, -0.6, 0.0, 2.2, 0.0, -1.5, 0.0]
     q[7] = 0.6
     return q
 

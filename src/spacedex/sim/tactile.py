@@ -93,10 +93,10 @@ class TactileSensor:
         if self.noise_n > 0 and rng is not None:
             measured += rng.normal(0.0, self.noise_n, size=measured.shape)
         saturated_taxel = np.linalg.norm(true, axis=-1) >= self.saturation_n
-        measured = np.clip(measured, -self.saturation_n, self.saturation_n)
-        measured[:, 0] = np.maximum(measured[:, 0], 0.0)  # a Hall taxel cannot read a pull
         if self.resolution_n > 0:
             measured = np.round(measured / self.resolution_n) * self.resolution_n
+        measured = np.clip(measured, -self.saturation_n, self.saturation_n)
+        measured[:, 0] = np.maximum(measured[:, 0], 0.0)  # a Hall taxel cannot read a pull
         raw = measured.reshape(-1).astype(np.float32)
         return TactileReading(
             raw=raw,

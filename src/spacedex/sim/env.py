@@ -1,0 +1,417 @@
+"""The Gymnasium environment ``SpaceDex/TieredShelfGrasp-v0``.
+
+One episode is one scene: a shelf variant, a goal object on one of three layers and distractors,
+some blocking it. The action is 22 joint-position targets (7 arm + 15 hand) held for one control
+period (``SimConfig.control_hz``, 20 Hz by default, 25 physics steps of 2 ms). Outcomes are
+documented in ``docs/world.md``; in short:
+
+* success: the goal is raised ``success_lift_m`` above where it rested, touched by the hand and
+  clear of every board, for ``success_hold_s`` without a break;
+* terminal failures: ``shelf_collision`` (robot–shelf contact force above ``collision_force_n``),
+  ``deformable_crushed`` (goal deformation above ``crush_threshold``), ``knocked_off`` (another
+  object fell off its board), ``instability`` (NaN or a MuJoCo warning; the state is rolled back);
+* at the step limit the episode is truncated as ``slip_or_drop`` if the goal was lifted and then
+  lost, otherwise ``timeout``.
+
+Lighter shelf contacts and drops are reported in ``info`` without ending the episode, so an agent
+can recover locally.
+"""
+
+from __future__ import annotations
+
+import string
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from spacedex.errors import InputError
+from spacedex.sim import ENV_ID  # noqa: E402,F401
+from spacedex.sim import objects as objects_lib
+from spacedex.sim.cameras import CameraRig
+from spacedex.sim.config import HEAD_CAMERAS, SPLITS, SimConfig
+from spacedex.sim.robot import JOINTS, home_qpos
+from spacedex.sim.scene import SceneSpec, sample_scene
+from spacedex.sim.tactile import RAW_DIM, REDUCED_DIM, TactileSensor
+from spacedex.sim.world import World, build_world
+
+FAILURES = (
+    "shelf_collision",
+    "slip_or_drop",
+    "deformable_crushed",
+    "knocked_off",
+    "timeout",
+    "instability",
+)
+RESET_OPTIONS = ("split", "scene", "scene_seed", "target", "layer", "category", "shelf_variant")
+MAX_OBJECTS = 16
+INSTRUCTION_CHARSET = string.ascii_letters + string.digits + " ,.'-"
+_INSTRUCTIONS = (
+    "grasp the {name}",
+    "pick up the {name}",
+    "get the {name} from the {layer} shelf",
+    "take the {name} off the shelf",
+)
+_LAYER_WORDS = {1: "bottom", 2: "middle", 3: "top"}
+_CHECKS_PER_CONTROL_STEP = 5  # contact checks per control period (every 10 ms at 20 Hz)
+_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQACC,
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+)
+_SETTLE_S = 0.3
+
+
+class TieredShelfGraspEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        cfg: SimConfig | None = None,
+        *,
+        split: str = "train",
+        render_mode: str | None = None,
+    ) -> None:
+        self.cfg = cfg if cfg is not None else SimConfig()
+        if split not in SPLITS:
+            raise InputError(f"split={split!r} is not valid; expected one of {list(SPLITS)}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise InputError(
+                f"render_mode={render_mode!r}; expected None or one of {self.metadata['render_modes']}"
+            )
+        self.split = split
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": self.cfg.control_hz}
+        self._rig: CameraRig | None = None
+        self._load(sample_scene(0, split, cfg=self.cfg))
+        n = self.cfg.image_size
+        lo, hi = self.world.robot.ctrl_low, self.world.robot.ctrl_high
+        self.action_space = spaces.Box(
+            lo.astype(np.float32), hi.astype(np.float32), dtype=np.float32
+        )
+        obs = {
+            "head_rgb": spaces.Box(0, 255, (3, n, n, 3), np.uint8),
+            "wrist_rgb": spaces.Box(0, 255, (n, n, 3), np.uint8),
+            "tactile_raw": spaces.Box(0.0 - self.cfg.tactile_saturation_n, self.cfg.tactile_saturation_n, (RAW_DIM,), np.float32),
+            "tactile": spaces.Box(0.0, np.sqrt(3) * self.cfg.tactile_saturation_n, (REDUCED_DIM,), np.float32),
+            "tactile_saturated": spaces.MultiBinary(REDUCED_DIM),
+            "proprio": spaces.Box(-np.inf, np.inf, (len(JOINTS),), np.float32),
+            "qvel": spaces.Box(-np.inf, np.inf, (len(JOINTS),), np.float32),
+            "instruction": spaces.Text(max_length=200, charset=INSTRUCTION_CHARSET),
+        }  # fmt: skip
+        if self.cfg.render_segmentation:
+            obs["head_seg"] = spaces.Box(-1, MAX_OBJECTS, (3, n, n), np.int32)
+            obs["head_mask"] = spaces.Box(0, 1, (3, n, n), np.uint8)
+        if self.cfg.render_depth:
+            obs["head_depth"] = spaces.Box(0.0, np.inf, (3, n, n), np.float32)
+            obs["wrist_depth"] = spaces.Box(0.0, np.inf, (n, n), np.float32)
+        self.observation_space = spaces.Dict(obs)
+
+    # -- Gymnasium API ---------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        if unknown:
+            raise InputError(
+                f"unknown reset option(s) {unknown}; valid options: {list(RESET_OPTIONS)}"
+            )
+        scene = options.get("scene")
+        if scene is not None and not isinstance(scene, SceneSpec):
+            raise InputError(f"options['scene'] must be a SceneSpec, got {type(scene).__name__}")
+        if scene is None:
+            split = options.get("split", self.split)
+            if split not in SPLITS:
+                raise InputError(f"split={split!r} is not valid; expected one of {list(SPLITS)}")
+            scene_seed = options.get("scene_seed")
+            if scene_seed is None:
+                scene_seed = seed if seed is not None else int(self.np_random.integers(2**31 - 1))
+            scene = sample_scene(
+                int(scene_seed),
+                split,
+                layer=options.get("layer"),
+                category=options.get("category"),
+                target=options.get("target"),
+                shelf_variant=options.get("shelf_variant"),
+                cfg=self.cfg,
+            )
+        self._load(scene)
+        return self._observe(), self._info(events=[])
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (len(JOINTS),):
+            raise InputError(
+                f"action must have shape ({len(JOINTS)},) (7 arm + 15 hand joint targets), got {a.shape}"
+            )
+        if not np.all(np.isfinite(a)):
+            raise InputError(
+                f"action contains NaN or inf at indices {np.flatnonzero(~np.isfinite(a)).tolist()}"
+            )
+        m, d, robot = self.model, self.data, self.world.robot
+        d.ctrl[robot.actuators] = np.clip(a, robot.ctrl_low, robot.ctrl_high)
+        events: list[str] = []
+        failure: str | None = None
+        shelf_force = 0.0
+        saved = (d.time, d.qpos.copy(), d.qvel.copy(), d.act.copy())
+        warn0 = sum(d.warning[w].number for w in _WARNINGS)
+        per_check = self.cfg.n_substeps // _CHECKS_PER_CONTROL_STEP
+        for k in range(_CHECKS_PER_CONTROL_STEP):
+            n = (
+                per_check
+                if k < _CHECKS_PER_CONTROL_STEP - 1
+                else self.cfg.n_substeps - per_check * k
+            )
+            mujoco.mj_step(m, d, nstep=n)
+            unstable = sum(d.warning[w].number for w in _WARNINGS) > warn0
+            if unstable or not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+                d.time, d.qpos[:], d.qvel[:], d.act[:] = saved
+                mujoco.mj_forward(m, d)
+                failure = "instability"
+                break
+            shelf_force = max(shelf_force, self._robot_shelf_force())
+        self._steps += 1
+        if failure is None:
+            failure = self._update_outcome(shelf_force, events)
+        success = failure is None and self._held_for >= self.cfg.success_hold_s - 1e-9
+        terminated = success or failure is not None
+        truncated = not terminated and self._steps >= self.cfg.max_steps
+        if truncated:
+            failure = "slip_or_drop" if self._dropped else "timeout"
+        self._failure = failure
+        self._success = success
+        reward = 1.0 if success else 0.0
+        return self._observe(), reward, terminated, truncated, self._info(events, shelf_force)
+
+    def render(self):
+        """2×2 tile of the left, front, right and wrist views (rgb_array)."""
+        if self.render_mode != "rgb_array":
+            return None
+        views = [self._rig.rgb(self.data, c) for c in (*HEAD_CAMERAS, "wrist")]
+        top = np.concatenate(views[:2], axis=1)
+        bottom = np.concatenate(views[2:], axis=1)
+        return np.concatenate([top, bottom], axis=0)
+
+    def close(self) -> None:
+        if self._rig is not None:
+            self._rig.close()
+            self._rig = None
+
+    # -- task control for agents -----------------------------------------------------------
+
+    def set_goal(self, body_or_name: str, *, terminate_on_success: bool = True) -> None:
+        """Make another scene object the goal (e.g. a blocker to remove) without a reset."""
+        index = self._object_index(body_or_name)
+        self._handled.add(self._goal)
+        self._goal = index
+        self._goal_rest_z = float(self.data.xipos[self.world.object_body_ids[index]][2])
+        self._terminate_on_success = terminate_on_success
+        self._held_for, self._lifted, self._dropped, self._touched = 0.0, False, False, False
+
+    @property
+    def goal(self) -> str:
+        return self.world.scene.objects[self._goal].name
+
+    # -- internals ---------------------------------------------------------------------------
+
+    def _load(self, scene: SceneSpec) -> None:
+        self.world: World = build_world(scene, self.cfg)
+        self.model = self.world.model
+        self.data = mujoco.MjData(self.model)
+        m, d, robot = self.model, self.data, self.world.robot
+        q = home_qpos()
+        d.qpos[robot.qpos] = q
+        d.ctrl[robot.actuators] = q
+        mujoco.mj_forward(m, d)
+        mujoco.mj_step(m, d, nstep=round(_SETTLE_S / self.cfg.physics_dt))  # objects come to rest
+        d.time = 0.0
+        if self._rig is None or self._rig.model is not m:
+            if self._rig is not None:
+                self._rig.close()
+            self._rig = CameraRig(m, self.cfg.image_size, self.world.seg_lookup)
+        self.tactile = TactileSensor(
+            m,
+            robot.taxel_geoms,
+            robot.taxel_sites,
+            resolution_n=self.cfg.tactile_resolution_n,
+            saturation_n=self.cfg.tactile_saturation_n,
+            noise_n=self.cfg.tactile_noise_n,
+        )
+        self._sensor_rng = np.random.default_rng(scene.seed)
+        n_obj = len(self.world.object_bodies)
+        self._obj_of_geom = np.full(m.ngeom, -1, dtype=np.int64)
+        self._obj_of_flex = np.full(max(m.nflex, 1), -1, dtype=np.int64)
+        for (objtype, objid), index in self.world.seg_lookup.items():
+            if objtype == mujoco.mjtObj.mjOBJ_GEOM:
+                self._obj_of_geom[objid] = index
+            elif objtype == mujoco.mjtObj.mjOBJ_FLEX:
+                self._obj_of_flex[objid] = index
+        self._is_robot = np.zeros(m.ngeom, dtype=bool)
+        self._is_robot[robot.geoms] = True
+        self._is_shelf = np.zeros(m.ngeom, dtype=bool)
+        self._is_shelf[self.world.shelf_geoms] = True
+        self._board_top = np.array(
+            [self.world.shelf.layer(o.layer).board_top_z for o in scene.objects]
+        )
+        self._rest_z = np.array([d.xipos[b][2] for b in self.world.object_body_ids])
+        self._goal = 0
+        self._goal_rest_z = float(self._rest_z[0])
+        self._handled: set[int] = set()
+        self._terminate_on_success = True
+        self._held_for, self._lifted, self._dropped, self._touched = 0.0, False, False, False
+        self._steps = 0
+        self._failure: str | None = None
+        self._success = False
+        self._visibility: dict[str, float] | None = None
+        self._instruction = _INSTRUCTIONS[scene.seed % len(_INSTRUCTIONS)].format(
+            name=scene.objects[0].name, layer=_LAYER_WORDS[scene.objects[0].layer]
+        )
+        assert n_obj <= MAX_OBJECTS
+
+    def _object_index(self, body_or_name: str) -> int:
+        for i, o in enumerate(self.world.scene.objects):
+            if body_or_name in (o.body, o.name):
+                return i
+        names = [o.name for o in self.world.scene.objects]
+        raise InputError(f"no object {body_or_name!r} in this scene; objects: {names}")
+
+    def _contacts(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per active contact, the (object index or -1) and (is robot) of both sides."""
+        n = self.data.ncon
+        geom = self.data.contact.geom[:n]
+        flex = self.data.contact.flex[:n]
+        obj = np.where(geom >= 0, self._obj_of_geom[np.maximum(geom, 0)], -1)
+        obj = np.where(flex >= 0, self._obj_of_flex[np.maximum(flex, 0)], obj)
+        robot = np.where(geom >= 0, self._is_robot[np.maximum(geom, 0)], False)
+        return obj, robot
+
+    def _robot_shelf_force(self) -> float:
+        """Largest normal force of any robot–shelf contact right now, N."""
+        n = self.data.ncon
+        if n == 0:
+            return 0.0
+        geom = self.data.contact.geom[:n]
+        g = np.maximum(geom, 0)
+        rows = np.flatnonzero(
+            (geom >= 0).all(axis=1)
+            & (
+                (self._is_robot[g[:, 0]] & self._is_shelf[g[:, 1]])
+                | (self._is_shelf[g[:, 0]] & self._is_robot[g[:, 1]])
+            )
+        )
+        f6 = np.zeros(6)
+        best = 0.0
+        for i in rows:
+            mujoco.mj_contactForce(self.model, self.data, int(i), f6)
+            best = max(best, abs(f6[0]))
+        return best
+
+    def _update_outcome(self, shelf_force: float, events: list[str]) -> str | None:
+        cfg, d, w = self.cfg, self.data, self.world
+        if shelf_force > 0:
+            events.append("shelf_contact")
+        if shelf_force > cfg.collision_force_n:
+            return "shelf_collision"
+        obj, robot = self._contacts()
+        goal = self._goal
+        touching = (obj == goal) & robot[:, ::-1]
+        hand_contacts = int(touching.any(axis=1).sum())
+        on_board = bool(((obj == goal) & self._is_shelf_side()).any())
+        self._touched |= hand_contacts > 0
+        lift = float(d.xipos[w.object_body_ids[goal]][2] - self._goal_rest_z)
+        lifted = lift >= cfg.success_lift_m and hand_contacts > 0 and not on_board
+        if lifted:
+            self._lifted = True
+            self._held_for += cfg.control_dt
+        else:
+            if self._lifted and hand_contacts == 0 and lift < 0.5 * cfg.success_lift_m:
+                self._dropped = True
+                events.append("slip_or_drop")
+            self._held_for = 0.0
+        if objects_lib.deformation(self.model, d, w.object_bodies[goal]) > cfg.crush_threshold:
+            return "deformable_crushed"
+        z = d.xipos[w.object_body_ids][:, 2]
+        fallen = z < self._board_top - 0.005
+        fallen[goal] = False
+        for i in self._handled:
+            fallen[i] = False
+        if fallen.any():
+            return "knocked_off"
+        if self._held_for >= cfg.success_hold_s - 1e-9:
+            events.append("goal_held")
+            if not self._terminate_on_success:
+                return None
+        return None
+
+    def _is_shelf_side(self) -> np.ndarray:
+        n = self.data.ncon
+        geom = self.data.contact.geom[:n]
+        return np.where(geom >= 0, self._is_shelf[np.maximum(geom, 0)], False)[:, ::-1]
+
+    def _observe(self) -> dict[str, Any]:
+        d, rig, robot = self.data, self._rig, self.world.robot
+        reading = self.tactile.read(d, self._sensor_rng)
+        obs: dict[str, Any] = {
+            "head_rgb": np.stack([rig.rgb(d, c) for c in HEAD_CAMERAS]),
+            "wrist_rgb": rig.rgb(d, "wrist"),
+            "tactile_raw": reading.raw,
+            "tactile": reading.reduced,
+            "tactile_saturated": reading.saturated.astype(np.int8),
+            "proprio": d.qpos[robot.qpos].astype(np.float32),
+            "qvel": d.qvel[robot.qvel].astype(np.float32),
+            "instruction": self._instruction,
+        }
+        if self.cfg.render_segmentation:
+            seg = np.stack([rig.segmentation(d, c) for c in HEAD_CAMERAS])
+            obs["head_seg"] = seg
+            obs["head_mask"] = (seg == self._goal).astype(np.uint8)
+        if self.cfg.render_depth:
+            obs["head_depth"] = np.stack([rig.depth(d, c) for c in HEAD_CAMERAS])
+            obs["wrist_depth"] = rig.depth(d, "wrist")
+        self._last_saturated = reading.saturated
+        return obs
+
+    def target_visibility(self) -> dict[str, float]:
+        """Visible share of the scene target in each head view (1 = unoccluded)."""
+        if self._visibility is None:
+            self._visibility = {
+                view: float(v) / max(float(u), 1.0)
+                for view, (v, u) in self._pixel_counts(0).items()
+            }
+        return self._visibility
+
+    def _pixel_counts(self, index: int) -> dict[str, tuple[int, int]]:
+        """(visible, unoccluded) pixel counts of one object in each head view."""
+        d, rig = self.data, self._rig
+        out = {}
+        for view in HEAD_CAMERAS:
+            visible = int((rig.segmentation(d, view) == index).sum())
+            out[view] = (visible, rig.count_alone(d, view, index))
+        return out
+
+    def _info(self, events: list[str], shelf_force: float = 0.0) -> dict[str, Any]:
+        s = self.world.scene
+        goal = self._goal
+        return {
+            "scene_seed": s.seed,
+            "goal": s.objects[goal].name,
+            "target": s.objects[0].name,
+            "category": s.objects[0].category,
+            "layer": s.objects[0].layer,
+            "shelf_variant": s.shelf_variant,
+            "is_success": bool(self._success),
+            "failure": self._failure,
+            "events": list(events),
+            "shelf_contact_force": float(shelf_force),
+            "goal_lift": float(
+                self.data.xipos[self.world.object_body_ids[goal]][2] - self._goal_rest_z
+            ),
+            "goal_held_s": float(self._held_for),
+            "goal_touched": bool(self._touched),
+            "tactile_saturated": self._last_saturated.astype(bool).tolist(),
+            "steps": self._steps,
+            "time": float(self.data.time),
+        }

@@ -1,0 +1,126 @@
+"""The Gymnasium environment: spaces, determinism, bad input, outcomes, and Gymnasium's checker."""
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+
+import spacedex.sim  # noqa: F401  (registers the env id)
+from spacedex.errors import InputError
+from spacedex.sim.config import SimConfig
+from spacedex.sim.env import ENV_ID, TieredShelfGraspEnv
+from spacedex.sim.robot import JOINTS
+
+SMALL = SimConfig(image_size=48, max_steps=20)
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = TieredShelfGraspEnv(SMALL)
+    yield e
+    e.close()
+
+
+def test_registered_and_exposes_model(env):
+    e = gym.make(ENV_ID, cfg=SMALL)
+    try:
+        e.reset(seed=0)
+        assert isinstance(e.unwrapped.model, mujoco.MjModel)
+        assert isinstance(e.unwrapped.data, mujoco.MjData)
+    finally:
+        e.close()
+
+
+def test_observation_matches_space(env):
+    obs, info = env.reset(seed=5)
+    assert env.observation_space.contains(obs)
+    assert obs["head_rgb"].shape == (3, 48, 48, 3)
+    assert obs["wrist_rgb"].shape == (48, 48, 3)
+    assert obs["tactile_raw"].shape == (60,) and obs["tactile"].shape == (5,)
+    assert obs["proprio"].shape == (22,) and obs["qvel"].shape == (22,)
+    assert info["target"] in obs["instruction"]
+    assert env.action_space.shape == (22,)
+
+
+def test_same_seed_same_observation(env):
+    a, _ = env.reset(seed=11)
+    action = env.action_space.sample() * 0 + a["proprio"]
+    a1 = env.step(action)[0]
+    b, _ = env.reset(seed=11)
+    b1 = env.step(action)[0]
+    for key in ("head_rgb", "wrist_rgb", "proprio", "tactile_raw", "head_seg"):
+        np.testing.assert_array_equal(a[key], b[key])
+        np.testing.assert_array_equal(a1[key], b1[key])
+    assert a["instruction"] == b["instruction"]
+
+
+def test_target_mask_is_the_target(env):
+    obs, info = env.reset(seed=2)
+    vis = env.target_visibility()
+    assert set(vis) == {"left", "front", "right"}
+    assert max(vis.values()) > 0.0
+    best = max(vis, key=vis.get)
+    view = ["left", "front", "right"].index(best)
+    assert obs["head_mask"][view].sum() > 0
+    assert np.all((obs["head_seg"][view] == 0) == (obs["head_mask"][view] == 1))
+
+
+@pytest.mark.parametrize(
+    "options, match",
+    [
+        ({"split": "validation"}, "split"),
+        ({"layer": 4}, "layer"),
+        ({"target": "no such thing"}, "no such thing"),
+        ({"colour": "red"}, "unknown reset option"),
+    ],
+)
+def test_bad_reset_options_raise_clear_errors(env, options, match):
+    with pytest.raises(InputError, match=match):
+        env.reset(seed=0, options=options)
+
+
+def test_bad_actions_raise_clear_errors(env):
+    env.reset(seed=0)
+    with pytest.raises(InputError, match=r"shape \(22,\)"):
+        env.step(np.zeros(21))
+    bad = np.zeros(len(JOINTS))
+    bad[3] = np.nan
+    with pytest.raises(InputError, match="NaN"):
+        env.step(bad)
+
+
+def test_reset_picks_layer_and_category(env):
+    for layer in (1, 2, 3):
+        _, info = env.reset(seed=3, options={"layer": layer, "category": "cylinder"})
+        assert info["layer"] == layer and info["category"] == "cylinder"
+
+
+def test_timeout_is_truncation(env):
+    obs, _ = env.reset(seed=4)
+    hold = obs["proprio"]
+    for _ in range(SMALL.max_steps):
+        obs, reward, terminated, truncated, info = env.step(hold)
+    assert truncated and not terminated
+    assert info["failure"] == "timeout" and not info["is_success"]
+
+
+def test_objects_rest_on_their_boards_after_reset(env):
+    env.reset(seed=8)
+    d, w = env.data, env.world
+    stacked = {b for b, relation, _ in w.scene.blockers if relation == "on_top_of"}
+    for obj, body in zip(w.scene.objects, w.object_body_ids, strict=True):
+        if obj.body in stacked:
+            continue
+        board = w.shelf.layer(obj.layer).board_top_z
+        assert np.linalg.norm(d.cvel[body]) < 0.05
+        assert d.xipos[body][2] > board
+
+
+def test_gymnasium_env_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    e = TieredShelfGraspEnv(SMALL)
+    try:
+        check_env(e, skip_render_check=True)
+    finally:
+        e.close()
