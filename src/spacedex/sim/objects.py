@@ -30,6 +30,7 @@ KINDS = ("box", "cube", "bottle", "can", "bag", "carton", "fruit")
 OBJECT_PRIORITY = 1  # objects' contact parameters win over the shelf's and the hand's
 REGISTRY_SEED = 20250101
 SHELL_RADIUS = 0.002  # flex collision radius of deformables' walls
+MAX_HEIGHT = 0.16  # m, every object leaves a hand's room under the lowest ceiling (0.22 m)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -246,14 +247,15 @@ def _shell(kind: str, dims: np.ndarray) -> Shell:
     n_verts = math.prod(count) - math.prod(c - 2 for c in count)
     per_vertex = 34 / n_verts  # the contents' total stiffness does not depend on the mesh
     if kind == "carton":
-        return Shell(count, 1e5, 0.001, 0.3, 0.002, 300.0 * per_vertex, 0.004, 0.3)
+        return Shell(count, 1e5, 0.001, 0.3, 0.002, 200.0 * per_vertex, 0.004, 0.3)
     return Shell(count, 1e5, 0.001, 0.3, 0.002, 100.0 * per_vertex, 0.008, 0.2)
 
 
 def _make(shape: _Shape, colour: str, split: str) -> ObjectSpec:
     key = f"{shape.id}_{colour}"
     rng = _jitter(key)
-    dims = np.asarray(shape.dims) * rng.uniform(0.96, 1.04)  # uniform scale keeps proportions
+    # A uniform scale keeps proportions; nothing grows past MAX_HEIGHT (hand room under a ceiling).
+    dims = np.asarray(shape.dims) * min(rng.uniform(0.96, 1.04), MAX_HEIGHT / shape.dims[2])
     rgb = np.clip(np.asarray(COLOURS[colour]) + rng.uniform(-0.03, 0.03, 3), 0.0, 1.0)
     density, (m_lo, m_hi), friction, condim = _PHYSICS[shape.kind]
     parts = _parts(shape.kind, dims)
