@@ -15,11 +15,11 @@ from spacedex.sim.config import HEAD_CAMERAS
 
 # Where each external camera sits relative to the shelf's front-centre point, metres.
 _CAMERA_OFFSETS = {
-    "left": (-0.30, 0.80, 0.30),
-    "front": (-0.55, 0.0, 0.55),
-    "right": (-0.30, -0.80, 0.30),
+    "left": (-0.48, 0.52, 0.24),
+    "front": (-0.62, 0.18, 0.62),
+    "right": (-0.48, -0.52, 0.24),
 }
-_AIM_HEIGHT = 0.62
+_AIM_HEIGHT = 0.60
 _HIDDEN_GROUP = 5  # not drawn under MuJoCo's default visual options (groups 0-2 are)  # between layers 1 and 3, so all three layers are in view
 
 

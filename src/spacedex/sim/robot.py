@@ -299,9 +299,10 @@ def _add_position_actuator(spec, joint: str, kp: float, kv: float, torque: float
 
 
 def home_qpos() -> np.ndarray:
-    """Retracted ready pose: elbow back, hand raised clear of the shelf, palm forward, open."""
+    """Retracted ready pose: turned to the right, hand raised clear of the shelf and of the
+    front camera's view, open."""
     q = np.zeros(len(JOINTS))
-    q[:7] = [0.0, -0.6, 0.0, 2.2, 0.0, -1.5, 0.0]
+    q[:7] = [-1.0, -0.6, 0.0, 2.2, 0.0, -1.5, 0.0]
     q[7] = 0.6
     return q
 
