@@ -1,0 +1,140 @@
+"""Scene sampling: determinism, balance, blockers, no initial interpenetration, validation."""
+
+from __future__ import annotations
+
+import collections
+import json
+
+import mujoco
+import numpy as np
+import pytest
+
+from spacedex.errors import InputError
+from spacedex.sim.config import CATEGORIES, SimConfig
+from spacedex.sim.objects import get_object, objects_for
+from spacedex.sim.scene import RELATIONS, SceneSpec, build_scene, sample_scene
+from spacedex.sim.shelf import SHELF_VARIANTS
+
+CFG = SimConfig()
+
+
+@pytest.fixture(scope="module")
+def train_scenes() -> list[SceneSpec]:
+    return [sample_scene(seed, "train", cfg=CFG) for seed in range(200)]
+
+
+def _compile(scene: SceneSpec) -> mujoco.MjModel:
+    spec = mujoco.MjSpec()
+    spec.option.timestep = CFG.physics_dt
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    if scene.needs_discrete_integrator:
+        spec.option.integrator = mujoco.mjtIntegrator.mjINT_DISCRETE
+        spec.option.impratio = CFG.flex_impratio
+    else:
+        spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+        spec.option.noslip_iterations = CFG.noslip_iterations
+    build_scene(scene, spec, CFG)
+    return spec.compile()
+
+
+def test_deterministic_from_seed() -> None:
+    assert sample_scene(11, cfg=CFG) == sample_scene(11, cfg=CFG)
+    assert sample_scene(11, "unseen", cfg=CFG) == sample_scene(11, "unseen", cfg=CFG)
+    assert sample_scene(11, cfg=CFG) != sample_scene(12, cfg=CFG)
+
+
+def test_blocked_share_and_relations(train_scenes: list[SceneSpec]) -> None:
+    blocked = sum(bool(s.blockers) for s in train_scenes) / len(train_scenes)
+    assert blocked >= max(0.5, CFG.occluded_fraction - 0.05)
+    relations = collections.Counter(b[1] for s in train_scenes for b in s.blockers)
+    assert set(relations) == set(RELATIONS)
+    for s in train_scenes:
+        bodies = {o.body: o for o in s.objects}
+        for body, relation, direction in s.blockers:
+            assert body in bodies and body != "obj0"
+            assert relation in RELATIONS
+            assert direction in {"front", "left", "right", "above"}
+            if relation == "on_top_of":
+                assert get_object(s.target).stackable
+                assert bodies[body].position[2] > s.target_object.position[2]
+
+
+def test_layers_and_categories_balanced(train_scenes: list[SceneSpec]) -> None:
+    layers = collections.Counter(s.layer for s in train_scenes)
+    cats = collections.Counter(s.category for s in train_scenes)
+    assert set(layers) == {1, 2, 3} and set(cats) == set(CATEGORIES)
+    assert max(layers.values()) - min(layers.values()) <= 0.1 * len(train_scenes)
+    assert max(cats.values()) - min(cats.values()) <= 0.1 * len(train_scenes)
+
+
+def test_splits_and_distractor_counts(train_scenes: list[SceneSpec]) -> None:
+    for s in train_scenes:
+        assert SHELF_VARIANTS[s.shelf_variant].split == "train"
+        assert CFG.min_distractors <= len(s.objects) - 1 <= CFG.max_distractors
+        assert all(get_object(o.key).split == "train" for o in s.objects)
+        assert len({o.name for o in s.objects}) == len(s.objects)
+        assert [o.body for o in s.objects] == [f"obj{i}" for i in range(len(s.objects))]
+    unseen = [sample_scene(seed, "unseen", cfg=CFG) for seed in range(40)]
+    assert all(get_object(o.key).split == "unseen" for s in unseen for o in s.objects)
+    assert {SHELF_VARIANTS[s.shelf_variant].split for s in unseen} == {"train", "unseen"}
+
+
+def test_scene_serialises_to_json() -> None:
+    d = json.loads(json.dumps(sample_scene(3, cfg=CFG).to_dict()))
+    assert d["objects"][0]["body"] == "obj0" and d["target"] == d["objects"][0]["key"]
+
+
+def test_options_are_honoured() -> None:
+    target = objects_for("unseen", "cuboid")[0]
+    s = sample_scene(5, "unseen", layer=3, target=target.key, shelf_variant="oak_plain", cfg=CFG)
+    assert (s.layer, s.target, s.shelf_variant, s.category) == (
+        3,
+        target.key,
+        "oak_plain",
+        "cuboid",
+    )
+    s = sample_scene(5, layer=2, category="spherical", cfg=CFG)
+    assert (s.layer, s.category) == (2, "spherical")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"split": "test"}, "unseen"),
+        ({"layer": 4}, r"\[1, 2, 3\]"),
+        ({"category": "liquid"}, "deformable"),
+        ({"target": "unicorn"}, "soda_can"),
+        ({"shelf_variant": "ikea"}, "oak_plain"),
+        ({"target": objects_for("unseen")[0].key}, "not in split 'train'"),
+        (
+            {"target": objects_for("train", "cuboid")[0].key, "category": "spherical"},
+            "not a spherical",
+        ),
+    ],
+)
+def test_bad_options_raise_input_error(kwargs: dict, match: str) -> None:
+    with pytest.raises(InputError, match=match):
+        sample_scene(0, cfg=CFG, **kwargs)
+
+
+def test_no_initial_interpenetration_and_objects_rest_on_boards() -> None:
+    seeds = list(range(24))
+    for seed in seeds:
+        scene = sample_scene(seed, "train" if seed % 2 else "unseen", cfg=CFG)
+        model = _compile(scene)
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        for c in data.contact[: data.ncon]:
+            assert c.dist > -1e-3, (seed, c.geom, c.flex, c.dist)
+        layout_tops = {1: 0.30, 2: 0.55, 3: 0.80}
+        for o in scene.objects:
+            bottom = o.position[2] - o.extents[2] / 2
+            stacked = any(b[0] == o.body and b[1] == "on_top_of" for b in scene.blockers)
+            if not stacked:
+                assert bottom == pytest.approx(layout_tops[o.layer], abs=1e-6)
+        if not scene.needs_discrete_integrator:  # rigid scenes are cheap: check they stay put
+            for _ in range(250):
+                mujoco.mj_step(model, data)
+            for o in scene.objects:
+                moved = np.linalg.norm(data.body(o.body).xpos - np.asarray(o.position))
+                assert moved < 5e-3, (seed, o.name, moved)
