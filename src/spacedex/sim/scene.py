@@ -30,7 +30,6 @@ from spacedex.sim.config import CATEGORIES, SPLITS, SimConfig
 from spacedex.sim.objects import ObjectSpec, add_object, get_object, objects_for
 from spacedex.sim.shelf import (
     SHELF_VARIANTS,
-    LayerLayout,
     Rect,
     ShelfLayout,
     add_shelf,
@@ -201,11 +200,13 @@ def is_blocked_seed(seed: int, occluded_fraction: float) -> bool:
     return (seed * _GOLDEN) % 1.0 < occluded_fraction
 
 
-def _pick_variant(seed: int, split: str, rng: np.random.Generator) -> str:
-    train = variants_for("train")
+def _pick_variant(seed: int, split: str) -> str:
+    # Whole 12-seed blocks share a variant, so variants are balanced too and independent of
+    # the (layer, category) cell.
     if split == "unseen" and seed % 2 == 0:
         return variants_for("unseen")[0].name
-    return train[int(rng.integers(len(train)))].name
+    train = variants_for("train")
+    return train[(seed // 12) % len(train)].name
 
 
 class _Pool:
@@ -236,9 +237,9 @@ class _Placer:
         self.rng = rng
         self.feet: dict[int, list[_Foot]] = {1: [], 2: [], 3: []}
 
-    def region(
-        self, layer: LayerLayout, comp: Rect, hx: float, hy: float
-    ) -> tuple[float, float, float, float]:
+    @staticmethod
+    def region(comp: Rect, hx: float, hy: float) -> tuple[float, float, float, float]:
+        """Where a footprint's centre may go in ``comp`` (x0, x1, y0, y1)."""
         return (
             comp.x_min + FRONT_MARGIN + hx,
             comp.x_max - WALL_MARGIN - hx,
@@ -265,7 +266,7 @@ class _Placer:
         z0 = lay.board_top_z
         for _ in range(tries):
             comp = lay.compartments[int(self.rng.integers(len(lay.compartments)))]
-            x0, x1, y0, y1 = self.region(lay, comp, hx, hy)
+            x0, x1, y0, y1 = self.region(comp, hx, hy)
             if x0 > x1 or y0 > y1:
                 continue
             foot = _Foot(
@@ -281,7 +282,7 @@ class _Placer:
         return None
 
 
-def _yaw(rng: np.random.Generator, obj: ObjectSpec) -> float:
+def _yaw(rng: np.random.Generator) -> float:
     # Mostly facing the robot, with some variety; round objects' yaw only changes their texture.
     return float(rng.uniform(-0.35, 0.35))
 
@@ -329,20 +330,23 @@ def sample_scene(
     if target_obj is not None:
         category = target_obj.category
     category = category or cell_category
-    variant = shelf_variant or _pick_variant(seed, split, rng)
+    variant = shelf_variant or _pick_variant(seed, split)
     layout = shelf_layout(get_variant(variant), cfg.shelf_front_x)
     if target_obj is None:
-        pool = objects_for(split, category)
-        target_obj = pool[int(rng.integers(len(pool)))]
+        candidates = objects_for(split, category)
+        target_obj = candidates[int(rng.integers(len(candidates)))]
 
     n_distractors = int(rng.integers(cfg.min_distractors, cfg.max_distractors + 1))
     others = [o for o in objects_for(split) if o.key != target_obj.key]
     order = [others[i] for i in rng.permutation(len(others))]
     want_block = n_distractors > 0 and is_blocked_seed(seed, cfg.occluded_fraction)
 
-    for _attempt in range(20):
+    attempts = 20
+    for attempt in range(attempts):
+        # A target spot can leave no room for a blocker: resample it, as a last resort unblocked.
+        block = want_block and attempt < attempts - 1
         placer = _Placer(layout, rng)
-        t_yaw = _yaw(rng, target_obj)
+        t_yaw = _yaw(rng)
         t_foot = placer.random(layer, target_obj, t_yaw)
         if t_foot is None:
             raise InputError(
@@ -351,15 +355,15 @@ def sample_scene(
         placer.feet[layer].append(t_foot)
         placed: list[tuple[ObjectSpec, int, _Foot, float]] = [(target_obj, layer, t_foot, t_yaw)]
         pool = _Pool(list(order), int(target_obj.deformable))
-        if want_block and not _place_blocker(rng, placer, layer, t_foot, target_obj, pool, placed):
-            continue  # the target's spot leaves no room for a blocker: resample it
+        if block and not _place_blocker(rng, placer, layer, t_foot, target_obj, pool, placed):
+            continue
         while len(placed) - 1 < n_distractors:
             obj = pool.peek(lambda o: True)
             if obj is None:
                 break
             pool.take(obj)
             on_layer = layer if rng.random() < 0.7 else int(rng.integers(1, 4))
-            yaw = _yaw(rng, obj)
+            yaw = _yaw(rng)
             for lay_i in dict.fromkeys([on_layer, 1, 2, 3]):
                 foot = placer.random(lay_i, obj, yaw)
                 if foot is not None:
@@ -367,10 +371,6 @@ def sample_scene(
                     placed.append((obj, lay_i, foot, yaw))
                     break
         break
-    else:
-        raise InputError(
-            f"could not place a blocker around {target_obj.key!r} (seed {seed}); try another seed"
-        )
 
     objects = tuple(
         PlacedObject(
@@ -406,7 +406,12 @@ def _place_blocker(
     room = placer.layout.layer(layer).ceiling_bottom_z - HAND_ROOM - t_foot.z1
     if target.stackable and room > 0.04:
         relations.append("on_top_of")
-    for relation in [relations[i] for i in rng.permutation(len(relations))]:
+    order = [relations[i] for i in rng.permutation(len(relations))]
+    if "on_top_of" in order and rng.random() < 0.5:
+        # Stacks are only possible on cuboids: try them first more often to keep them common.
+        order.remove("on_top_of")
+        order.insert(0, "on_top_of")
+    for relation in order:
 
         def ok(o: ObjectSpec, relation: str = relation) -> bool:
             if relation != "on_top_of":
@@ -423,7 +428,7 @@ def _place_blocker(
             blocker = pool.peek(ok, attempt)
             if blocker is None:
                 break
-            yaw = placed[0][3] if relation == "on_top_of" else _yaw(rng, blocker)
+            yaw = placed[0][3] if relation == "on_top_of" else _yaw(rng)
             foot = _blocker_foot(relation, t_foot, blocker, yaw, rng)
             if placer.fits(layer, foot):
                 pool.take(blocker)
