@@ -124,3 +124,19 @@ def test_gymnasium_env_checker():
         check_env(e, skip_render_check=True)
     finally:
         e.close()
+
+
+def test_scene_truth_matches_the_scene(env):
+    _, info = env.reset(seed=1, options={"layer": 2})
+    truth = env.scene_truth()
+    scene = env.world.scene
+    assert [o.name for o in truth.objects] == [o.name for o in scene.objects]
+    assert {r.blocker for r in truth.relations} == {
+        next(o.name for o in scene.objects if o.body == b) for b, _, _ in scene.blockers
+    }
+    for view, vt in truth.views.items():
+        visible = int((vt.seg == 0).sum())
+        assert visible <= vt.unoccluded_pixels[scene.objects[0].name] + 1
+        assert info["target_visibility"][view] == pytest.approx(
+            visible / max(vt.unoccluded_pixels[scene.objects[0].name], 1)
+        )

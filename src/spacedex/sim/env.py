@@ -139,7 +139,11 @@ class TieredShelfGraspEnv(gym.Env):
                 cfg=self.cfg,
             )
         self._load(scene)
-        return self._observe(), self._info(events=[])
+        obs = self._observe()
+        info = self._info(events=[])
+        info["target_visibility"] = self.target_visibility()
+        info["blockers"] = [list(b) for b in scene.blockers]
+        return obs, info
 
     def step(self, action):
         a = np.asarray(action, dtype=np.float64)
@@ -382,6 +386,31 @@ class TieredShelfGraspEnv(gym.Env):
                 for view, (v, u) in self._pixel_counts(0).items()
             }
         return self._visibility
+
+    def scene_truth(self):
+        """Ground truth for the planner's ``sim`` back-ends: objects, per-view renders, blockers."""
+        from spacedex.perception.scene_truth import (
+            BlockRelation,
+            ObjectTruth,
+            SceneTruth,
+            ViewTruth,
+        )
+
+        d, rig, scene = self.data, self._rig, self.world.scene
+        objects = tuple(
+            ObjectTruth(o.name, o.category, o.layer, tuple(d.xipos[b]), o.extents)
+            for o, b in zip(scene.objects, self.world.object_body_ids, strict=True)
+        )
+        views = {}
+        for view in HEAD_CAMERAS:
+            unoccluded = {o.name: rig.count_alone(d, view, i) for i, o in enumerate(scene.objects)}
+            views[view] = ViewTruth(view, rig.rgb(d, view), rig.segmentation(d, view), unoccluded)
+        name_of = {o.body: o.name for o in scene.objects}
+        relations = tuple(
+            BlockRelation(name_of[blocker], scene.objects[0].name, relation)
+            for blocker, relation, _ in scene.blockers
+        )
+        return SceneTruth(objects, views, relations)
 
     def _pixel_counts(self, index: int) -> dict[str, tuple[int, int]]:
         """(visible, unoccluded) pixel counts of one object in each head view."""
