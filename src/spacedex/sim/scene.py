@@ -46,7 +46,7 @@ FRONT_MARGIN = 0.03  # keep objects off the very front edge of the board
 HAND_ROOM = 0.03  # free height left above a stack, under the ceiling
 BESIDE_GAP = (0.008, 0.02)  # a "tight" side gap: no finger fits between
 FRONT_GAP = (0.008, 0.03)
-MAX_DEFORMABLES = 2  # flex objects are ~100x slower to simulate than rigid ones
+MAX_DEFORMABLES = 1  # per scene: a flex object makes a scene ~20-50x slower to simulate
 _GOLDEN = (math.sqrt(5) - 1) / 2
 
 
