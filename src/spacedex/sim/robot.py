@@ -210,7 +210,7 @@ def _add_hand(flange, wrist_fovy: float) -> None:
     cam.pos = (0.03, 0.0, -0.015)
     # Looks along the fingers (-z of a MuJoCo camera is its view axis), tilted towards the palm side.
     view = np.array([0.35, 0.0, 1.0])
-    up = np.array([1.0, 0.0, -0.35])
+    up = np.array([0.0, 1.0, 0.0])  # image up = thumb side, world up in the shelf-entry pose
     cam.quat = _quat_from_axes(np.cross(up, -view), -view)
     _add_thumb(hand)
     for finger, (base, lengths) in LONG_FINGERS.items():
