@@ -1,0 +1,88 @@
+"""DiT denoiser over the action chunk: adaLN-Zero timestep modulation, cross-attention to C_obs.
+
+Each block: self-attention over the H_a action tokens and an MLP, both modulated by the
+diffusion timestep (shift, scale, gate from adaLN, zero-initialised so each block starts as the
+identity, as in DiT), with a plain pre-norm cross-attention to the observation tokens between
+them (as in PixArt-alpha). The cross-attention K/V depend only on the observation, so
+:meth:`DiT.project_condition` computes them once per chunk.
+"""
+
+from __future__ import annotations
+
+import torch
+from diffusers.models.embeddings import TimestepEmbedding, Timesteps
+from torch import nn
+
+from spacedex.policy.attention import KV, Attention
+from spacedex.policy.conditioning import ObsEncoding
+from spacedex.policy.config import PolicyConfig
+
+
+def _modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    return x * (1 + scale[:, None, :]) + shift[:, None, :]
+
+
+class DiTBlock(nn.Module):
+    def __init__(self, cfg: PolicyConfig) -> None:
+        super().__init__()
+        d = cfg.d_model
+        self.norm1 = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
+        self.self_attn = Attention(d, cfg.dit_heads, dropout=cfg.dropout)
+        self.norm2 = nn.LayerNorm(d)
+        self.cross_attn = Attention(d, cfg.dit_heads, dropout=cfg.dropout)
+        self.norm3 = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
+        self.mlp = nn.Sequential(
+            nn.Linear(d, cfg.dit_mlp_ratio * d),
+            nn.GELU(approximate="tanh"),
+            nn.Dropout(cfg.dropout),
+            nn.Linear(cfg.dit_mlp_ratio * d, d),
+        )
+        self.ada = nn.Sequential(nn.SiLU(), nn.Linear(d, 6 * d))
+        nn.init.zeros_(self.ada[1].weight)
+        nn.init.zeros_(self.ada[1].bias)
+
+    def forward(self, x: torch.Tensor, c: torch.Tensor, kv: KV, bias: torch.Tensor) -> torch.Tensor:
+        sh1, sc1, g1, sh2, sc2, g2 = self.ada(c).chunk(6, dim=-1)
+        x = x + g1[:, None, :] * self.self_attn(_modulate(self.norm1(x), sh1, sc1))
+        x = x + self.cross_attn(self.norm2(x), kv=kv, bias=bias)
+        return x + g2[:, None, :] * self.mlp(_modulate(self.norm3(x), sh2, sc2))
+
+
+class DiT(nn.Module):
+    """(noisy actions (B, H_a, A), timestep (B,), C_obs) -> shared latent tokens X (B, H_a, D)."""
+
+    def __init__(self, cfg: PolicyConfig) -> None:
+        super().__init__()
+        d = cfg.d_model
+        self.in_proj = nn.Linear(cfg.action_dim, d)
+        self.pos_embed = nn.Parameter(torch.randn(1, cfg.horizon, d) * 0.02)
+        self.time_proj = Timesteps(d, flip_sin_to_cos=True, downscale_freq_shift=0)
+        self.time_embed = TimestepEmbedding(d, d)
+        self.blocks = nn.ModuleList(DiTBlock(cfg) for _ in range(cfg.dit_layers))
+        self.cond_norm = nn.LayerNorm(d)
+        self.final_norm = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
+        self.final_ada = nn.Sequential(nn.SiLU(), nn.Linear(d, 2 * d))
+        nn.init.zeros_(self.final_ada[1].weight)
+        nn.init.zeros_(self.final_ada[1].bias)
+
+    def project_condition(self, cond: ObsEncoding) -> list[KV]:
+        """Cross-attention K/V of every block; reuse them across denoising steps."""
+        ctx = self.cond_norm(cond.tokens)
+        return [blk.cross_attn.project_kv(ctx) for blk in self.blocks]
+
+    def forward(
+        self,
+        sample: torch.Tensor,
+        timestep: torch.Tensor,
+        cond: ObsEncoding,
+        kv_cache: list[KV] | None = None,
+    ) -> torch.Tensor:
+        if kv_cache is None:
+            kv_cache = self.project_condition(cond)
+        timestep = timestep.expand(sample.shape[0]) if timestep.ndim == 0 else timestep
+        c = self.time_embed(self.time_proj(timestep).to(sample.dtype))
+        x = self.in_proj(sample) + self.pos_embed
+        for blk, kv in zip(self.blocks, kv_cache, strict=True):
+            x = blk(x, c, kv, cond.bias)
+        shift, scale = self.final_ada(c).chunk(2, dim=-1)
+        return _modulate(self.final_norm(x), shift, scale)

@@ -1,0 +1,226 @@
+"""SpaceDexPolicy: observation encoder + DiT denoiser + action head + DDIM, with its normaliser.
+
+Training batch (what ``spacedex.data.SequenceDataset`` yields, stacked): head_rgb (B, T, H, W, 3)
+uint8 of the selected view, head_mask (B, T, H, W) uint8, wrist_rgb (B, T, h, w, 3) uint8,
+proprio (B, T, 22), tactile (B, T, 5), view (B,) long, action (B, H_a, 22), all in physical units
+(normalisation happens here).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from diffusers import DDIMScheduler
+from safetensors.torch import load_model, save_model
+from torch import nn
+
+from spacedex.errors import InputError
+from spacedex.io import atomic_write_json
+from spacedex.policy.conditioning import ObsEncoding, ObservationEncoder
+from spacedex.policy.config import PolicyConfig
+from spacedex.policy.dit import DiT
+from spacedex.policy.heads import make_head
+from spacedex.policy.inputs import prepare_observation
+from spacedex.policy.normalizer import Normalizer
+
+POLICY_TYPE = "spacedex"
+CONFIG_NAME = "config.json"
+WEIGHTS_NAME = "model.safetensors"
+
+
+class SpaceDexPolicy(nn.Module):
+    def __init__(self, cfg: PolicyConfig, load_pretrained: bool = True) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.obs_encoder = ObservationEncoder(cfg, load_pretrained)
+        self.dit = DiT(cfg)
+        self.head = make_head(cfg)
+        self.normalizer = Normalizer(
+            {"action": cfg.action_dim, "proprio": cfg.proprio_dim, "tactile": cfg.tactile_dim},
+            cfg.normalization,
+        )
+        self.scheduler = DDIMScheduler(
+            num_train_timesteps=cfg.num_train_timesteps,
+            beta_schedule=cfg.beta_schedule,
+            clip_sample=cfg.clip_sample,
+            prediction_type=cfg.prediction_type,
+        )
+
+    # -- statistics -----------------------------------------------------------------------
+    def set_normalization(self, stats: dict[str, torch.Tensor]) -> None:
+        self.normalizer.load_stats(stats)
+
+    # -- encoding -------------------------------------------------------------------------
+    def encode(
+        self, batch: dict[str, torch.Tensor], head_keep: torch.Tensor | None = None
+    ) -> ObsEncoding:
+        """Observation tokens C_obs; ``head_keep`` (B,) bool, default all True."""
+        n = self.normalizer
+        b = batch["proprio"].shape[0]
+        if head_keep is None:
+            head_keep = torch.ones(b, dtype=torch.bool, device=batch["proprio"].device)
+        obs = {
+            "head_rgb": batch["head_rgb"],
+            "head_mask": batch["head_mask"],
+            "wrist_rgb": batch["wrist_rgb"],
+            "view": batch["view"],
+            "proprio": n.normalize("proprio", batch["proprio"].float()),
+            "tactile": n.normalize("tactile", batch["tactile"].float()),
+        }
+        return self.obs_encoder(obs, head_keep)
+
+    def _head_dropout(self, b: int, device: torch.device) -> torch.Tensor:
+        if not self.training or self.cfg.camera_dropout <= 0:
+            return torch.ones(b, dtype=torch.bool, device=device)
+        return torch.rand(b, device=device) >= self.cfg.camera_dropout
+
+    # -- training -------------------------------------------------------------------------
+    def compute_loss(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Diffusion loss (+ lambda_ah * (arm aux + hand aux) with separation)."""
+        cfg = self.cfg
+        actions = self.normalizer.normalize("action", batch["action"].float())
+        b, device = actions.shape[0], actions.device
+        cond = self.encode(batch, self._head_dropout(b, device))
+        noise = torch.randn_like(actions)
+        t = torch.randint(0, cfg.num_train_timesteps, (b,), device=device)
+        noisy = self.scheduler.add_noise(actions, noise, t)
+        out = self.head(self.dit(noisy, t, cond))
+        target = noise if cfg.prediction_type == "epsilon" else actions
+        main = F.mse_loss(out.pred, target)
+        losses = {"loss_main": main}
+        loss = main
+        if out.aux_arm is not None:
+            arm = F.mse_loss(out.aux_arm, target[..., : cfg.n_arm])
+            hand = F.mse_loss(out.aux_hand, target[..., cfg.n_arm : cfg.n_arm + cfg.n_hand])
+            loss = loss + cfg.lambda_ah * (arm + hand)
+            losses.update(loss_arm=arm, loss_hand=hand)
+        losses["loss"] = loss
+        return losses
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return self.compute_loss(batch)
+
+    # -- sampling -------------------------------------------------------------------------
+    @torch.no_grad()
+    def sample_actions(
+        self,
+        batch: dict[str, torch.Tensor],
+        generator: torch.Generator | None = None,
+        cache_kv: bool = True,
+    ) -> torch.Tensor:
+        """DDIM sampling of (B, H_a, action_dim) actions in physical units.
+
+        The observation is encoded and each block's cross-attention K/V projected once per
+        chunk (``cache_kv=False`` recomputes them every step; same result, slower).
+        """
+        cfg = self.cfg
+        cond = self.encode(batch)
+        kv = self.dit.project_condition(cond) if cache_kv else None
+        b = cond.tokens.shape[0]
+        device = cond.tokens.device
+        gen_device = generator.device if generator is not None else device
+        x = torch.randn(
+            (b, cfg.horizon, cfg.action_dim), generator=generator, device=gen_device
+        ).to(device)
+        sched = DDIMScheduler.from_config(self.scheduler.config)
+        sched.set_timesteps(cfg.num_inference_steps, device=device)
+        for t in sched.timesteps:
+            pred = self.head(self.dit(x, t.to(device), cond, kv), with_aux=False).pred
+            x = sched.step(pred, t, x).prev_sample
+        return self.normalizer.unnormalize("action", x)
+
+    def predict_chunk(
+        self,
+        obs: dict[str, Any],
+        generator: torch.Generator | None = None,
+        seed: int | None = None,
+    ) -> np.ndarray:
+        """Action chunk (H_a, action_dim) float32 in physical units, (B, H_a, A) when batched.
+
+        Execute the first ``cfg.n_action_steps`` actions, then call again (receding horizon).
+        ``seed`` (or ``generator``) makes the sampling noise, hence the chunk, reproducible.
+        """
+        if generator is not None and seed is not None:
+            raise InputError("pass either generator or seed, not both")
+        batch, batched = prepare_observation(obs, self.cfg)
+        device = next(self.parameters()).device
+        batch = {k: v.to(device) for k, v in batch.items()}
+        if seed is not None:
+            generator = torch.Generator(device="cpu").manual_seed(int(seed))
+        was_training = self.training
+        self.eval()
+        try:
+            actions = self.sample_actions(batch, generator)
+        finally:
+            self.train(was_training)
+        out = actions.float().cpu().numpy()
+        return out if batched else out[0]
+
+    # -- checkpoints ----------------------------------------------------------------------
+    def save_pretrained(self, directory: str | os.PathLike) -> Path:
+        """Write config.json + model.safetensors (normaliser included) atomically to ``directory``."""
+        directory = Path(directory)
+        directory.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=directory.parent, prefix=f".{directory.name}."))
+        try:
+            atomic_write_json(
+                tmp / CONFIG_NAME, {"type": POLICY_TYPE, "config": self.cfg.to_dict()}
+            )
+            save_model(
+                self, str(tmp / WEIGHTS_NAME), metadata={"format": "pt", "type": POLICY_TYPE}
+            )
+            # Swap in the finished directory; an interrupted save leaves the old one intact.
+            old = directory.with_name(f".{directory.name}.old")
+            if old.exists():
+                shutil.rmtree(old)
+            if directory.exists():
+                os.replace(directory, old)
+            os.replace(tmp, directory)
+            shutil.rmtree(old, ignore_errors=True)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return directory
+
+    @classmethod
+    def from_pretrained(
+        cls,
+        directory: str | os.PathLike,
+        map_location: str | torch.device = "cpu",
+        **overrides: Any,
+    ) -> SpaceDexPolicy:
+        """Load a directory written by :meth:`save_pretrained` (no pickle involved).
+
+        ``overrides`` change run-time fields only (e.g. ``num_inference_steps``); a change to a
+        shape field fails when the weights are loaded.
+        """
+        directory = Path(directory)
+        cfg_path, w_path = directory / CONFIG_NAME, directory / WEIGHTS_NAME
+        if not cfg_path.is_file() or not w_path.is_file():
+            raise InputError(
+                f"{directory} is not a policy checkpoint: expected {CONFIG_NAME} and {WEIGHTS_NAME}"
+            )
+        meta = json.loads(cfg_path.read_text())
+        if meta.get("type") != POLICY_TYPE:
+            raise InputError(f"{cfg_path} has type {meta.get('type')!r}; expected {POLICY_TYPE!r}")
+        cfg = PolicyConfig.from_dict(meta["config"])
+        if overrides:
+            cfg = cfg.override(**overrides)
+        policy = cls(cfg, load_pretrained=False)
+        missing, unexpected = load_model(
+            policy, str(w_path), strict=False, device=str(map_location)
+        )
+        if missing or unexpected:
+            raise InputError(
+                f"{w_path} does not match the config: missing {sorted(missing)[:8]}, "
+                f"unexpected {sorted(unexpected)[:8]}"
+            )
+        return policy.to(map_location).eval()

@@ -1,0 +1,200 @@
+"""Vision encoders: DINOv2 for head and wrist images, a conv mask encoder fused per patch."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from transformers import Dinov2Config, Dinov2Model
+
+from spacedex.errors import ConfigError
+from spacedex.policy.config import PolicyConfig
+
+# DINOv2 was trained on ImageNet-normalised inputs.
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+def build_backbone(cfg: PolicyConfig, load_pretrained: bool = True) -> Dinov2Model:
+    """A transformers ``Dinov2Model``: pretrained from ``cfg.backbone`` or built from the sizes.
+
+    ``load_pretrained=False`` builds the architecture only (used when a whole-policy checkpoint
+    will overwrite the weights right after), so it skips the random-init guard.
+    """
+    if cfg.backbone is not None and load_pretrained:
+        try:
+            model = Dinov2Model.from_pretrained(
+                cfg.backbone,
+                local_files_only=cfg.backbone_local_files_only,
+                attn_implementation="sdpa",
+            )
+        except OSError as e:
+            raise ConfigError(
+                f"could not load DINOv2 weights from backbone={cfg.backbone!r}: {e}. Pass a local "
+                "directory written by Dinov2Model.save_pretrained (or a hub id already in the local "
+                "cache; set backbone_local_files_only=false to allow a download)."
+            ) from e
+        got = (model.config.hidden_size, model.config.patch_size, model.config.num_hidden_layers)
+        want = (cfg.vision_width, cfg.patch_size, cfg.vision_layers)
+        if got != want:
+            raise ConfigError(
+                f"backbone {cfg.backbone!r} has (hidden_size, patch_size, layers)={got} but the "
+                f"policy config says (vision_width, patch_size, vision_layers)={want}; make them agree"
+            )
+        return model
+    if load_pretrained and cfg.require_pretrained_backbone and not cfg.allow_random_init:
+        raise ConfigError(
+            f"preset {cfg.name!r} needs pretrained DINOv2 weights but backbone is not set. Pass "
+            "--set policy.backbone=/path/to/dinov2-base (a directory saved with "
+            "Dinov2Model.save_pretrained, or a hub id in the local cache), or "
+            "--set policy.allow_random_init=true to train the backbone from scratch on purpose."
+        )
+    dcfg = Dinov2Config(
+        hidden_size=cfg.vision_width,
+        num_hidden_layers=cfg.vision_layers,
+        num_attention_heads=cfg.vision_heads,
+        mlp_ratio=cfg.vision_mlp_ratio,
+        image_size=cfg.image_size,
+        patch_size=cfg.patch_size,
+        num_channels=3,
+    )
+    dcfg._attn_implementation = "sdpa"
+    return Dinov2Model(dcfg)
+
+
+def resize_images(rgb: torch.Tensor, size: int) -> torch.Tensor:
+    """(N, H, W, 3) uint8 -> (N, 3, size, size) float, ImageNet-normalised."""
+    x = rgb.permute(0, 3, 1, 2).float().div_(255.0)
+    if x.shape[-2:] != (size, size):
+        x = F.interpolate(
+            x, size=(size, size), mode="bilinear", antialias=True, align_corners=False
+        )
+    mean = x.new_tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
+    std = x.new_tensor(IMAGENET_STD).view(1, 3, 1, 1)
+    return (x - mean) / std
+
+
+def resize_masks(mask: torch.Tensor, size: int) -> torch.Tensor:
+    """(N, H, W) uint8 0/1 -> (N, 1, size, size) float; area resampling keeps partial coverage."""
+    x = mask.unsqueeze(1).float()
+    if x.shape[-2:] != (size, size):
+        x = F.interpolate(x, size=(size, size), mode="area")
+    return x
+
+
+class MaskEncoder(nn.Module):
+    """Lightweight conv encoder: one token per DINOv2 patch, so fusion is patch by patch.
+
+    The first conv patchifies (kernel = stride = patch size); the remaining ones are 3x3 convs
+    that let each patch token see the mask's shape around it.
+    """
+
+    def __init__(self, cfg: PolicyConfig) -> None:
+        super().__init__()
+        c = cfg.mask_channels
+        layers: list[nn.Module] = [nn.Conv2d(1, c, cfg.patch_size, stride=cfg.patch_size)]
+        for _ in range(cfg.mask_layers - 1):
+            layers += [nn.GroupNorm(1, c), nn.GELU(), nn.Conv2d(c, c, 3, padding=1)]
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, mask: torch.Tensor) -> torch.Tensor:
+        """(N, 1, S, S) -> (N, n_patches, mask_channels)."""
+        return self.net(mask).flatten(2).transpose(1, 2)
+
+
+class HeadFusion(nn.Module):
+    """Fuses DINOv2 patch tokens of the head view with mask tokens into f_head (width D)."""
+
+    def __init__(self, cfg: PolicyConfig) -> None:
+        super().__init__()
+        self.use_mask = cfg.use_mask
+        self.mode = cfg.mask_fusion
+        self.mask_encoder = MaskEncoder(cfg) if cfg.use_mask else None
+        if cfg.use_mask and cfg.mask_fusion == "concat":
+            self.proj = nn.Linear(cfg.vision_width + cfg.mask_channels, cfg.d_model)
+        else:
+            self.proj = nn.Linear(cfg.vision_width, cfg.d_model)
+            self.mask_proj = nn.Linear(cfg.mask_channels, cfg.d_model) if cfg.use_mask else None
+
+    def forward(self, rgb_tokens: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        if not self.use_mask:
+            return self.proj(rgb_tokens)
+        m = self.mask_encoder(mask)
+        if self.mode == "concat":
+            return self.proj(torch.cat([rgb_tokens, m], dim=-1))
+        return self.proj(rgb_tokens) + self.mask_proj(m)
+
+
+class WristRefiner(nn.Module):
+    """Projects wrist DINOv2 tokens to D and refines them with extra transformer layers."""
+
+    def __init__(self, cfg: PolicyConfig) -> None:
+        super().__init__()
+        self.proj = nn.Linear(cfg.vision_width, cfg.d_model)
+        self.layers = (
+            nn.TransformerEncoder(
+                nn.TransformerEncoderLayer(
+                    cfg.d_model,
+                    cfg.xattn_heads,
+                    dim_feedforward=cfg.dit_mlp_ratio * cfg.d_model,
+                    dropout=cfg.dropout,
+                    activation="gelu",
+                    batch_first=True,
+                    norm_first=True,
+                ),
+                num_layers=cfg.wrist_layers,
+                enable_nested_tensor=False,
+            )
+            if cfg.wrist_layers > 0
+            else None
+        )
+
+    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
+        x = self.proj(tokens)
+        return self.layers(x) if self.layers is not None else x
+
+
+class VisionEncoder(nn.Module):
+    """Head (RGB + mask) and wrist images -> f_head (N, P, D) and f_wrist (N, P, D)."""
+
+    def __init__(self, cfg: PolicyConfig, load_pretrained: bool = True) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.head_backbone = build_backbone(cfg, load_pretrained)
+        # Shared weights register the backbone once, so the checkpoint holds one copy.
+        self.wrist_backbone = (
+            None if cfg.share_wrist_backbone else build_backbone(cfg, load_pretrained)
+        )
+        if cfg.freeze_backbone:
+            for p in self.backbone_parameters():
+                p.requires_grad_(False)
+        self.head_fusion = HeadFusion(cfg)
+        self.wrist_refiner = WristRefiner(cfg)
+
+    def backbone_parameters(self) -> list[nn.Parameter]:
+        mods = [self.head_backbone] + (
+            [self.wrist_backbone] if self.wrist_backbone is not None else []
+        )
+        return [p for m in mods for p in m.parameters()]
+
+    def _patch_tokens(self, backbone: Dinov2Model, x: torch.Tensor) -> torch.Tensor:
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.cfg.freeze_backbone):
+            out = backbone(pixel_values=x).last_hidden_state
+        return out[:, 1:, :]  # drop CLS: one token per patch, aligned with the mask tokens
+
+    def forward(
+        self, head_rgb: torch.Tensor, head_mask: torch.Tensor | None, wrist_rgb: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """head_rgb, wrist_rgb: (N, H, W, 3) uint8; head_mask: (N, H, W) uint8 or None."""
+        s = self.cfg.image_size
+        h = resize_images(head_rgb, s)
+        w = resize_images(wrist_rgb, s)
+        if self.wrist_backbone is None:
+            # One batched call is faster than two on CPU and identical in result.
+            tokens = self._patch_tokens(self.head_backbone, torch.cat([h, w], dim=0))
+            head_tok, wrist_tok = tokens.split([h.shape[0], w.shape[0]], dim=0)
+        else:
+            head_tok = self._patch_tokens(self.head_backbone, h)
+            wrist_tok = self._patch_tokens(self.wrist_backbone, w)
+        mask = resize_masks(head_mask, s) if self.cfg.use_mask else None
+        return self.head_fusion(head_tok, mask), self.wrist_refiner(wrist_tok)
