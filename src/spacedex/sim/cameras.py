@@ -102,21 +102,21 @@ class CameraRig:
         """``(objtype, objid) -> object index``; every other pixel maps to -1."""
         n_types = int(max(mujoco.mjtObj.__members__.values(), key=int)) + 1
         n_ids = max([self.model.ngeom, self.model.nflex, 1] + [i + 1 for _, i in seg_lookup])
-        table = np.full((n_types, n_ids), -1, dtype=np.int32)
+        table = np.full((n_types + 1, n_ids + 1), -1, dtype=np.int32)
         for (objtype, objid), index in seg_lookup.items():
-            table[objtype, objid] = index
+            table[objtype + 1, objid + 1] = index
         self._seg_table = table
         self._lookup = dict(seg_lookup)
 
     def rgb(self, data: mujoco.MjData, camera: str) -> np.ndarray:
         self.renderer.update_scene(data, camera=camera)
-        return self.renderer.render().copy()
+        return self.renderer.render()  # a fresh array per call
 
     def depth(self, data: mujoco.MjData, camera: str) -> np.ndarray:
         self.renderer.enable_depth_rendering()
         try:
             self.renderer.update_scene(data, camera=camera)
-            return self.renderer.render().astype(np.float32)
+            return self.renderer.render()  # float32 metres
         finally:
             self.renderer.disable_depth_rendering()
 
@@ -128,11 +128,8 @@ class CameraRig:
             seg = self.renderer.render()
         finally:
             self.renderer.disable_segmentation_rendering()
-        objid, objtype = seg[..., 0], seg[..., 1]
-        valid = (objid >= 0) & (objid < self._seg_table.shape[1])
-        out = np.full(objid.shape, -1, dtype=np.int32)
-        out[valid] = self._seg_table[objtype[valid], objid[valid]]
-        return out
+        # One gather through a padded table: background (-1) reads column 0 of a row of -1s.
+        return self._seg_table[seg[..., 1] + 1, seg[..., 0] + 1]
 
     def segmentation_alone(self, data: mujoco.MjData, camera: str, index: int) -> np.ndarray:
         """Segmentation with every geom and flex but object ``index`` hidden: its unoccluded
