@@ -17,6 +17,7 @@ from spacedex.sim.objects import (
     deformation,
     get_object,
     object_needs_discrete_integrator,
+    object_qpos_address,
     object_segmentation_ids,
     objects_for,
 )
@@ -227,3 +228,27 @@ def test_segmentation_ids_match_rendered_pixels() -> None:
     assert carton_ids == {(int(mujoco.mjtObj.mjOBJ_FLEX), 0)}  # flex pixels report the flex
     assert carton_ids <= seen and cube_ids & seen
     assert not carton_ids & cube_ids
+
+
+def test_pose_address_is_free_joint_layout_for_every_kind() -> None:
+    spec = mujoco.MjSpec()
+    carton = next(o for o in objects_for("train", "deformable") if o.kind == "carton")
+    cube = objects_for("train", "cuboid")[0]
+    add_object(spec, carton, "obj0", [0.6, -0.2, 0.4], yaw=0.3)
+    add_object(spec, cube, "obj1", [0.5, 0.1, 0.4], yaw=0.3)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    for body, pos in (("obj0", [0.6, -0.2, 0.4]), ("obj1", [0.5, 0.1, 0.4])):
+        adr = object_qpos_address(model, body)
+        np.testing.assert_allclose(data.qpos[adr : adr + 3], pos, atol=1e-9)
+        yaw_quat = [math.cos(0.15), 0, 0, math.sin(0.15)]
+        # A deformable's quaternion is relative to its placement yaw; xquat is world orientation.
+        expected = [1, 0, 0, 0] if body == "obj0" else yaw_quat
+        np.testing.assert_allclose(data.qpos[adr + 3 : adr + 7], expected, atol=1e-9)
+        np.testing.assert_allclose(data.body(body).xquat, yaw_quat, atol=1e-9)
+        data.qpos[adr : adr + 3] += [0.0, 0.0, 0.1]
+    mujoco.mj_forward(model, data)
+    assert data.body("obj0").xpos[2] == pytest.approx(0.5) and data.body("obj1").xpos[
+        2
+    ] == pytest.approx(0.5)

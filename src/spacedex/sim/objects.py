@@ -365,6 +365,18 @@ def add_object(
         )
 
 
+def object_qpos_address(model: mujoco.MjModel, body_name: str) -> int:
+    """Start of the object's 7 pose numbers (x, y, z, qw, qx, qy, qz) in ``qpos`` (its 6
+    velocities start at the same joint's ``jnt_dofadr``). Rigid objects: the free joint, world
+    pose. Deformables: the holder's x slide; x, y, z are world coordinates but the quaternion is
+    relative to the placement yaw, so read world orientation from ``data.xquat``."""
+    for name in (f"{body_name}/x", f"{body_name}/joint"):
+        j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if j >= 0:
+            return int(model.jnt_qposadr[j])
+    raise InputError(f"no object body {body_name!r} in the model")
+
+
 def shell_mesh(count: Sequence[int], extents: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
     """Vertices (n, 3) centred on the origin and outward-wound triangles (m, 3) of the surface
     of an ``count``-vertex grid box."""
@@ -406,11 +418,16 @@ def _add_shell(
     # MuJoCo 4.0.1 gives a flex whose vertices hang off a *free* body placed away from the world
     # origin a spurious contact torque (it spins on its own). Splitting the free joint into
     # three slides on a holder body and a ball joint on a child at the holder's origin avoids
-    # it; qpos/qvel keep a free joint's 7/6 layout (x, y, z, quaternion).
+    # it; qpos/qvel keep a free joint's 7/6 layout (x, y, z, quaternion), with x, y, z in world
+    # coordinates and the quaternion relative to the placement yaw (identity at placement).
     holder = spec.worldbody.add_body(name=f"{body_name}/base", pos=list(pos))
-    for axis, name in zip(np.eye(3), "xyz", strict=True):
+    for axis, name, p in zip(np.eye(3), "xyz", pos, strict=True):
+        # ref = placement: these qpos values are world coordinates, as a free joint's are.
         holder.add_joint(
-            name=f"{body_name}/{name}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis.tolist()
+            name=f"{body_name}/{name}",
+            type=mujoco.mjtJoint.mjJNT_SLIDE,
+            axis=axis.tolist(),
+            ref=float(p),
         )
     holder.explicitinertial = True
     holder.mass = 1e-3
