@@ -40,6 +40,7 @@ class SimConfig(Config):
     occluded_fraction: float = 0.6
     min_distractors: int = 2
     max_distractors: int = 4
+    max_deformables: int = 1  # per scene: each flex object makes a scene ~20-50x slower
     shelf_front_x: float = 0.38
 
     def validate(self) -> None:
@@ -64,6 +65,7 @@ class SimConfig(Config):
         check_range("occluded_fraction", self.occluded_fraction, 0.0, 1.0)
         check_range("min_distractors", self.min_distractors, 0, 8)
         check_range("max_distractors", self.max_distractors, self.min_distractors, 8)
+        check_range("max_deformables", self.max_deformables, 0, 8)
 
     @property
     def n_substeps(self) -> int:

@@ -46,7 +46,6 @@ FRONT_MARGIN = 0.03  # keep objects off the very front edge of the board
 HAND_ROOM = 0.03  # free height left above a stack, under the ceiling
 BESIDE_GAP = (0.008, 0.02)  # a "tight" side gap: no finger fits between
 FRONT_GAP = (0.008, 0.03)
-MAX_DEFORMABLES = 1  # per scene: a flex object makes a scene ~20-50x slower to simulate
 _GOLDEN = (math.sqrt(5) - 1) / 2
 
 
@@ -212,15 +211,16 @@ def _pick_variant(seed: int, split: str) -> str:
 class _Pool:
     """Distractor candidates in sampled order; caps the number of (slow) deformables."""
 
-    def __init__(self, objects: list[ObjectSpec], n_deformable: int) -> None:
+    def __init__(self, objects: list[ObjectSpec], n_deformable: int, max_deformable: int) -> None:
         self.objects = objects
         self.n_deformable = n_deformable
+        self.max_deformable = max_deformable
 
     def peek(self, ok: Any, skip: int = 0) -> ObjectSpec | None:
         found = [
             o
             for o in self.objects
-            if ok(o) and (not o.deformable or self.n_deformable < MAX_DEFORMABLES)
+            if ok(o) and (not o.deformable or self.n_deformable < self.max_deformable)
         ]
         return found[skip] if skip < len(found) else None
 
@@ -354,7 +354,7 @@ def sample_scene(
             )
         placer.feet[layer].append(t_foot)
         placed: list[tuple[ObjectSpec, int, _Foot, float]] = [(target_obj, layer, t_foot, t_yaw)]
-        pool = _Pool(list(order), int(target_obj.deformable))
+        pool = _Pool(list(order), int(target_obj.deformable), cfg.max_deformables)
         if block and not _place_blocker(rng, placer, layer, t_foot, target_obj, pool, placed):
             continue
         while len(placed) - 1 < n_distractors:

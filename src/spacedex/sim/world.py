@@ -25,7 +25,7 @@ class World:
     robot: RobotIndex
     object_bodies: tuple[str, ...]  # body name per object index (0 is the target)
     object_body_ids: np.ndarray
-    object_qpos: np.ndarray  # (n_objects,) qpos address of each free joint
+    object_qpos: np.ndarray  # (n_objects,) qpos address of each object's 7-D (pos, quat) block
     object_geoms: tuple[np.ndarray, ...]  # collision geom ids per object
     shelf_geoms: np.ndarray
     seg_lookup: dict[tuple[int, int], int]
