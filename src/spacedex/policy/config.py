@@ -10,9 +10,9 @@ from __future__ import annotations
 import dataclasses
 
 from spacedex.config import Config, check, check_choice, check_range, register_preset
+from spacedex.data.schema import FRONT_VIEW, HEAD_VIEWS
 
-HEAD_VIEWS = ("left", "front", "right")
-FRONT_VIEW = HEAD_VIEWS.index("front")
+__all__ = ["FRONT_VIEW", "HEAD_VIEWS", "PolicyConfig", "cpu_config", "paper_config"]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,0 +1,124 @@
+"""SequenceDataset: training windows of n_obs_steps observations + H_a future actions.
+
+Sample t of an episode [s, e) uses observation frames t-n_obs_steps+1 .. t and actions
+t .. t+H_a-1. Indices outside the episode are clamped to its first / last frame (the last
+action is repeated: "hold the final target"); :func:`window_indices` is the one place that does
+it. Episodes are chosen by the policy config's data fields (recovery / failure filter), and each
+episode trains on one head view, picked once per episode the way the planner picks one view at
+the start of a trial (``train_view_rule``):
+
+- "largest_mask": the view where the target's mask covers most pixels at the episode's first
+  frame (the least occluded view; stands in for the VLM's highest-confidence view),
+- "front": always the front camera (also forced by policies with head_view="front").
+"""
+
+from __future__ import annotations
+
+import os
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from spacedex.data.reader import DatasetReader
+from spacedex.data.schema import FRONT_VIEW, is_recovery
+from spacedex.errors import InputError
+
+if TYPE_CHECKING:  # the data stage does not import the policy at run time
+    from spacedex.policy.config import PolicyConfig
+
+
+def window_indices(
+    t: int, start: int, end: int, n_obs: int, horizon: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(observation rows, action rows, action padding mask) of the window at absolute row t."""
+    obs = np.clip(np.arange(t - n_obs + 1, t + 1), start, end - 1)
+    raw = np.arange(t, t + horizon)
+    return obs, np.minimum(raw, end - 1), raw >= end
+
+
+class SequenceDataset(Dataset):
+    def __init__(
+        self,
+        reader: DatasetReader | str | os.PathLike,
+        horizon: int = 32,
+        n_obs_steps: int = 1,
+        include_recovery: bool = True,
+        include_failures: bool = False,
+        view_rule: str = "largest_mask",
+    ) -> None:
+        self.reader = reader if isinstance(reader, DatasetReader) else DatasetReader(reader)
+        if view_rule not in ("largest_mask", "front"):
+            raise InputError(f"view_rule={view_rule!r}; expected 'largest_mask' or 'front'")
+        self.horizon, self.n_obs_steps = int(horizon), int(n_obs_steps)
+        r = self.reader
+        keep = [
+            i
+            for i, meta in enumerate(r.episodes)
+            if (include_recovery or not is_recovery(meta))
+            and (include_failures or meta.get("success", True))
+        ]
+        if not keep:
+            raise InputError(
+                f"no episode of {r.directory} passes the filter (include_recovery={include_recovery}, "
+                f"include_failures={include_failures}); it has {r.n_episodes} episodes"
+            )
+        self.episode_ids = np.asarray(keep, dtype=np.int64)
+        starts, ends = r.episode_starts[keep], r.episode_ends[keep]
+        self.views = np.asarray([self._view(s, view_rule) for s in starts], dtype=np.int64)
+        lengths = ends - starts
+        # Row t of sample i and the episode it belongs to (position in the kept list).
+        self._ep_of_sample = np.repeat(np.arange(len(keep)), lengths)
+        self._rows = np.concatenate([np.arange(s, e) for s, e in zip(starts, ends, strict=True)])
+        self._starts, self._ends = starts, ends
+        self._low = r.low_dim  # actions / proprio / tactile in memory
+
+    @classmethod
+    def from_config(
+        cls, reader: DatasetReader | str | os.PathLike, cfg: PolicyConfig
+    ) -> SequenceDataset:
+        return cls(
+            reader,
+            horizon=cfg.horizon,
+            n_obs_steps=cfg.n_obs_steps,
+            include_recovery=cfg.include_recovery,
+            include_failures=cfg.include_failures,
+            view_rule="front" if cfg.head_view == "front" else cfg.train_view_rule,
+        )
+
+    def _view(self, first_row: int, rule: str) -> int:
+        if rule == "front":
+            return FRONT_VIEW
+        mask = np.asarray(self.reader.arrays["head_mask"][first_row])  # (3, H, W)
+        return int(mask.reshape(mask.shape[0], -1).sum(1).argmax())
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        k = int(self._ep_of_sample[i])
+        t, s, e, view = (
+            int(self._rows[i]),
+            int(self._starts[k]),
+            int(self._ends[k]),
+            int(self.views[k]),
+        )
+        obs_rows, act_rows, pad = window_indices(t, s, e, self.n_obs_steps, self.horizon)
+        lo, hi = int(obs_rows[0]), int(obs_rows[-1]) + 1
+        sel = obs_rows - lo  # contiguous read, then repeat clamped rows
+        arr = self.reader.arrays
+        return {
+            "head_rgb": torch.from_numpy(np.asarray(arr["head_rgb"][lo:hi, view])[sel]),
+            "head_mask": torch.from_numpy(np.asarray(arr["head_mask"][lo:hi, view])[sel]),
+            "wrist_rgb": torch.from_numpy(np.asarray(arr["wrist_rgb"][lo:hi])[sel]),
+            "proprio": torch.from_numpy(self._low["proprio"][obs_rows]),
+            "tactile": torch.from_numpy(self._low["tactile"][obs_rows]),
+            "view": torch.tensor(view, dtype=torch.long),
+            "action": torch.from_numpy(self._low["action"][act_rows]),
+            "action_is_pad": torch.from_numpy(pad),
+            "episode": torch.tensor(int(self.episode_ids[k])),
+            "frame": torch.tensor(t - s),
+        }

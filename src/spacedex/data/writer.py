@@ -1,0 +1,208 @@
+"""DatasetWriter: appends episodes to DIR/dataset.zarr so that a killed writer loses nothing.
+
+Order of writes for one episode: the ``data/`` arrays, then the episode record (root attrs),
+then ``meta/episode_ends``. Readers only trust frames below the last valid episode end, so a
+kill at any point leaves a dataset that ends at the last complete episode. Re-opening the
+directory resumes: rows and records past that end are dropped and appending continues.
+Zarr's local store writes every chunk and metadata file through a temp file and a rename.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zarr
+from zarr.codecs import BloscCodec
+
+from spacedex.data.reader import valid_episode_ends
+from spacedex.data.schema import (
+    EPISODE_ENDS,
+    IMAGE_KEYS,
+    SCHEMA_VERSION,
+    ZARR_NAME,
+    frame_spec,
+    validate_episode_meta,
+    validate_frames,
+)
+from spacedex.errors import InputError
+
+LOCK_NAME = ".writer.lock"
+_HELD: set[Path] = set()  # locks held by this process (the pid check cannot tell them apart)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+class DatasetWriter:
+    """Append-only writer; use as a context manager or call :meth:`close`.
+
+    ``chunk_frames`` frames share one compressed chunk; image arrays are chunked per head view
+    too, so a training sample decompresses only the view it uses.
+    """
+
+    def __init__(
+        self,
+        directory: str | os.PathLike,
+        image_size: int,
+        control_hz: float,
+        chunk_frames: int = 8,
+        compression_level: int = 3,
+    ) -> None:
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.image_size = int(image_size)
+        self.control_hz = float(control_hz)
+        if self.image_size < 1 or self.control_hz <= 0 or chunk_frames < 1:
+            raise InputError("image_size, control_hz and chunk_frames must be positive")
+        self._lock = self._acquire_lock()
+        try:
+            self._open(chunk_frames, compression_level)
+        except BaseException:
+            self.close()
+            raise
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def _acquire_lock(self) -> Path:
+        lock = (self.directory / LOCK_NAME).resolve()
+        if lock in _HELD:
+            raise InputError(f"{self.directory} already has an open writer; one writer at a time")
+        for _ in range(2):
+            try:
+                fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+                os.write(fd, str(os.getpid()).encode())
+                os.close(fd)
+                _HELD.add(lock)
+                return lock
+            except FileExistsError:
+                try:
+                    pid = int(lock.read_text().strip() or 0)
+                except (OSError, ValueError):
+                    pid = 0
+                if pid and pid != os.getpid() and _pid_alive(pid):
+                    raise InputError(
+                        f"{self.directory} is being written by process {pid}; one writer at a time"
+                    ) from None
+                lock.unlink(missing_ok=True)  # stale lock of a killed writer
+        raise InputError(f"could not lock {lock}")
+
+    def close(self) -> None:
+        lock = getattr(self, "_lock", None)
+        if lock is not None:
+            lock.unlink(missing_ok=True)
+            _HELD.discard(lock)
+            self._lock = None
+
+    def __enter__(self) -> DatasetWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _open(self, chunk_frames: int, level: int) -> None:
+        path = self.directory / ZARR_NAME
+        spec = frame_spec(self.image_size)
+        existing = zarr.open_group(str(path), mode="r+") if (path / "zarr.json").exists() else None
+        # Without schema_version the creation itself was interrupted: start again.
+        if existing is not None and "schema_version" in existing.attrs:
+            root = existing
+            attrs = dict(root.attrs)
+            if attrs.get("schema_version") != SCHEMA_VERSION:
+                raise InputError(
+                    f"{path} has schema_version {attrs.get('schema_version')!r}; "
+                    f"this writer writes {SCHEMA_VERSION}"
+                )
+            for key, mine in (("image_size", self.image_size), ("control_hz", self.control_hz)):
+                if attrs.get(key) != mine:
+                    raise InputError(
+                        f"{path} was written with {key}={attrs.get(key)!r}; cannot append "
+                        f"episodes with {key}={mine!r}"
+                    )
+            self.root = root
+            self._truncate_to_complete()
+            return
+        root = zarr.open_group(str(path), mode="w")
+        for name, (shape, dtype) in spec.items():
+            chunks: tuple[int, ...] = (chunk_frames, *shape)
+            if name in ("head_rgb", "head_mask"):
+                chunks = (chunk_frames, 1, *shape[1:])
+            elif name not in IMAGE_KEYS:
+                chunks = (max(1024, chunk_frames), *shape)
+            shuffle = "noshuffle" if dtype == np.uint8 else "shuffle"
+            root.create_array(
+                f"data/{name}",
+                shape=(0, *shape),
+                chunks=chunks,
+                dtype=dtype,
+                compressors=BloscCodec(cname="zstd", clevel=level, shuffle=shuffle),
+            )
+        # fill_value -1 marks an end whose chunk write was cut off after the resize.
+        root.create_array(EPISODE_ENDS, shape=(0,), chunks=(4096,), dtype=np.int64, fill_value=-1)
+        # Root attrs last: a directory without them is an unfinished creation, redone on open.
+        root.attrs.update(
+            {
+                "episodes": [],
+                "image_size": self.image_size,
+                "control_hz": self.control_hz,
+                "schema_version": SCHEMA_VERSION,
+            }
+        )
+        self.root = root
+        self._ends = np.zeros(0, dtype=np.int64)
+
+    def _truncate_to_complete(self) -> None:
+        data = self.root["data"]
+        arrays = {name: data[name] for name in frame_spec(self.image_size)}
+        ends_arr = self.root[EPISODE_ENDS]
+        min_len = min(a.shape[0] for a in arrays.values())
+        ends = valid_episode_ends(ends_arr[:], min_len)
+        n = int(ends[-1]) if len(ends) else 0
+        for a in arrays.values():
+            if a.shape[0] != n:
+                a.resize((n, *a.shape[1:]))
+        if ends_arr.shape[0] != len(ends):
+            ends_arr.resize((len(ends),))
+        episodes = list(self.root.attrs.get("episodes", []))
+        if len(episodes) != len(ends):
+            self.root.attrs["episodes"] = episodes[: len(ends)]
+        self._ends = ends
+
+    # -- appending ------------------------------------------------------------------------
+    @property
+    def n_episodes(self) -> int:
+        return len(self._ends)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self._ends[-1]) if len(self._ends) else 0
+
+    def add_episode(self, frames: dict[str, Any], meta: dict[str, Any]) -> int:
+        """Validate and append one episode; returns its index. Arrays have T leading frames."""
+        if self._lock is None:
+            raise InputError("DatasetWriter is closed")
+        frames = validate_frames(frames, self.image_size)
+        meta = validate_episode_meta(meta)
+        t = len(frames["action"])
+        start = self.n_frames
+        data = self.root["data"]
+        for name, values in frames.items():
+            arr = data[name]
+            arr.resize((start + t, *arr.shape[1:]))
+            arr[start : start + t] = values
+        episodes = list(self.root.attrs["episodes"])[: self.n_episodes]
+        self.root.attrs["episodes"] = [*episodes, meta]
+        ends_arr = self.root[EPISODE_ENDS]
+        e = self.n_episodes
+        ends_arr.resize((e + 1,))
+        ends_arr[e] = start + t  # the commit point
+        self._ends = np.append(self._ends, start + t)
+        return e

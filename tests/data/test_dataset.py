@@ -1,0 +1,177 @@
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import signal
+
+import numpy as np
+import pytest
+import torch
+from data_helpers import episode_meta, killed_writer, synthetic_episode, write_synthetic_dataset
+
+from spacedex.data import DatasetReader, DatasetWriter, SequenceDataset, load_stats, window_indices
+from spacedex.data.schema import STATS_NAME
+from spacedex.errors import InputError
+from spacedex.policy import cpu_config
+
+
+def test_round_trip_layout(dataset_dir) -> None:
+    r = DatasetReader(dataset_dir)
+    assert r.n_episodes == 4 and r.n_frames == 12 + 13 + 14 + 15
+    assert list(r.episode_ends) == [12, 25, 39, 54]
+    root = json.loads((dataset_dir / "dataset.zarr" / "zarr.json").read_text())
+    assert root["attributes"]["schema_version"] == 1
+    assert root["attributes"]["image_size"] == 32
+    ep = r.episode(1)
+    want = synthetic_episode(13, 32, seed=1, view=1)
+    for k, v in want.items():
+        assert np.array_equal(ep[k], v.astype(ep[k].dtype)), k
+    assert r.arrays["head_rgb"].shape == (54, 3, 32, 32, 3)
+    assert r.arrays["head_mask"].dtype == np.uint8
+    assert r.arrays["timestamp"].dtype == np.float64
+    assert r.episodes[2]["perturbation"] == "drop"
+
+
+def test_resume_appends(dataset_dir) -> None:
+    with DatasetWriter(dataset_dir, image_size=32, control_hz=20.0) as w:
+        assert w.n_episodes == 4
+        w.add_episode(synthetic_episode(5, 32, seed=9), episode_meta(9))
+    r = DatasetReader(dataset_dir)
+    assert r.n_episodes == 5 and r.n_frames == 59
+    assert r.episodes[-1]["seed"] == 9
+
+
+@pytest.mark.parametrize(
+    ("kill_at", "complete"), [("data/head_rgb", 1), ("data/timestamp", 1), ("meta/episode_ends", 2)]
+)
+def test_killed_writer_leaves_valid_dataset(tmp_path, kill_at, complete) -> None:
+    ctx = mp.get_context("spawn")
+    proc = ctx.Process(target=killed_writer, args=(str(tmp_path / "ds"), kill_at))
+    proc.start()
+    proc.join(60)
+    assert proc.exitcode == -signal.SIGKILL
+    n = 6 if complete == 1 else 13
+    r = DatasetReader(tmp_path / "ds")
+    assert r.n_episodes == complete and r.n_frames == n  # a partial episode is not visible
+    assert len(r.episodes) == complete
+    # A stale lock of the killed process does not block resuming.
+    with DatasetWriter(tmp_path / "ds", image_size=32, control_hz=20.0) as w:
+        assert w.n_episodes == complete
+        w.add_episode(synthetic_episode(4, 32, seed=5), episode_meta(5))
+    r = DatasetReader(tmp_path / "ds")
+    assert r.n_episodes == complete + 1 and r.n_frames == n + 4
+    assert r.arrays["action"].shape[0] == n + 4
+    assert np.array_equal(r.episode(complete)["action"], synthetic_episode(4, 32, seed=5)["action"])
+
+
+def test_episode_end_cut_off_after_resize(dataset_dir) -> None:
+    import zarr
+
+    # Simulate a kill between resizing meta/episode_ends and writing the new value.
+    root = zarr.open_group(str(dataset_dir / "dataset.zarr"), mode="r+")
+    root["meta/episode_ends"].resize((5,))
+    assert root["meta/episode_ends"][4] == -1
+    assert DatasetReader(dataset_dir).n_episodes == 4
+
+
+def test_writer_validates_arrays(tmp_path) -> None:
+    with DatasetWriter(tmp_path / "ds", image_size=32, control_hz=20.0) as w:
+        good = synthetic_episode(4, 32, seed=0)
+        cases = [
+            (dict(good, head_rgb=good["head_rgb"][:, :2]), "head_rgb"),
+            (dict(good, wrist_rgb=good["wrist_rgb"].astype(np.float32)), "uint8"),
+            (dict(good, action=good["action"][:3]), "3 frames"),
+            (dict(good, proprio=np.full((4, 22), np.nan)), "NaN"),
+            (dict(good, head_mask=good["head_mask"] * 255), "0/1"),
+            ({k: v for k, v in good.items() if k != "tactile"}, "missing \\['tactile'\\]"),
+            (dict(good, extra=np.zeros(4)), "unknown \\['extra'\\]"),
+        ]
+        for frames, msg in cases:
+            with pytest.raises(InputError, match=msg):
+                w.add_episode(frames, episode_meta(0))
+        for meta, msg in [
+            ({**episode_meta(0), "category": "blob"}, "category"),
+            ({**episode_meta(0), "perturbation": "wobble", "perturbation_step": 1}, "perturbation"),
+            ({k: v for k, v in episode_meta(0).items() if k != "seed"}, "missing"),
+            ({**episode_meta(0), "layer": 4}, "layer"),
+            ({**episode_meta(0), "perturbation": "drop"}, "both"),
+        ]:
+            with pytest.raises(InputError, match=msg):
+                w.add_episode(good, meta)
+        assert w.n_episodes == 0  # nothing half-written
+    with pytest.raises(InputError, match="image_size"):
+        DatasetWriter(tmp_path / "ds", image_size=64, control_hz=20.0)
+
+
+def test_second_writer_is_refused(dataset_dir) -> None:
+    with (
+        DatasetWriter(dataset_dir, image_size=32, control_hz=20.0),
+        pytest.raises(InputError, match="one writer at a time"),
+    ):
+        DatasetWriter(dataset_dir, image_size=32, control_hz=20.0)
+
+
+def test_reader_errors(tmp_path) -> None:
+    with pytest.raises(InputError, match="no dataset"):
+        DatasetReader(tmp_path)
+
+
+def test_window_padding_in_one_place() -> None:
+    obs, act, pad = window_indices(t=9, start=0, end=10, n_obs=2, horizon=4)
+    assert (
+        list(obs) == [8, 9] and list(act) == [9, 9, 9, 9] and list(pad) == [False, True, True, True]
+    )
+    obs, act, pad = window_indices(t=5, start=5, end=10, n_obs=3, horizon=2)
+    assert list(obs) == [5, 5, 5] and list(act) == [5, 6] and not pad.any()
+
+
+def test_sequence_dataset_windows(dataset_dir) -> None:
+    ds = SequenceDataset(dataset_dir, horizon=8, n_obs_steps=2, include_failures=True)
+    assert len(ds) == 54
+    s = ds[11]  # last frame of episode 0
+    assert s["head_rgb"].shape == (2, 32, 32, 3) and s["head_rgb"].dtype == torch.uint8
+    assert s["head_mask"].shape == (2, 32, 32) and s["wrist_rgb"].shape == (2, 32, 32, 3)
+    assert s["proprio"].shape == (2, 22) and s["tactile"].shape == (2, 5)
+    assert s["action"].shape == (8, 22) and s["action_is_pad"].sum() == 7
+    a = DatasetReader(dataset_dir).episode(0)["action"]
+    assert torch.equal(s["action"], torch.from_numpy(np.repeat(a[-1:], 8, 0)))
+    first = ds[0]
+    assert torch.equal(first["proprio"][0], first["proprio"][1])  # clamped at the start
+    # Largest-mask view rule: the synthetic episodes put the target in view i % 3.
+    assert list(ds.views) == [0, 1, 2, 0]
+    ep = DatasetReader(dataset_dir).episode(0)
+    assert torch.equal(first["head_rgb"][1], torch.from_numpy(ep["head_rgb"][0, 0]))
+    front = SequenceDataset(dataset_dir, horizon=8, view_rule="front", include_failures=True)
+    assert set(front.views) == {1}
+
+
+def test_recovery_and_failure_filters(dataset_dir) -> None:
+    assert len(SequenceDataset(dataset_dir, horizon=4)) == 12 + 13 + 14  # failure 3 dropped
+    no_rec = SequenceDataset(dataset_dir, horizon=4, include_recovery=False)
+    assert len(no_rec) == 12 + 13 and set(no_rec.episode_ids) == {0, 1}
+    cfg = cpu_config(include_recovery=False, horizon=4, n_action_steps=4)
+    assert len(SequenceDataset.from_config(dataset_dir, cfg)) == 25
+    single = SequenceDataset.from_config(dataset_dir, cpu_config(head_view="front"))
+    assert set(single.views) == {1}
+
+
+def test_filter_that_keeps_nothing(tmp_path) -> None:
+    d = write_synthetic_dataset(tmp_path / "d", n_episodes=1, recovery=(0,))
+    with pytest.raises(InputError, match="no episode"):
+        SequenceDataset(d, include_recovery=False)
+
+
+def test_stats_computed_once_and_refreshed(dataset_dir) -> None:
+    stats = load_stats(dataset_dir)
+    assert (dataset_dir / STATS_NAME).is_file()
+    a = DatasetReader(dataset_dir).low_dim["action"]
+    assert torch.allclose(stats["action.min"], torch.from_numpy(a.min(0)))
+    assert torch.allclose(stats["action.std"], torch.from_numpy(a.std(0)), atol=1e-6)
+    mtime = (dataset_dir / STATS_NAME).stat().st_mtime_ns
+    assert torch.equal(load_stats(dataset_dir)["action.max"], stats["action.max"])
+    assert (dataset_dir / STATS_NAME).stat().st_mtime_ns == mtime  # cached
+    with DatasetWriter(dataset_dir, image_size=32, control_hz=20.0) as w:
+        ep = synthetic_episode(3, 32, seed=0)
+        ep["action"] = ep["action"] + 10.0
+        w.add_episode(ep, episode_meta(0))
+    assert load_stats(dataset_dir)["action.max"].min() > 9.0  # grown dataset: recomputed
