@@ -1,0 +1,51 @@
+"""Config base: strict (de)serialisation, validation with named values, presets."""
+
+import pytest
+
+from spacedex.config import get_preset, list_presets, parse_overrides
+from spacedex.errors import ConfigError
+from spacedex.sim.config import SimConfig
+
+
+def test_round_trip_and_override():
+    cfg = SimConfig(image_size=64)
+    assert SimConfig.from_dict(cfg.to_dict()) == cfg
+    assert cfg.override(image_size=96).image_size == 96
+    assert cfg.image_size == 64  # frozen: override returns a copy
+
+
+def test_unknown_key_lists_valid_keys():
+    with pytest.raises(ConfigError, match="valid keys: .*image_size"):
+        SimConfig.from_dict({"image_sise": 64})
+
+
+def test_validation_names_the_bad_value():
+    with pytest.raises(ConfigError, match="physics_dt=0.01"):
+        SimConfig(physics_dt=0.01)
+    with pytest.raises(ConfigError, match="control_hz=33"):
+        SimConfig(control_hz=33.0)
+    with pytest.raises(ConfigError, match="integrator='rk5'"):
+        SimConfig(integrator="rk5")
+    with pytest.raises(ConfigError, match="image_size"):
+        SimConfig.from_dict({"image_size": "big"})
+
+
+def test_presets():
+    assert get_preset("sim", "paper").image_size == 518
+    assert get_preset("sim", "cpu").image_size == 128
+    assert {"cpu", "paper"} <= set(list_presets("sim"))
+    with pytest.raises(ConfigError, match="unknown sim preset 'gpu'"):
+        get_preset("sim", "gpu")
+    with pytest.raises(ConfigError, match="unknown config kind"):
+        get_preset("robot", "cpu")
+
+
+def test_parse_overrides_reads_json_values():
+    assert parse_overrides(["a=3", "b=true", "c=hello", "d=[1,2]"]) == {
+        "a": 3,
+        "b": True,
+        "c": "hello",
+        "d": [1, 2],
+    }
+    with pytest.raises(ConfigError, match="key=value"):
+        parse_overrides(["oops"])
