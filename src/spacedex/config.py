@@ -137,10 +137,21 @@ def register_preset(kind: str, name: str, factory: Callable[[], Config]) -> None
     _PRESETS.setdefault(kind, {})[name] = factory
 
 
+# Where each kind's presets are registered; imported on first use so that asking for a sim
+# preset does not import torch.
+_PRESET_MODULES = {
+    "sim": "spacedex.sim.config",
+    "policy": "spacedex.policy.config",
+    "planner": "spacedex.perception.config",
+}
+
+
 def get_preset(kind: str, name: str) -> Config:
-    _load_all_presets()
+    _load_presets(kind)
     if kind not in _PRESETS:
-        raise ConfigError(f"unknown config kind {kind!r}; expected one of {sorted(_PRESETS)}")
+        raise ConfigError(
+            f"unknown config kind {kind!r}; expected one of {sorted(_PRESET_MODULES)}"
+        )
     table = _PRESETS[kind]
     if name not in table:
         raise ConfigError(f"unknown {kind} preset {name!r}; expected one of {sorted(table)}")
@@ -148,17 +159,12 @@ def get_preset(kind: str, name: str) -> Config:
 
 
 def list_presets(kind: str) -> list[str]:
-    _load_all_presets()
+    _load_presets(kind)
     return sorted(_PRESETS.get(kind, {}))
 
 
-def _load_all_presets() -> None:
-    # Importing a sub-package registers its presets; optional parts may not exist yet.
+def _load_presets(kind: str) -> None:
     import importlib
 
-    for mod in ("spacedex.sim.config", "spacedex.policy.config", "spacedex.perception.config"):
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as e:
-            if e.name != mod:
-                raise
+    if kind in _PRESET_MODULES and kind not in _PRESETS:
+        importlib.import_module(_PRESET_MODULES[kind])
