@@ -1,0 +1,726 @@
+"""The SpaceDex agent: plan once, then run each sub-task with a receding-horizon controller and
+local recovery (paper Sec. III-A and III-D).
+
+    robot = SimRobot(env)                          # or any RobotInterface (a real robot adapter)
+    robot.reset(seed=3, options={"split": "unseen"})
+    agent = SpaceDexAgent(policy)                  # anything with predict_chunk(obs)
+    result = agent.run(robot, seed=3)              # AgentResult: plan, sub-tasks, recoveries
+
+Flow. The tier-aware planner is asked once (all head views in parallel) and returns ordered
+sub-tasks: blockers first (``remove``), the target last (``grasp``). For each sub-task the
+agent segments the object from the plan's box in the sub-task's view and tracks the mask every
+frame; the policy sees that view's mask (the other views' masks are zero) and ``view`` = its
+index. Receding horizon: predict a chunk of H_a actions, execute the first ``n_action_steps``,
+observe, predict again.
+
+A removal ends when the robot reports the blocker held (lifted clear of the board for
+``success_hold_s``; the simulator's ``goal_held`` event). The agent then *places it aside* with
+a scripted motion, not the policy: pull the hand straight back out of the shelf at the same
+height (arm IK on the robot's kinematic model with the shelf), swing to a release point beside
+the shelf, open the hand (the object drops to the floor outside the shelf), and return to the
+home arm posture. The target's grasp then starts from there.
+
+Local recovery, without re-planning, at most ``max_regrasps`` / ``max_backoffs`` times per
+sub-task, each one logged in the result:
+
+* slip (``SlipDetector``): the reduced fingertip forces showed a hold (at least
+  ``hold_min_fingers`` fingers above ``contact_force_n`` for ``hold_min_steps`` steps), and then
+  the total force collapsed below ``slip_drop_ratio`` of its peak during that hold -> re-grasp:
+  open the hand with the arm still, then let the policy close it again with a fresh chunk;
+* shelf collision (``CollisionDetector``): the robot-shelf contact force reached
+  ``backoff_force_n``, or any contact lasted ``contact_persist_steps`` steps -> back off: replay
+  the arm's last ``backoff_steps`` joint positions in reverse (a path known to be free), then
+  predict a fresh chunk with new sampling noise.
+
+The detectors use only what a real robot measures (fingertip forces, a contact/force signal);
+the simulator's own events decide the *outcome* of a trial, never the agent's behaviour, except
+``goal_held`` as the removal-done signal, which a real adapter supplies from its own sensing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import time
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from spacedex.config import Config, check, check_range
+from spacedex.errors import InputError
+
+HEAD_VIEWS = ("left", "front", "right")
+N_ARM = 7
+
+
+# -- configuration -----------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentConfig(Config):
+    planner: str = "sim"  # planner preset (spacedex.perception.config): cpu, sim, paper
+    n_action_steps: int = 0  # actions executed per chunk; 0 = the policy's cfg.n_action_steps
+    remove_max_steps: int = 150  # control steps one blocker removal may use before moving on
+    # Slip detector (reduced tactile, N).
+    contact_force_n: float = 0.05
+    hold_min_fingers: int = 2
+    hold_min_steps: int = 3
+    slip_drop_ratio: float = 0.3
+    # Collision detector (robot-shelf contact force, N).
+    backoff_force_n: float = 10.0
+    contact_persist_steps: int = 4
+    # Recovery budgets and motions.
+    max_regrasps: int = 2
+    max_backoffs: int = 3
+    backoff_steps: int = 8
+    regrasp_open_steps: int = 6
+    # Place-aside motion for removed blockers.
+    aside_pullout_x: float = 0.12  # m in front of the shelf's open face
+    aside_release: tuple[float, float, float] = (0.25, -0.45, 0.55)  # release point, world m
+    aside_segment_steps: int = 20
+    aside_open_steps: int = 10
+    # Seed of the policy's sampling noise (mixed with the episode seed and the chunk counter).
+    policy_seed: int = 0
+
+    def validate(self) -> None:
+        check_range("n_action_steps", self.n_action_steps, 0)
+        check_range("remove_max_steps", self.remove_max_steps, 1)
+        check_range("contact_force_n", self.contact_force_n, 0.0)
+        check_range("hold_min_fingers", self.hold_min_fingers, 1, 5)
+        check_range("hold_min_steps", self.hold_min_steps, 1)
+        check_range("slip_drop_ratio", self.slip_drop_ratio, 0.0, 1.0)
+        check_range("backoff_force_n", self.backoff_force_n, 0.0)
+        check_range("contact_persist_steps", self.contact_persist_steps, 1)
+        for f in ("max_regrasps", "max_backoffs", "backoff_steps", "regrasp_open_steps"):
+            check_range(f, getattr(self, f), 0)
+        check_range("aside_segment_steps", self.aside_segment_steps, 1)
+        check_range("aside_open_steps", self.aside_open_steps, 1)
+        check(len(self.aside_release) == 3, f"aside_release={self.aside_release} must be (x, y, z)")
+
+
+# -- the robot interface -----------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class StepFeedback:
+    """What the robot reports after one action. Real adapters fill what they can sense."""
+
+    events: tuple[str, ...] = ()  # e.g. "shelf_contact", "goal_held"
+    shelf_contact_force: float = 0.0  # N; 0 where the robot cannot sense it
+    terminated: bool = False  # the episode is over (success or a terminal failure)
+    truncated: bool = False  # the step budget ran out
+    success: bool = False
+    failure: str | None = None  # the robot's / simulator's own failure label, if any
+    info: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    @property
+    def done(self) -> bool:
+        return self.terminated or self.truncated
+
+
+@runtime_checkable
+class RobotInterface(Protocol):
+    """The agent's only view of a robot, simulated or real.
+
+    ``observe()`` returns the current observation dict: ``head_rgb`` (3, H, W, 3) uint8 in
+    ``HEAD_VIEWS`` order, ``wrist_rgb`` (h, w, 3) uint8, ``tactile`` (5,) reduced fingertip forces
+    (N), ``proprio`` (22,) joint positions (7 arm + 15 hand), ``instruction`` (str, optional).
+    ``apply(action)`` sends 22 joint-position targets for one control period and returns a
+    :class:`StepFeedback`.
+
+    Optional capabilities, used when present: ``scene_truth()`` (the planner's sim back-end),
+    ``segmentation(view)`` (the sim segmenter/tracker), ``set_goal(name, final)`` (tell the
+    simulator which object the current sub-task is about, for its success bookkeeping),
+    ``shelf_variant`` (the shelf model used for place-aside IK) and ``policy_context`` (what a
+    privileged policy's ``reset`` receives, e.g. the simulator).
+    """
+
+    def observe(self) -> dict[str, Any]: ...
+
+    def apply(self, action: np.ndarray) -> StepFeedback: ...
+
+
+class SimRobot:
+    """RobotInterface over ``TieredShelfGraspEnv``; optionally keeps rendered frames for video."""
+
+    def __init__(self, env: Any, record_frames: bool = False) -> None:
+        self.env = env
+        self.record_frames = record_frames
+        self.frames: list[np.ndarray] = []
+        self._obs: dict[str, Any] | None = None
+        self.info: dict[str, Any] = {}
+        self.last: StepFeedback = StepFeedback()
+
+    @property
+    def unwrapped(self) -> Any:
+        return getattr(self.env, "unwrapped", self.env)
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        self._obs, self.info = self.env.reset(seed=seed, options=options)
+        self.last = StepFeedback()
+        self.frames = []
+        self._frame()
+        return self._obs, self.info
+
+    def observe(self) -> dict[str, Any]:
+        if self._obs is None:
+            raise InputError("SimRobot.observe() before reset()")
+        return self._obs
+
+    def apply(self, action: np.ndarray) -> StepFeedback:
+        if self.last.done:
+            raise InputError("SimRobot.apply() after the episode ended; reset() first")
+        self._obs, _, terminated, truncated, info = self.env.step(np.asarray(action, np.float32))
+        self.info = info
+        self.last = StepFeedback(
+            events=tuple(info.get("events", ())),
+            shelf_contact_force=float(info.get("shelf_contact_force", 0.0)),
+            terminated=bool(terminated),
+            truncated=bool(truncated),
+            success=bool(info.get("is_success", False)),
+            failure=info.get("failure"),
+            info=info,
+        )
+        self._frame()
+        return self.last
+
+    def _frame(self) -> None:
+        if self.record_frames:
+            frame = self.env.render()
+            if frame is None:
+                raise InputError("record_frames needs an env made with render_mode='rgb_array'")
+            self.frames.append(frame)
+
+    # optional capabilities
+    def scene_truth(self) -> Any:
+        return self.unwrapped.scene_truth()
+
+    def segmentation(self, view: str) -> np.ndarray:
+        obs = self.observe()
+        if "head_seg" not in obs:
+            raise InputError("the sim tracker needs SimConfig.render_segmentation=True")
+        return obs["head_seg"][HEAD_VIEWS.index(view)]
+
+    def set_goal(self, name: str, final: bool) -> None:
+        self.unwrapped.set_goal(name, terminate_on_success=final)
+
+    @property
+    def shelf_variant(self) -> str:
+        return self.unwrapped.world.scene.shelf_variant
+
+    @property
+    def shelf_front_x(self) -> float:
+        return float(self.unwrapped.cfg.shelf_front_x)
+
+    @property
+    def policy_context(self) -> Any:
+        return self.unwrapped
+
+
+# -- recovery detectors --------------------------------------------------------------------------
+
+
+class SlipDetector:
+    """Force collapse while held, from the reduced (5,) fingertip forces.
+
+    ``update`` returns True on the step a slip is detected, then starts over (a new hold must
+    form before the next slip can fire).
+    """
+
+    def __init__(
+        self, contact_force_n: float, min_fingers: int, min_steps: int, drop_ratio: float
+    ) -> None:
+        self.contact_force_n, self.min_fingers = contact_force_n, min_fingers
+        self.min_steps, self.drop_ratio = min_steps, drop_ratio
+        self.reset()
+
+    def reset(self) -> None:
+        self.hold_run = 0  # consecutive steps with a multi-finger contact
+        self.held = False
+        self.peak = 0.0  # largest total force during the current hold
+        self.last_total = 0.0
+
+    def update(self, tactile: np.ndarray) -> bool:
+        f = np.asarray(tactile, dtype=float).reshape(-1)
+        total = float(f.sum())
+        self.last_total = total
+        fingers = int((f > self.contact_force_n).sum())
+        if fingers >= self.min_fingers:
+            self.hold_run += 1
+            if self.hold_run >= self.min_steps:
+                self.held = True
+        else:
+            self.hold_run = 0
+        if self.held:
+            self.peak = max(self.peak, total)
+            if total < self.drop_ratio * self.peak:
+                self.reset()
+                return True
+        return False
+
+
+class CollisionDetector:
+    """Arm-shelf contact from the robot's force signal: too hard, or too long."""
+
+    def __init__(self, force_n: float, persist_steps: int) -> None:
+        self.force_n, self.persist_steps = force_n, persist_steps
+        self.reset()
+
+    def reset(self) -> None:
+        self.run = 0
+        self.peak = 0.0
+
+    def update(self, shelf_force: float, events: Sequence[str] = ()) -> bool:
+        touching = shelf_force > 0.0 or "shelf_contact" in events
+        self.run = self.run + 1 if touching else 0
+        self.peak = max(self.peak, float(shelf_force)) if touching else 0.0
+        if (touching and shelf_force >= self.force_n) or self.run >= self.persist_steps:
+            self.reset()
+            return True
+        return False
+
+
+# -- results ------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Recovery:
+    kind: str  # "regrasp" | "backoff"
+    subtask: int
+    object: str
+    step: int  # robot step at detection
+    trigger: dict[str, float]
+    steps_used: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass
+class SubTaskResult:
+    kind: str
+    object: str
+    view: str
+    steps: int = 0
+    chunks: int = 0
+    outcome: str = "not_started"  # done | not_removed | success | failed | mask_lost | skipped
+    max_shelf_force: float = 0.0
+    tactile_saturated_steps: int = 0
+    max_lift: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass
+class AgentResult:
+    instruction: str
+    plan: dict[str, Any]  # Plan.to_dict() or TargetNotVisible.to_dict() or {"type": "error"}
+    chosen_view: str | None
+    subtasks: list[SubTaskResult]
+    recoveries: list[Recovery]
+    success: bool
+    robot_failure: str | None  # the robot's own failure label at the end, if any
+    steps: int
+    wall_time_s: float
+    planner_s: float
+    policy_s: float
+    tactile_trace: list[list[float]]  # (steps, 5) reduced forces during the final grasp
+    saturated_trace: list[int]  # per step of the final grasp: fingers saturated
+    lift_trace: list[float]
+    touched: bool = False
+    error: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)
+        out["subtasks"] = [s.to_dict() for s in self.subtasks]
+        out["recoveries"] = [r.to_dict() for r in self.recoveries]
+        return out
+
+
+class _EpisodeOver(Exception):
+    """Raised inside a sub-task when the robot reports the episode finished."""
+
+
+# -- the agent ----------------------------------------------------------------------------------
+
+
+class SpaceDexAgent:
+    """Planner + controller + local recovery on any :class:`RobotInterface`."""
+
+    def __init__(
+        self,
+        policy: Any,
+        cfg: AgentConfig | None = None,
+        planner: Any | None = None,
+        planner_cfg: Any | None = None,
+    ) -> None:
+        if not callable(getattr(policy, "predict_chunk", None)):
+            raise InputError(
+                f"policy {type(policy).__name__} has no predict_chunk(obs); expected a "
+                "SpaceDexPolicy, a loaded checkpoint or the scripted expert"
+            )
+        self.policy = policy
+        self.cfg = cfg if cfg is not None else AgentConfig()
+        if planner is None:
+            from spacedex.config import get_preset
+            from spacedex.perception import TierAwarePlanner
+
+            planner_cfg = planner_cfg or get_preset("planner", self.cfg.planner)
+            planner = TierAwarePlanner(planner_cfg)
+        self.planner = planner
+        self._takes_seed = "seed" in inspect.signature(policy.predict_chunk).parameters
+        pcfg = getattr(policy, "cfg", None)
+        self.horizon_exec = self.cfg.n_action_steps or int(getattr(pcfg, "n_action_steps", 16))
+        self.n_obs_steps = int(getattr(pcfg, "n_obs_steps", 1))
+        self._ik: Any | None = None
+        self._ik_variant: str | None = None
+
+    # -- public ---------------------------------------------------------------------------
+    def run(
+        self,
+        robot: RobotInterface,
+        instruction: str | None = None,
+        seed: int = 0,
+        on_step: Callable[[dict[str, Any], StepFeedback], None] | None = None,
+    ) -> AgentResult:
+        """One episode: plan, run every sub-task, return what happened (never raises on a
+        failed grasp; bad inputs still raise ``InputError``)."""
+        t0 = time.perf_counter()
+        obs = robot.observe()
+        instruction = instruction or obs.get("instruction")
+        if not instruction:
+            raise InputError("no instruction given and the observation has none")
+        self._robot, self._on_step, self._seed = robot, on_step, int(seed)
+        self._steps, self._chunks_total, self._policy_s = 0, 0, 0.0
+        self._last_action = np.asarray(obs["proprio"], np.float64).copy()
+        self._arm_history: deque[np.ndarray] = deque(maxlen=max(self.cfg.backoff_steps, 1) + 1)
+        self._recoveries: list[Recovery] = []
+        self._frames: deque[dict[str, Any]] = deque(maxlen=self.n_obs_steps)
+        self._trace: list[list[float]] = []
+        self._sat: list[int] = []
+        self._lift: list[float] = []
+        self._touched = False
+        self._feedback = StepFeedback()
+
+        plan, planner_s, error = self._plan(robot, instruction, obs)
+        result = AgentResult(
+            instruction=instruction,
+            plan=plan.to_dict() if hasattr(plan, "to_dict") else {"type": "error", "error": error},
+            chosen_view=getattr(plan, "view", None),
+            subtasks=[],
+            recoveries=self._recoveries,
+            success=False,
+            robot_failure=None,
+            steps=0,
+            wall_time_s=0.0,
+            planner_s=planner_s,
+            policy_s=0.0,
+            tactile_trace=self._trace,
+            saturated_trace=self._sat,
+            lift_trace=self._lift,
+            error=error,
+        )
+        subtasks = list(getattr(plan, "subtasks", ()))
+        result.subtasks = [SubTaskResult(s.kind, s.object, s.view) for s in subtasks]
+        try:
+            for i, (task, res) in enumerate(zip(subtasks, result.subtasks, strict=True)):
+                self._run_subtask(i, task, res, final=i == len(subtasks) - 1)
+        except _EpisodeOver:
+            pass
+        for res in result.subtasks:
+            if res.outcome == "not_started":
+                res.outcome = "skipped"
+        fb = self._feedback
+        result.success = bool(fb.success)
+        result.robot_failure = fb.failure
+        result.steps = self._steps
+        result.policy_s = self._policy_s
+        result.touched = self._touched
+        result.wall_time_s = time.perf_counter() - t0
+        return result
+
+    # -- planning -------------------------------------------------------------------------
+    def _plan(
+        self, robot: RobotInterface, instruction: str, obs: dict
+    ) -> tuple[Any, float, str | None]:
+        from spacedex.perception import PlannerError
+
+        t0 = time.perf_counter()
+        images = {v: np.asarray(obs["head_rgb"][i]) for i, v in enumerate(HEAD_VIEWS)}
+        truth = None
+        if getattr(self.planner.cfg, "backend", None) == "sim":
+            if not hasattr(robot, "scene_truth"):
+                raise InputError("the sim planner back-end needs a robot with scene_truth()")
+            truth = robot.scene_truth()
+        self.planner.reseed(self._seed)
+        try:
+            plan = self.planner.plan(instruction, images, truth)
+        except PlannerError as e:
+            return None, time.perf_counter() - t0, f"planner error: {e}"
+        return plan, time.perf_counter() - t0, None
+
+    # -- one sub-task ---------------------------------------------------------------------
+    def _run_subtask(self, i: int, task: Any, res: SubTaskResult, final: bool) -> None:
+        robot, cfg = self._robot, self.cfg
+        if hasattr(robot, "set_goal"):
+            robot.set_goal(task.object, final)
+        reset = getattr(self.policy, "reset", None)
+        if callable(reset):
+            reset(getattr(robot, "policy_context", robot))
+        view_index = HEAD_VIEWS.index(task.view)
+        tracker = self._start_tracker(task, view_index)
+        if tracker is None:
+            res.outcome = "mask_lost"
+            return
+        slip = SlipDetector(
+            cfg.contact_force_n, cfg.hold_min_fingers, cfg.hold_min_steps, cfg.slip_drop_ratio
+        )
+        hit = CollisionDetector(cfg.backoff_force_n, cfg.contact_persist_steps)
+        regrasps = backoffs = 0
+        start = self._steps
+        self._frames.clear()
+        res.outcome = "running"
+        while True:
+            if not final and self._steps - start >= cfg.remove_max_steps:
+                res.outcome = "not_removed"
+                return
+            chunk = self._predict(tracker, view_index, task)
+            res.chunks += 1
+            for action in chunk[: self.horizon_exec]:
+                fb = self._apply(action, res, record=final)
+                if fb.done:
+                    res.outcome = "success" if fb.success else "failed"
+                    raise _EpisodeOver
+                if not final and "goal_held" in fb.events:
+                    res.outcome = "done"
+                    self._place_aside(res)
+                    return
+                tactile = self._robot.observe()["tactile"]
+                slipped = slip.update(tactile)
+                collided = hit.update(fb.shelf_contact_force, fb.events)
+                if collided and backoffs < cfg.max_backoffs:
+                    backoffs += 1
+                    self._recover("backoff", i, task, res, {"shelf_force": fb.shelf_contact_force})
+                    slip.reset()
+                    break
+                if slipped and regrasps < cfg.max_regrasps:
+                    regrasps += 1
+                    self._recover(
+                        "regrasp", i, task, res, {"peak_force": slip.peak, "total": slip.last_total}
+                    )
+                    hit.reset()
+                    break
+                tracker.step()
+                if not final and self._steps - start >= cfg.remove_max_steps:
+                    break
+
+    def _start_tracker(self, task: Any, view_index: int) -> _MaskFeed | None:
+        seg_fn = None
+        if hasattr(self._robot, "segmentation"):
+            robot, view = self._robot, task.view
+
+            def seg_fn() -> np.ndarray:
+                return robot.segmentation(view)
+
+        feed = _MaskFeed(self.planner.cfg.masks, seg_fn, self._robot, view_index)
+        try:
+            feed.start(task.box)
+        except InputError:
+            return None  # the box no longer covers the object (moved, hidden): nothing to track
+        return feed
+
+    def _predict(self, tracker: _MaskFeed, view_index: int, task: Any) -> np.ndarray:
+        obs = self._robot.observe()
+        head_mask = np.zeros(np.asarray(obs["head_rgb"]).shape[:3], np.uint8)
+        head_mask[view_index] = tracker.mask
+        frame = {
+            "head_rgb": obs["head_rgb"],
+            "head_mask": head_mask,
+            "wrist_rgb": obs["wrist_rgb"],
+            "tactile": np.asarray(obs["tactile"], np.float32),
+            "proprio": np.asarray(obs["proprio"], np.float32),
+        }
+        self._frames.append(frame)
+        if self.n_obs_steps > 1:
+            frames = list(self._frames)
+            frames = [frames[0]] * (self.n_obs_steps - len(frames)) + frames  # pad oldest
+            pobs = {k: np.stack([f[k] for f in frames]) for k in frame}
+        else:
+            pobs = dict(frame)
+        pobs["view"] = view_index
+        pobs["instruction"] = task.instruction or f"grasp the {task.object}"
+        t0 = time.perf_counter()
+        if self._takes_seed:
+            seed = (self.cfg.policy_seed * 1_000_003 + self._seed * 7919 + self._chunks_total) % (
+                2**31 - 1
+            )
+            chunk = self.policy.predict_chunk(pobs, seed=seed)
+        else:
+            chunk = self.policy.predict_chunk(pobs)
+        self._policy_s += time.perf_counter() - t0
+        self._chunks_total += 1
+        chunk = np.asarray(chunk, dtype=np.float64)
+        if chunk.ndim != 2 or chunk.shape[1] != len(self._last_action) or len(chunk) == 0:
+            raise InputError(
+                f"policy returned a chunk of shape {chunk.shape}; expected (H, {len(self._last_action)})"
+            )
+        return chunk
+
+    # -- low-level stepping ---------------------------------------------------------------
+    def _apply(self, action: np.ndarray, res: SubTaskResult, record: bool) -> StepFeedback:
+        action = np.asarray(action, np.float64)
+        self._arm_history.append(np.asarray(self._robot.observe()["proprio"], np.float64)[:N_ARM])
+        fb = self._robot.apply(action)
+        self._last_action = action.copy()
+        self._steps += 1
+        res.steps += 1
+        self._feedback = fb
+        res.max_shelf_force = max(res.max_shelf_force, fb.shelf_contact_force)
+        info = fb.info
+        sat = info.get("tactile_saturated")
+        n_sat = int(np.sum(sat)) if sat is not None else 0
+        res.tactile_saturated_steps += int(n_sat > 0)
+        lift = float(info.get("goal_lift", 0.0))
+        res.max_lift = max(res.max_lift, lift)
+        if record:
+            obs = self._robot.observe()
+            self._trace.append([round(float(x), 5) for x in np.asarray(obs["tactile"]).reshape(-1)])
+            self._sat.append(n_sat)
+            self._lift.append(round(lift, 5))
+            self._touched |= bool(info.get("goal_touched", False))
+        if self._on_step is not None:
+            self._on_step(self._robot.observe(), fb)
+        return fb
+
+    def _move(self, q_to: np.ndarray, steps: int, res: SubTaskResult, record: bool) -> None:
+        """Cosine-blended joint motion from the last command to ``q_to``."""
+        q_from = self._last_action.copy()
+        for s in range(1, steps + 1):
+            u = 0.5 - 0.5 * np.cos(np.pi * s / steps)
+            fb = self._apply((1 - u) * q_from + u * q_to, res, record)
+            if fb.done:
+                res.outcome = "success" if fb.success else "failed"
+                raise _EpisodeOver
+
+    def _recover(
+        self, kind: str, i: int, task: Any, res: SubTaskResult, trigger: dict[str, float]
+    ) -> None:
+        rec = Recovery(kind, i, task.object, self._steps, {k: float(v) for k, v in trigger.items()})
+        self._recoveries.append(rec)
+        before = self._steps
+        final = task.kind == "grasp"
+        if kind == "backoff":
+            # Reverse the recent arm path (free of the shelf a moment ago); the hand keeps its pose.
+            for arm in list(self._arm_history)[::-1]:
+                q = self._last_action.copy()
+                q[:N_ARM] = arm
+                fb = self._apply(q, res, final)
+                if fb.done:
+                    res.outcome = "success" if fb.success else "failed"
+                    rec.steps_used = self._steps - before
+                    raise _EpisodeOver
+        else:
+            q = self._last_action.copy()
+            q[N_ARM:] = _open_hand(len(q))
+            q[:N_ARM] = np.asarray(self._robot.observe()["proprio"], np.float64)[:N_ARM]
+            try:
+                self._move(q, max(self.cfg.regrasp_open_steps, 1), res, final)
+            finally:
+                rec.steps_used = self._steps - before
+        rec.steps_used = self._steps - before
+        self._arm_history.clear()
+
+    # -- place aside ----------------------------------------------------------------------
+    def _place_aside(self, res: SubTaskResult) -> None:
+        """Pull the held blocker straight out, swing beside the shelf, release, go home."""
+        cfg, robot = self.cfg, self._robot
+        q_now = self._last_action.copy()
+        hand_closed = q_now[N_ARM:].copy()
+        waypoints: list[np.ndarray] = []
+        ik = self._arm_ik(robot)
+        if ik is not None:
+            pos, rot = _grasp_site_pose(ik, np.asarray(robot.observe()["proprio"], np.float64))
+            front_x = float(getattr(robot, "shelf_front_x", 0.38))
+            out = np.array([min(pos[0], front_x - cfg.aside_pullout_x), pos[1], pos[2] + 0.01])
+            q_seed = q_now
+            for point in (out, np.asarray(cfg.aside_release, float)):
+                sol = ik.solve(q_seed, point, rot, iterations=200)
+                q = sol.q.copy()
+                q[N_ARM:] = hand_closed
+                waypoints.append(q)
+                q_seed = q
+        else:
+            q = _home(len(q_now))
+            q[N_ARM:] = hand_closed
+            waypoints.append(q)
+        for q in waypoints:
+            self._move(q, cfg.aside_segment_steps, res, record=False)
+        opened = waypoints[-1].copy()
+        opened[N_ARM:] = _open_hand(len(opened))
+        self._move(opened, cfg.aside_open_steps, res, record=False)
+        self._move(_home(len(opened)), cfg.aside_segment_steps, res, record=False)
+
+    def _arm_ik(self, robot: Any) -> Any | None:
+        variant = getattr(robot, "shelf_variant", None)
+        if variant is None:
+            return None
+        if self._ik is None or self._ik_variant != variant:
+            from spacedex.expert.ik import ArmIK
+
+            cfg = getattr(getattr(robot, "unwrapped", None), "cfg", None)
+            self._ik, self._ik_variant = ArmIK(variant, cfg), variant
+        return self._ik
+
+
+class _MaskFeed:
+    """Segment once from the box, then track every frame on one view; ``mask`` is (H, W) 0/1."""
+
+    def __init__(self, mask_cfg: Any, seg_fn: Any, robot: Any, view_index: int) -> None:
+        from spacedex.perception import TargetMaskStream
+
+        self.stream = TargetMaskStream.from_config(mask_cfg, seg_fn=seg_fn)
+        self.robot, self.view_index = robot, view_index
+        self.mask = np.zeros(1, np.uint8)
+
+    def _image(self) -> np.ndarray:
+        return np.asarray(self.robot.observe()["head_rgb"][self.view_index])
+
+    def start(self, box: Sequence[float]) -> None:
+        image = self._image()
+        mask = self.stream.segmenter.segment(image, tuple(box))
+        if not mask.any():
+            raise InputError(f"segmenting box {tuple(box)} gave an empty mask")
+        self.stream.tracker.start(image, mask)
+        self.mask = mask.astype(np.uint8)
+
+    def step(self) -> None:
+        self.mask = np.asarray(self.stream.tracker.track(self._image())).astype(np.uint8)
+
+
+def _home(n: int) -> np.ndarray:
+    from spacedex.sim.robot import home_qpos
+
+    q = np.asarray(home_qpos(), np.float64)
+    if len(q) != n:
+        raise InputError(f"robot has {n} joints; the home posture has {len(q)}")
+    return q.copy()
+
+
+def _open_hand(n: int) -> np.ndarray:
+    return _home(n)[N_ARM:]
+
+
+def _grasp_site_pose(ik: Any, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Forward kinematics of the grasp site on the IK's kinematic model."""
+    import mujoco
+
+    full = np.zeros(ik.model.nq)
+    full[ik.robot.qpos] = q
+    data = ik.configuration.data
+    data.qpos[:] = full
+    mujoco.mj_kinematics(ik.model, data)
+    site = data.site("grasp_site")
+    return site.xpos.copy(), site.xmat.reshape(3, 3).copy()

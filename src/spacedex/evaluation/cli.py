@@ -1,0 +1,92 @@
+"""``spacedex eval``: evaluate a policy with the full agent on a fixed trial set.
+
+    spacedex eval --policy CKPT|expert|random:PRESET [--planner sim] [--trials N]
+                  [--seed-set unseen-100 | --seeds A:B [--split unseen]] --out DIR
+                  [--workers K] [--videos N] [--image-size N] [--max-steps N]
+                  [--policy-set KEY=VALUE ...] [--agent-set KEY=VALUE ...] [--sim-set KEY=VALUE ...]
+
+Rerunning the same command resumes: finished trials are skipped. See docs/evaluation.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+
+from spacedex.agent import AgentConfig
+from spacedex.config import parse_overrides
+from spacedex.evaluation.config import EvalConfig
+from spacedex.evaluation.seeds import SEED_SETS
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="spacedex eval", description=__doc__.splitlines()[0])
+    p.add_argument("--policy", required=True, help="checkpoint dir, 'expert' or random:PRESET")
+    p.add_argument("--method", default="", help="name in tables (default: from the policy)")
+    p.add_argument("--planner", default="sim", help="planner preset: cpu, sim, paper")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--seed-set", default=None, help=f"named trial set: {', '.join(SEED_SETS)}")
+    g.add_argument("--seeds", default=None, help="explicit trial indices A:B (base 0)")
+    p.add_argument("--split", default=None, choices=["train", "unseen"], help="split for --seeds")
+    p.add_argument("--trials", type=int, default=None, help="only the first N trials of the set")
+    p.add_argument("--out", required=True, help="evaluation directory (resumable)")
+    p.add_argument("--workers", type=int, default=1, help="parallel simulator processes")
+    p.add_argument("--torch-threads", type=int, default=0, help="per worker; 0 = cores / workers")
+    p.add_argument("--videos", type=int, default=0, help="mp4 of the first N trials")
+    p.add_argument("--image-size", type=int, default=128, help="camera resolution (px)")
+    p.add_argument("--max-steps", type=int, default=300, help="control steps per trial")
+    for flag, what in (
+        ("--policy-set", "PolicyConfig"),
+        ("--agent-set", "AgentConfig"),
+        ("--sim-set", "SimConfig"),
+    ):
+        p.add_argument(flag, action="append", default=[], metavar="KEY=VALUE", help=f"override a {what} field")  # fmt: skip
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> EvalConfig:
+    agent = (
+        AgentConfig().override(**parse_overrides(args.agent_set))
+        if args.agent_set
+        else AgentConfig()
+    )
+    return EvalConfig(
+        policy=args.policy,
+        policy_overrides=parse_overrides(args.policy_set),
+        method=args.method,
+        planner=args.planner,
+        seed_set=args.seed_set,
+        seeds=args.seeds,
+        split=args.split,
+        trials=args.trials,
+        image_size=args.image_size,
+        max_steps=args.max_steps,
+        sim_overrides=parse_overrides(args.sim_set),
+        agent=agent.override(planner=args.planner),
+        workers=args.workers,
+        torch_threads=args.torch_threads,
+        videos=args.videos,
+    )
+
+
+def main(argv: Sequence[str]) -> int:
+    from spacedex.evaluation.runner import evaluate
+
+    args = build_parser().parse_args(list(argv))
+    cfg = config_from_args(args)
+    summary = evaluate(cfg, args.out, progress=not args.no_progress)
+    o = summary["overall"]
+    print(json.dumps({
+        "method": summary["method"], "seed_set": summary["seed_set"], "trials": summary["n_trials"],
+        "success_rate": o["rate"], "ci95": o["ci95"], "failures": {k: v for k, v in summary["failures"].items() if v},
+        "report": f"{args.out}/report.md",
+    }, indent=2))  # fmt: skip
+    return 0
+
+
+def compare_main(argv: Sequence[str]) -> int:
+    from spacedex.evaluation.compare import compare_main as _compare
+
+    return _compare(argv)

@@ -1,0 +1,192 @@
+"""Compare evaluation directories on their paired trials; the ablation runner (Table IV).
+
+    spacedex compare DIR_A DIR_B [DIR_C ...] [--out DIR]
+
+The first directory is the reference. Every directory must hold the same trials (same trial
+ids, i.e. the same seed set and split), all finished; otherwise ``compare`` refuses with the
+differing trials named. For each other method: the success-rate difference to the reference,
+McNemar's exact test on the discordant pairs (two-sided; significant at p < 0.05) and a 95%
+paired bootstrap interval of the difference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from spacedex.errors import InputError
+from spacedex.evaluation.metrics import paired_test
+from spacedex.evaluation.plots import (
+    plot_failure_breakdown,
+    plot_success_by_category,
+    plot_success_by_layer,
+)
+from spacedex.evaluation.report import category_table
+from spacedex.io import atomic_write_json, atomic_write_text
+
+
+def load_run(directory: str | Path) -> dict[str, Any]:
+    """results.json of an evaluation directory, with the per-trial outcomes."""
+    path = Path(directory) / "results.json"
+    if not path.is_file():
+        raise InputError(f"{directory} is not an evaluation directory: {path} does not exist")
+    s = json.loads(path.read_text())
+    if "outcomes" not in s:
+        raise InputError(f"{path} has no per-trial outcomes; re-run spacedex eval on it")
+    return s
+
+
+def check_paired(runs: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """The common trial ids, or an error naming which run differs and how."""
+    names = list(runs)
+    ref_name = names[0]
+    ref = runs[ref_name]
+    for n, s in runs.items():
+        if not s.get("complete", False):
+            raise InputError(
+                f"{n} is incomplete ({s['n_trials']} of {s['n_planned']} trials); finish it "
+                "(rerun the same spacedex eval command) before comparing"
+            )
+    ref_ids = list(ref["trial_ids"])
+    for n in names[1:]:
+        ids = list(runs[n]["trial_ids"])
+        if set(ids) != set(ref_ids):
+            only_ref = sorted(set(ref_ids) - set(ids))[:3]
+            only_n = sorted(set(ids) - set(ref_ids))[:3]
+            raise InputError(
+                f"cannot compare {ref_name} ({ref['seed_set']}, {len(ref_ids)} trials) with {n} "
+                f"({runs[n]['seed_set']}, {len(ids)} trials): their trial seeds differ "
+                f"(e.g. only in {ref_name}: {only_ref}; only in {n}: {only_n}). Evaluate both "
+                "on the same --seed-set/--seeds"
+            )
+    return ref_ids
+
+
+def compare_runs(runs: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    ids = check_paired(runs)
+    names = list(runs)
+    ref = names[0]
+    a = [runs[ref]["outcomes"][t] for t in ids]
+    tests = {}
+    for n in names[1:]:
+        b = [runs[n]["outcomes"][t] for t in ids]
+        tests[n] = paired_test(a, b).to_dict()
+    return {
+        "reference": ref,
+        "methods": names,
+        "n_trials": len(ids),
+        "seed_set": runs[ref]["seed_set"],
+        "overall": {n: runs[n]["overall"] for n in names},
+        "tests_vs_reference": tests,
+    }
+
+
+def render_comparison(runs: Mapping[str, Mapping[str, Any]], result: Mapping[str, Any]) -> str:
+    ref = result["reference"]
+    L = [
+        f"# Comparison on {result['seed_set']} ({result['n_trials']} paired trials)",
+        "",
+        "Success rate % [95% Wilson interval] per category (Table II layout):",
+        "",
+        *category_table(dict(runs)),
+        "",
+        f"Paired tests against `{ref}` (McNemar exact on discordant trials; bootstrap 95% CI of the difference):",
+        "",
+        "| Method | SR % | Δ vs ref (pp) | 95% CI (pp) | ref-only / method-only | p (McNemar) | significant |",
+        "|---|---|---|---|---|---|---|",
+        f"| {ref} (ref) | {100 * runs[ref]['overall']['rate']:.1f} | -- | -- | -- | -- | -- |",
+    ]
+    for n, t in result["tests_vs_reference"].items():
+        lo, hi = t["ci95"]
+        L.append(
+            f"| {n} | {100 * runs[n]['overall']['rate']:.1f} | {100 * t['difference']:+.1f} | "
+            f"[{100 * lo:+.1f}, {100 * hi:+.1f}] | {t['a_only']} / {t['b_only']} | "
+            f"{t['p_value']:.4f} | {'yes' if t['significant'] else 'no'} |"
+        )
+    L.append("")
+    return "\n".join(L)
+
+
+def write_comparison(
+    dirs: Sequence[str | Path], out: str | Path | None, names: Sequence[str] | None = None
+) -> tuple[dict[str, Any], str]:
+    if len(dirs) < 2:
+        raise InputError(f"compare needs at least two evaluation directories, got {len(dirs)}")
+    loaded = [load_run(d) for d in dirs]
+    labels = list(names) if names else [s["method"] for s in loaded]
+    if len(set(labels)) != len(labels):  # two checkpoints with the same name: use the dirs
+        labels = [str(d) for d in dirs]
+    runs = dict(zip(labels, loaded, strict=True))
+    result = compare_runs(runs)
+    text = render_comparison(runs, result)
+    if out is not None:
+        out = Path(out)
+        result["dirs"] = [str(d) for d in dirs]
+        atomic_write_json(out / "compare.json", result)
+        atomic_write_text(out / "compare.md", text)
+        plot_success_by_category(runs, out / "success_by_category.png")
+        plot_success_by_layer(runs, out / "success_by_layer.png")
+        plot_failure_breakdown(runs, out / "failure_breakdown.png")
+    return result, text
+
+
+def compare_main(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="spacedex compare", description="one table from several evaluation directories"
+    )
+    p.add_argument("dirs", nargs="+", help="evaluation directories; the first is the reference")
+    p.add_argument("--out", default=None, help="write compare.md, compare.json and plots here")
+    args = p.parse_args(list(argv))
+    _, text = write_comparison(args.dirs, args.out)
+    print(text)
+    return 0
+
+
+main = compare_main  # so the top-level CLI can dispatch "compare" to this module's main
+
+
+# -- ablations (Table IV) ---------------------------------------------------------------------
+
+
+def run_ablation(
+    variants: Mapping[str, str],
+    base: Any,
+    out: str | Path,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Evaluate each ``{name: policy spec}`` on ``base``'s trial set into ``out/<name>``, then
+    write ``out/ablation.md`` / ``ablation.json``: Table IV (SR, drop vs the first = full model,
+    with paired significance). Resumable: finished trials of each variant are skipped."""
+    from spacedex.evaluation.runner import evaluate
+
+    if len(variants) < 2:
+        raise InputError(
+            f"an ablation needs the full model and at least one variant, got {list(variants)}"
+        )
+    out = Path(out)
+    runs: dict[str, dict] = {}
+    for name, spec in variants.items():
+        cfg = base.override(policy=spec, method=name)
+        runs[name] = evaluate(cfg, out / name, progress=progress)
+    result = compare_runs(runs)
+    full = next(iter(runs))
+    L = [
+        f"# Ablations on {result['seed_set']} ({result['n_trials']} paired trials)",
+        "",
+        "| Model Variant | SR % [95% CI] | Relative Drop (pp) | p (McNemar vs full) |",
+        "|---|---|---|---|",
+    ]
+    from spacedex.evaluation.report import _fmt
+
+    L.append(f"| **{full} (Full)** | {_fmt(runs[full]['overall'])} | --- | --- |")
+    for n, t in result["tests_vs_reference"].items():
+        L.append(
+            f"| {n} | {_fmt(runs[n]['overall'])} | {-100 * t['difference']:.1f} | {t['p_value']:.4f} |"
+        )
+    text = "\n".join(L) + "\n"
+    atomic_write_json(out / "ablation.json", {**result, "variants": dict(variants)})
+    atomic_write_text(out / "ablation.md", text)
+    return {**result, "table": text}

@@ -1,0 +1,55 @@
+"""EvalConfig: everything that decides an evaluation's trials and their outcome.
+
+Written resolved to ``DIR/config.json``; a resumed run must match it (``identity``), so results
+from different settings never mix in one directory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from spacedex.agent import AgentConfig
+from spacedex.config import Config, check, check_range
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig(Config):
+    policy: str = "expert"  # "expert" | checkpoint dir | "random:PRESET"
+    policy_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
+    method: str = ""  # name in tables; "" = derived from the policy
+    planner: str = "sim"  # planner preset for the agent
+    seed_set: str | None = None  # a name in seeds.SEED_SETS (default unseen-100)
+    seeds: str | None = None  # or an explicit index range "A:B"
+    split: str | None = None  # split for --seeds (default unseen); checked against a named set
+    trials: int | None = None  # keep only the first N trials of the set
+    image_size: int = 128
+    max_steps: int = 300  # control steps per trial (all sub-tasks together)
+    sim_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
+    agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
+    workers: int = 1
+    torch_threads: int = 0  # per worker; 0 = cores // workers
+    videos: int = 0  # record mp4s of the first N trials (by trial index)
+
+    def validate(self) -> None:
+        check(bool(self.policy), "policy must be 'expert', a checkpoint directory or random:PRESET")
+        check_range("image_size", self.image_size, 16, 2048)
+        check_range("max_steps", self.max_steps, 1)
+        check_range("workers", self.workers, 1, 256)
+        check_range("torch_threads", self.torch_threads, 0)
+        check_range("videos", self.videos, 0)
+        check(self.trials is None or self.trials >= 1, f"trials={self.trials} must be >= 1")
+
+    def sim_config(self):
+        from spacedex.sim.config import SimConfig
+
+        return SimConfig(
+            **{"image_size": self.image_size, "max_steps": self.max_steps, **self.sim_overrides}
+        )
+
+    def identity(self) -> dict[str, Any]:
+        """Fields a resumed run must share with the one that started the directory."""
+        d = self.to_dict()
+        for volatile in ("workers", "torch_threads", "videos"):
+            d.pop(volatile)
+        return d

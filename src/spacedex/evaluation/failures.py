@@ -1,0 +1,84 @@
+"""Failure classes of a trial (paper Sec. IV-D), from the simulator's outcome and the agent's log.
+
+``classify`` applies the rules in this order; the first that matches names the failure:
+
+1. success -> no failure;
+2. ``planner_no_view``: the planner returned no plan: no head view saw the target with
+   confidence above the threshold (TargetNotVisible), or it reported a blocker no view could
+   locate (PlannerError);
+3. the simulator's terminal failure, mapped one to one: ``shelf_collision`` (robot-shelf contact
+   force above ``SimConfig.collision_force_n``: arm-shelf collision), ``deformable_crushed``
+   (the goal's deformation above ``crush_threshold``), ``slip_or_drop`` (the goal was lifted and
+   then lost, at the step limit), ``knocked_off`` (another object fell off its board),
+   ``instability`` (the physics diverged);
+4. ``mask_lost``: a sub-task's box no longer covered its object, so no mask track could start;
+5. the step budget ran out (``timeout`` from the simulator) and the target's grasp sub-task ran:
+   ``tactile_saturation`` if the target was never lifted to ``success_lift_m`` and some fingertip
+   saturated during the grasp (the sensor could not resolve the contact force);
+   ``no_grasp`` if the target was never lifted to ``success_lift_m``;
+6. ``timeout``: anything else that ran out of steps (the target was lifted but not held for
+   ``success_hold_s``, or the blockers' removal used the whole budget).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from spacedex.errors import InputError
+
+FAILURE_CLASSES: dict[str, tuple[str, str]] = {
+    "shelf_collision": (
+        "arm-shelf collision",
+        "robot-shelf contact force above SimConfig.collision_force_n",
+    ),
+    "slip_or_drop": ("slip or drop", "the goal was lifted, then lost before the hold completed"),
+    "deformable_crushed": ("deformable crushed", "the goal's deformation exceeded crush_threshold"),
+    "tactile_saturation": (
+        "tactile saturation",
+        "out of steps, target never lifted, a fingertip saturated during the grasp",
+    ),
+    "no_grasp": ("no grasp", "out of steps, the target was never lifted to success_lift_m"),
+    "timeout": (
+        "timeout",
+        "out of steps otherwise (lifted but not held long enough, or stuck removing blockers)",
+    ),
+    "planner_no_view": (
+        "planner found no view",
+        "no view above the confidence threshold, or an unlocatable blocker",
+    ),
+    "mask_lost": ("mask lost", "the plan's box no longer covered its object; no mask track"),
+    "knocked_off": ("neighbour knocked off", "another object fell off its board"),
+    "instability": ("simulation instability", "the physics diverged (state rolled back)"),
+}
+
+_ENV_TERMINAL = (
+    "shelf_collision",
+    "deformable_crushed",
+    "slip_or_drop",
+    "knocked_off",
+    "instability",
+)
+
+
+def classify(result: dict[str, Any], success_lift_m: float) -> str | None:
+    """Failure class of one trial from ``AgentResult.to_dict()``; None for a success."""
+    if result.get("success"):
+        return None
+    plan_type = (result.get("plan") or {}).get("type")
+    if plan_type in ("target_not_visible", "error") or result.get("error"):
+        return "planner_no_view"
+    failure = result.get("robot_failure")
+    if failure in _ENV_TERMINAL:
+        return failure
+    subtasks = result.get("subtasks") or []
+    if any(s.get("outcome") == "mask_lost" for s in subtasks):
+        return "mask_lost"
+    if failure not in (None, "timeout"):
+        raise InputError(
+            f"unknown simulator failure {failure!r}; expected one of {[*_ENV_TERMINAL, 'timeout']}"
+        )
+    grasp = next((s for s in subtasks if s.get("kind") == "grasp"), None)
+    ran = grasp is not None and grasp.get("steps", 0) > 0
+    if ran and grasp.get("max_lift", 0.0) < success_lift_m:
+        return "tactile_saturation" if grasp.get("tactile_saturated_steps", 0) > 0 else "no_grasp"
+    return "timeout"

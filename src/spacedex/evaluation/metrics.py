@@ -1,0 +1,135 @@
+"""Success rates with 95% Wilson intervals, and paired tests between methods.
+
+Wilson score interval (scipy's ``binomtest(...).proportion_ci(method="wilson")``): unlike the
+normal approximation it stays inside [0, 1] and is sensible at 0/n and n/n, which small
+per-category samples (25 trials) hit. Paired comparison on the same trials: McNemar's exact test
+(a two-sided binomial test on the discordant pairs: trials one method solved and the other did
+not) and a paired bootstrap interval of the difference in success rate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from spacedex.errors import InputError
+
+CONFIDENCE = 0.95
+
+
+@dataclasses.dataclass(frozen=True)
+class Rate:
+    successes: int
+    trials: int
+    low: float
+    high: float
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.trials if self.trials else float("nan")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "successes": self.successes,
+            "trials": self.trials,
+            "rate": self.rate,
+            "ci95": [self.low, self.high],
+        }
+
+    def fmt(self) -> str:
+        """ "63.0 [53.2, 71.8]" (percent), or "--" with no trials."""
+        if not self.trials:
+            return "--"
+        return f"{100 * self.rate:.1f} [{100 * self.low:.1f}, {100 * self.high:.1f}]"
+
+
+def wilson_interval(
+    successes: int, trials: int, confidence: float = CONFIDENCE
+) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion; (0, 1) when there are no trials."""
+    if not (isinstance(successes, int | np.integer) and isinstance(trials, int | np.integer)):
+        raise InputError(f"successes={successes!r} and trials={trials!r} must be integers")
+    if trials < 0 or not 0 <= successes <= max(trials, 0):
+        raise InputError(f"need 0 <= successes <= trials, got {successes}/{trials}")
+    if trials == 0:
+        return 0.0, 1.0
+    ci = stats.binomtest(int(successes), int(trials)).proportion_ci(
+        confidence_level=confidence, method="wilson"
+    )
+    return float(ci.low), float(ci.high)
+
+
+def rate(outcomes: Iterable[bool]) -> Rate:
+    o = [bool(x) for x in outcomes]
+    k, n = sum(o), len(o)
+    lo, hi = wilson_interval(k, n)
+    return Rate(k, n, lo, hi)
+
+
+@dataclasses.dataclass(frozen=True)
+class PairedTest:
+    n: int
+    a_only: int  # trials A solved and B did not
+    b_only: int
+    difference: float  # rate(B) - rate(A)
+    p_value: float  # McNemar exact, two-sided
+    ci95: tuple[float, float]  # paired bootstrap of the difference
+
+    @property
+    def significant(self) -> bool:
+        return self.p_value < 1 - CONFIDENCE
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            **dataclasses.asdict(self),
+            "ci95": list(self.ci95),
+            "significant": self.significant,
+        }
+
+
+def mcnemar_exact(a: Sequence[bool], b: Sequence[bool]) -> tuple[int, int, float]:
+    """(A-only, B-only, two-sided exact p) on paired outcomes; p = 1 with no discordant pair."""
+    if len(a) != len(b):
+        raise InputError(f"paired outcomes differ in length: {len(a)} vs {len(b)}")
+    a_only = sum(1 for x, y in zip(a, b, strict=True) if x and not y)
+    b_only = sum(1 for x, y in zip(a, b, strict=True) if y and not x)
+    n = a_only + b_only
+    p = 1.0 if n == 0 else float(stats.binomtest(a_only, n, 0.5).pvalue)
+    return a_only, b_only, min(p, 1.0)
+
+
+def paired_bootstrap(
+    a: Sequence[bool], b: Sequence[bool], n_resamples: int = 10_000, seed: int = 0
+) -> tuple[float, float]:
+    """95% percentile interval of rate(B) - rate(A), resampling trials (pairs kept together)."""
+    x = np.asarray(a, dtype=float)
+    y = np.asarray(b, dtype=float)
+    if x.shape != y.shape or x.size == 0:
+        raise InputError(
+            f"paired outcomes must be equal-length and non-empty: {x.size} vs {y.size}"
+        )
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, x.size, size=(n_resamples, x.size))
+    d = (y[idx] - x[idx]).mean(axis=1)
+    lo, hi = np.quantile(d, [(1 - CONFIDENCE) / 2, 1 - (1 - CONFIDENCE) / 2])
+    return float(lo), float(hi)
+
+
+def paired_test(a: Sequence[bool], b: Sequence[bool]) -> PairedTest:
+    a_only, b_only, p = mcnemar_exact(a, b)
+    diff = (sum(map(bool, b)) - sum(map(bool, a))) / len(a)
+    return PairedTest(len(a), a_only, b_only, diff, p, paired_bootstrap(a, b))
+
+
+def group_rates(records: Sequence[dict], key: str, order: Sequence[Any]) -> dict[Any, Rate]:
+    return {v: rate(r["success"] for r in records if r.get(key) == v) for v in order}
+
+
+def mean_or_nan(values: Iterable[float]) -> float:
+    v = [float(x) for x in values]
+    return sum(v) / len(v) if v else math.nan

@@ -1,0 +1,279 @@
+"""``results.json`` and ``report.md`` for one evaluation directory, plus its plots.
+
+report.md sections: success by category in Table II's layout (every rate with its 95% Wilson
+interval), success by layer (Sec. IV-D: the height gradient and what fails where), failure
+breakdown by class (definitions in failures.py), occluded vs unoccluded scenes, recoveries,
+effort (steps, time), the tactile figure's trials, videos.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from spacedex.evaluation.failures import FAILURE_CLASSES
+from spacedex.evaluation.metrics import Rate, group_rates, mean_or_nan, rate
+from spacedex.evaluation.plots import (
+    CATEGORY_LABELS,
+    CATEGORY_ORDER,
+    plot_failure_breakdown,
+    plot_success_by_category,
+    plot_success_by_layer,
+    plot_tactile_profiles,
+)
+from spacedex.io import atomic_write_json, atomic_write_text
+
+LAYERS = (1, 2, 3)
+
+
+def _rates(d: dict[Any, Rate]) -> dict[str, dict]:
+    return {str(k): v.to_dict() for k, v in d.items()}
+
+
+def build_summary(
+    records: Sequence[dict], method: str, seed_set: str, planned: Sequence[str]
+) -> dict[str, Any]:
+    """Every number the report shows, JSON-ready; ``records`` ordered by trial index."""
+    recs = list(records)
+    failures = Counter(r["failure"] for r in recs if not r["success"])
+    variants = sorted({r["shelf_variant"] for r in recs})
+    rec_kinds = Counter(x["kind"] for r in recs for x in r["recoveries"])
+    with_rec = [r for r in recs if r["n_recoveries"] > 0]
+    wall = sum(r["wall_time_s"] for r in recs)
+    return {
+        "method": method,
+        "seed_set": seed_set,
+        "n_trials": len(recs),
+        "n_planned": len(planned),
+        "complete": len(recs) == len(planned),
+        "overall": rate(r["success"] for r in recs).to_dict(),
+        "per_category": _rates(group_rates(recs, "category", CATEGORY_ORDER)),
+        "per_layer": _rates(group_rates(recs, "layer", LAYERS)),
+        "per_shelf_variant": _rates(group_rates(recs, "shelf_variant", variants)),
+        "occlusion": {
+            "occluded": rate(r["success"] for r in recs if r["occluded"]).to_dict(),
+            "unoccluded": rate(r["success"] for r in recs if not r["occluded"]).to_dict(),
+        },
+        "failures": {c: failures.get(c, 0) for c in FAILURE_CLASSES},
+        "failures_by_category": {
+            c: dict(Counter(r["failure"] for r in recs if r["category"] == c and not r["success"]))
+            for c in CATEGORY_ORDER
+        },
+        "failures_by_layer": {
+            str(lay): dict(
+                Counter(r["failure"] for r in recs if r["layer"] == lay and not r["success"])
+            )
+            for lay in LAYERS
+        },
+        "recoveries": {
+            "regrasp": rec_kinds.get("regrasp", 0),
+            "backoff": rec_kinds.get("backoff", 0),
+            "trials_with_recovery": len(with_rec),
+            "success_after_recovery": rate(r["success"] for r in with_rec).to_dict(),
+        },
+        "chosen_view": dict(Counter(str(r["chosen_view"]) for r in recs)),
+        "mean_steps": mean_or_nan(r["steps"] for r in recs),
+        "mean_wall_time_s": mean_or_nan(r["wall_time_s"] for r in recs),
+        "total_wall_time_s": wall,
+        "trials_per_minute": 60.0 * len(recs) / wall if wall > 0 else None,
+        "mean_policy_s": mean_or_nan(r["policy_s"] for r in recs),
+        "mean_planner_s": mean_or_nan(r["planner_s"] for r in recs),
+        "trial_ids": [r["trial_id"] for r in recs],
+        "outcomes": {r["trial_id"]: bool(r["success"]) for r in recs},
+    }
+
+
+def _fmt(d: dict) -> str:
+    return Rate(d["successes"], d["trials"], d["ci95"][0], d["ci95"][1]).fmt()
+
+
+def category_table(summaries: dict[str, dict]) -> list[str]:
+    """Table II's layout, one SR column per method: 'SR % [95% CI]'."""
+    methods = list(summaries)
+    first = next(iter(summaries.values()))
+    head = (
+        "| Object Category | Trials | " + " | ".join(f"{m} SR % [95% CI]" for m in methods) + " |"
+    )
+    lines = [head, "|" + "---|" * (2 + len(methods))]
+    for c in CATEGORY_ORDER:
+        cells = [_fmt(s["per_category"][c]) for s in summaries.values()]
+        lines.append(
+            f"| {CATEGORY_LABELS[c]} | {first['per_category'][c]['trials']} | "
+            + " | ".join(cells)
+            + " |"
+        )
+    cells = [_fmt(s["overall"]) for s in summaries.values()]
+    lines.append(
+        f"| **Overall Average** | {first['overall']['trials']} | " + " | ".join(cells) + " |"
+    )
+    return lines
+
+
+def layer_table(s: dict) -> list[str]:
+    lines = [
+        "| Layer | Trials | SR % [95% CI] | Shelf collisions | Most common failure |",
+        "|---|---|---|---|---|",
+    ]
+    names = {"1": "1 (bottom)", "2": "2 (middle)", "3": "3 (top)"}
+    for lay in ("1", "2", "3"):
+        fails = s["failures_by_layer"][lay]
+        common = max(fails.items(), key=lambda kv: kv[1]) if fails else None
+        common_s = f"{FAILURE_CLASSES[common[0]][0]} ({common[1]})" if common else "--"
+        lines.append(
+            f"| {names[lay]} | {s['per_layer'][lay]['trials']} | {_fmt(s['per_layer'][lay])} | "
+            f"{fails.get('shelf_collision', 0)} | {common_s} |"
+        )
+    return lines
+
+
+def failure_table(s: dict) -> list[str]:
+    n = s["n_trials"]
+    n_fail = sum(s["failures"].values())
+    lines = [
+        "| Failure class | Count | % of trials | % of failures | Definition |",
+        "|---|---|---|---|---|",
+    ]
+    for c, (label, definition) in FAILURE_CLASSES.items():
+        k = s["failures"].get(c, 0)
+        pt = f"{100 * k / n:.1f}" if n else "--"
+        pf = f"{100 * k / n_fail:.1f}" if n_fail else "--"
+        lines.append(f"| {label} (`{c}`) | {k} | {pt} | {pf} | {definition} |")
+    lines.append(
+        f"| **all failures** | {n_fail} | {100 * n_fail / n:.1f} | 100 | |"
+        if n
+        else "| **all failures** | 0 | -- | -- | |"
+    )
+    return lines
+
+
+def failure_by_category_table(s: dict) -> list[str]:
+    used = [c for c in FAILURE_CLASSES if s["failures"].get(c, 0)]
+    if not used:
+        return ["No failures."]
+    lines = ["| Category | " + " | ".join(FAILURE_CLASSES[c][0] for c in used) + " | failure rate % |",
+             "|---|" + "---|" * (len(used) + 1)]  # fmt: skip
+    for cat in CATEGORY_ORDER:
+        f = s["failures_by_category"][cat]
+        pc = s["per_category"][cat]
+        fr = f"{100 * (1 - pc['rate']):.1f}" if pc["trials"] else "--"
+        lines.append(
+            f"| {CATEGORY_LABELS[cat]} | "
+            + " | ".join(str(f.get(c, 0)) for c in used)
+            + f" | {fr} |"
+        )
+    return lines
+
+
+def render_report(
+    s: dict, cfg: dict, plots: dict[str, str], tactile: dict, videos: list[str]
+) -> str:
+    L: list[str] = [f"# Evaluation: {s['method']} on {s['seed_set']}", ""]
+    status = "complete" if s["complete"] else f"PARTIAL: {s['n_trials']} of {s['n_planned']} trials"
+    L += [
+        f"- trials: {s['n_trials']} ({status}); policy `{cfg['policy']}`, planner `{cfg['planner']}`, "
+        f"image {cfg['image_size']} px, max {cfg['max_steps']} steps per trial",
+        f"- overall success: **{_fmt(s['overall'])}** (% [95% Wilson interval])",
+        "",
+        "## Success by object category (Table II layout)",
+        "",
+        *category_table({s["method"]: s}),
+        "",
+        "## Success by shelf layer (Sec. IV-D)",
+        "",
+        *layer_table(s),
+        "",
+        "## Failure breakdown",
+        "",
+        *failure_table(s),
+        "",
+        "Failures by category:",
+        "",
+        *failure_by_category_table(s),
+        "",
+        "## Occlusion and shelf variants",
+        "",
+        "| Scenes | Trials | SR % [95% CI] |",
+        "|---|---|---|",
+        f"| target occluded at the start | {s['occlusion']['occluded']['trials']} | {_fmt(s['occlusion']['occluded'])} |",
+        f"| unoccluded | {s['occlusion']['unoccluded']['trials']} | {_fmt(s['occlusion']['unoccluded'])} |",
+    ]
+    for v, r in s["per_shelf_variant"].items():
+        L.append(f"| shelf `{v}` | {r['trials']} | {_fmt(r)} |")
+    rec = s["recoveries"]
+    L += [
+        "",
+        "## Local recovery",
+        "",
+        f"- re-grasps after a detected slip: {rec['regrasp']}; back-offs after shelf contact: {rec['backoff']}",
+        f"- trials with at least one recovery: {rec['trials_with_recovery']}, of which successful: "
+        f"{_fmt(rec['success_after_recovery'])}",
+        f"- chosen views: {', '.join(f'{k}: {v}' for k, v in sorted(s['chosen_view'].items()))}",
+        "",
+        "## Effort",
+        "",
+        f"- mean steps per trial: {s['mean_steps']:.1f}; mean wall time per trial: {s['mean_wall_time_s']:.2f} s "
+        f"(planner {s['mean_planner_s']:.3f} s, policy {s['mean_policy_s']:.2f} s)",
+        f"- throughput: {s['trials_per_minute']:.2f} trials/min (sum of per-trial wall times)"
+        if s["trials_per_minute"]
+        else "- throughput: --",
+        "",
+        "## Figures",
+        "",
+    ]
+    for title, rel in plots.items():
+        L.append(f"- {title}: `{rel}`")
+    for cat, t in tactile.items():
+        if t:
+            onsets = ", ".join(
+                f"{k} {v:.2f}s" if v is not None else f"{k} --"
+                for k, v in t["first_contact_s"].items()
+            )
+            L.append(
+                f"- tactile profile, {cat}: trial {t['index']} ({t['object']}); first contact: {onsets}"
+            )
+        else:
+            L.append(f"- tactile profile, {cat}: no trial with fingertip contact")
+    if videos:
+        L += ["", "## Videos", ""] + [f"- `{v}`" for v in videos]
+    L.append("")
+    return "\n".join(L)
+
+
+def write_report(
+    out: str | Path, records: Sequence[dict], cfg: Any, seed_set: str
+) -> dict[str, Any]:
+    """Write results.json, report.md and plots/ in ``out``; returns the summary."""
+    import json
+
+    from spacedex.evaluation.runner import CONFIG_FILE, method_name
+
+    out = Path(out)
+    meta = json.loads((out / CONFIG_FILE).read_text())
+    summary = build_summary(records, method_name(cfg), seed_set, meta["trial_ids"])
+    plots_dir = out / "plots"
+    plots = {
+        "success by category": plot_success_by_category(
+            {summary["method"]: summary}, plots_dir / "success_by_category.png"
+        ),
+        "success by layer": plot_success_by_layer(
+            {summary["method"]: summary}, plots_dir / "success_by_layer.png"
+        ),
+        "failure breakdown": plot_failure_breakdown(
+            {summary["method"]: summary}, plots_dir / "failure_breakdown.png"
+        ),
+    }
+    tactile_path, tactile = plot_tactile_profiles(records, plots_dir / "tactile_profiles.png")
+    plots["fingertip force-intensity profiles"] = tactile_path
+    rel = {k: str(Path(v).relative_to(out)) for k, v in plots.items()}
+    videos = [r["video"] for r in records if r.get("video")]
+    summary["plots"] = rel
+    summary["tactile_figure"] = tactile
+    summary["videos"] = videos
+    summary["config"] = cfg.to_dict()
+    atomic_write_json(out / "results.json", summary)
+    atomic_write_text(
+        out / "report.md", render_report(summary, cfg.to_dict(), rel, tactile, videos)
+    )
+    return summary

@@ -1,0 +1,197 @@
+"""Run an evaluation: a fixed trial set, one record per trial, resumable, optionally parallel.
+
+``evaluate(cfg, out)`` writes into ``out``:
+
+* ``config.json`` -- the resolved EvalConfig plus the trial list (ids), written first;
+* ``trials.jsonl`` -- one record per finished trial, appended and fsync'ed as each finishes; a
+  killed run loses at most the trial in flight, and a rerun with the same config skips every
+  trial already recorded (a torn last line is dropped before appending);
+* ``results.json``, ``report.md``, ``plots/*.png`` and ``videos/*.mp4`` (see report.py).
+
+``workers > 1`` starts that many processes (spawn), each with its own simulator, planner and
+policy; the parent alone writes records, so appends never interleave.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing as mp
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from spacedex.errors import InputError
+from spacedex.evaluation.config import EvalConfig
+from spacedex.evaluation.policies import describe_policy, load_eval_policy
+from spacedex.evaluation.seeds import TrialSpec, resolve_trials
+from spacedex.io import append_jsonl, atomic_write_json, atomic_write_text, read_jsonl
+
+TRIALS_FILE = "trials.jsonl"
+CONFIG_FILE = "config.json"
+
+
+def method_name(cfg: EvalConfig) -> str:
+    return cfg.method or describe_policy(cfg.policy)
+
+
+class TrialWorker:
+    """One simulator + agent; runs trials one after another."""
+
+    def __init__(self, cfg: EvalConfig, threads: int | None = None) -> None:
+        import torch
+
+        from spacedex.agent import SpaceDexAgent
+        from spacedex.sim.env import TieredShelfGraspEnv
+
+        if threads:
+            torch.set_num_threads(threads)
+        self.cfg = cfg
+        self.env = TieredShelfGraspEnv(cfg.sim_config(), render_mode="rgb_array")
+        policy = load_eval_policy(cfg.policy, cfg.policy_overrides, self.env)
+        self.agent = SpaceDexAgent(policy, cfg.agent.override(planner=cfg.planner))
+        self.method = method_name(cfg)
+
+    def run(self, spec: TrialSpec, video_path: str | None) -> dict[str, Any]:
+        from spacedex.evaluation.trial import run_trial
+
+        return run_trial(spec, self.env, self.agent, self.method, video_path)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+_WORKER: TrialWorker | None = None
+
+
+def _init_worker(cfg_dict: dict, threads: int) -> None:
+    global _WORKER
+    import spacedex  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
+
+    _WORKER = TrialWorker(EvalConfig.from_dict(cfg_dict), threads)
+
+
+def _run_in_worker(spec: TrialSpec, video_path: str | None) -> dict[str, Any]:
+    assert _WORKER is not None, "worker not initialised"
+    return _WORKER.run(spec, video_path)
+
+
+def _repair_jsonl(path: Path) -> None:
+    """Drop a torn last line (a kill mid-write), so the next append starts on a fresh line."""
+    if not path.exists():
+        return
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        keep = data[: data.rfind(b"\n") + 1]
+        atomic_write_text(path, keep.decode("utf-8"))
+
+
+def _check_same_run(out: Path, cfg: EvalConfig, trial_ids: Sequence[str]) -> None:
+    import json
+
+    path = out / CONFIG_FILE
+    if not path.exists():
+        return
+    old = json.loads(path.read_text())
+    mine = {"identity": cfg.identity(), "trial_ids": list(trial_ids)}
+    theirs = {"identity": old.get("identity"), "trial_ids": old.get("trial_ids")}
+    if mine != theirs:
+        diff = sorted(
+            k
+            for k in set(mine["identity"]) | set(theirs["identity"] or {})
+            if mine["identity"].get(k) != (theirs["identity"] or {}).get(k)
+        )
+        what = f"config fields {diff}" if diff else "trial list"
+        raise InputError(
+            f"{out} holds an evaluation with different settings ({what} differ); resume it with "
+            "the same arguments or choose a new --out"
+        )
+
+
+def load_records(out: str | Path, trial_ids: Sequence[str] | None = None) -> list[dict]:
+    """Finished records in ``out`` (the last one per trial), ordered by trial index."""
+    by_id: dict[str, dict] = {}
+    for r in read_jsonl(Path(out) / TRIALS_FILE):
+        if "trial_id" in r:
+            by_id[r["trial_id"]] = r
+    if trial_ids is not None:
+        by_id = {k: v for k, v in by_id.items() if k in set(trial_ids)}
+    return sorted(by_id.values(), key=lambda r: r["index"])
+
+
+def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict[str, Any]:
+    """Run (or resume) an evaluation into ``out``; returns the summary written to results.json."""
+    from spacedex.evaluation.report import write_report
+
+    out = Path(out)
+    set_name, specs = resolve_trials(cfg.seed_set, cfg.seeds, cfg.split, cfg.trials)
+    ids = [s.trial_id for s in specs]
+    if len(set(ids)) != len(ids):
+        raise InputError(f"trial set {set_name!r} has duplicate trials")
+    out.mkdir(parents=True, exist_ok=True)
+    _check_same_run(out, cfg, ids)
+    atomic_write_json(
+        out / CONFIG_FILE,
+        {
+            "identity": cfg.identity(),
+            "config": cfg.to_dict(),
+            "method": method_name(cfg),
+            "seed_set": set_name,
+            "trial_ids": ids,
+            "sim_config": cfg.sim_config().to_dict(),
+        },
+    )
+    path = out / TRIALS_FILE
+    _repair_jsonl(path)
+    done = {r["trial_id"] for r in load_records(out, ids)}
+    todo = [s for s in specs if s.trial_id not in done]
+    first_indices = {s.index for s in specs[: cfg.videos]}
+
+    def finish(rec: dict[str, Any]) -> dict[str, Any]:
+        # Videos are recorded relative to the evaluation directory, so it can be moved.
+        if rec.get("video"):
+            rec["video"] = os.path.relpath(rec["video"], out)
+        append_jsonl(path, rec)
+        bar.update(1)
+        bar.set_postfix(success=rec["success"], failure=rec["failure"])
+        return rec
+
+    def video_for(s: TrialSpec) -> str | None:
+        return (
+            str(out / "videos" / f"trial_{s.index:04d}.mp4") if s.index in first_indices else None
+        )
+
+    bar = tqdm(
+        total=len(specs),
+        initial=len(specs) - len(todo),
+        desc=f"eval {method_name(cfg)} on {set_name}",
+        unit="trial",
+        disable=not progress,
+    )
+    n_workers = min(cfg.workers, max(len(todo), 1))
+    threads = cfg.torch_threads or max(1, (os.cpu_count() or 1) // n_workers)
+    try:
+        if n_workers == 1:
+            if todo:
+                worker = TrialWorker(cfg, threads)
+                try:
+                    for s in todo:
+                        finish(worker.run(s, video_for(s)))
+                finally:
+                    worker.close()
+        else:
+            with cf.ProcessPoolExecutor(
+                max_workers=n_workers,
+                mp_context=mp.get_context("spawn"),
+                initializer=_init_worker,
+                initargs=(cfg.to_dict(), threads),
+            ) as pool:
+                futures = [pool.submit(_run_in_worker, s, video_for(s)) for s in todo]
+                for fut in cf.as_completed(futures):
+                    finish(fut.result())
+    finally:
+        bar.close()
+    records = load_records(out, ids)
+    return write_report(out, records, cfg, set_name)

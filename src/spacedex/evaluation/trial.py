@@ -1,0 +1,76 @@
+"""One evaluation trial: reset the simulator to a TrialSpec's scene, run the agent, make a record.
+
+The record is one JSON-ready dict (one line of ``trials.jsonl``): the scene (seed, object,
+category, layer, shelf variant, blockers, per-view target visibility), what the agent did
+(chosen view, sub-tasks, recoveries), the outcome (success, failure class, the simulator's own
+failure), effort (steps, simulated and wall time, planner and policy time) and the reduced
+tactile trace of the target's grasp (for the force-intensity figure).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from spacedex.agent import SimRobot, SpaceDexAgent
+from spacedex.evaluation.failures import classify
+from spacedex.evaluation.seeds import TrialSpec
+from spacedex.evaluation.video import write_video
+
+RECORD_VERSION = 1
+
+
+def run_trial(
+    spec: TrialSpec,
+    env: Any,
+    agent: SpaceDexAgent,
+    method: str,
+    video_path: str | Path | None = None,
+) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    robot = SimRobot(env, record_frames=video_path is not None)
+    obs, info = robot.reset(seed=spec.scene_seed, options=spec.reset_options())
+    u = robot.unwrapped
+    scene = u.world.scene
+    result = agent.run(robot, obs["instruction"], seed=spec.scene_seed)
+    r = result.to_dict()
+    final = robot.info
+    video = None
+    if video_path is not None and robot.frames:
+        video = str(write_video(robot.frames, video_path, fps=int(u.cfg.control_hz)))
+    failure = classify(r, u.cfg.success_lift_m)
+    plan = r["plan"]
+    return {
+        "version": RECORD_VERSION,
+        "method": method,
+        **spec.to_dict(),
+        "object": scene.objects[0].name,
+        "object_key": scene.target,
+        "instruction": r["instruction"],
+        "occluded": bool(scene.blockers),
+        "blockers": [list(b) for b in scene.blockers],
+        "target_visibility": info.get("target_visibility"),
+        "plan_type": plan.get("type"),
+        "chosen_view": r["chosen_view"],
+        "plan_confidence": plan.get("confidence"),
+        "plan_reason": plan.get("reason") or plan.get("error"),
+        "subtasks": r["subtasks"],
+        "success": bool(r["success"]),
+        "failure": failure,
+        "env_failure": r["robot_failure"],
+        "recoveries": r["recoveries"],
+        "n_recoveries": len(r["recoveries"]),
+        "steps": int(r["steps"]),
+        "sim_time_s": float(final.get("time", 0.0)),
+        "wall_time_s": time.perf_counter() - t0,
+        "planner_s": r["planner_s"],
+        "policy_s": r["policy_s"],
+        "max_shelf_force": max((s["max_shelf_force"] for s in r["subtasks"]), default=0.0),
+        "goal_touched": bool(r["touched"]),
+        "control_hz": float(u.cfg.control_hz),
+        "tactile_trace": r["tactile_trace"],
+        "saturated_trace": r["saturated_trace"],
+        "lift_trace": r["lift_trace"],
+        "video": video,
+    }
