@@ -25,6 +25,6 @@ def load_policy(path: str | os.PathLike, map_location: str = "cpu", **overrides)
     A training output directory is accepted too and resolves to its ``latest`` checkpoint.
     """
     path = Path(path)
-    if (path / "latest").is_dir() and not (path / "config.json").is_file():
+    if (path / "latest").is_dir() and not (path / "model.safetensors").is_file():
         path = path / "latest"
     return SpaceDexPolicy.from_pretrained(path, map_location=map_location, **overrides)

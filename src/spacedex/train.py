@@ -1,0 +1,306 @@
+"""Training loop (Accelerate): ``spacedex train --preset NAME --data DIR --out DIR``.
+
+Outputs in OUT/:
+
+    config.json              resolved TrainConfig (policy config nested) and the data directory
+    train_log.jsonl          one line per ``log_every`` steps: step, epoch, losses, lr, samples/s
+    checkpoints/step_NNNNNNN policy checkpoints (save_pretrained: config.json + model.safetensors)
+    latest/                  the newest policy checkpoint (what ``load_policy(OUT)`` loads)
+    state/step_NNNNNNN       optimizer, scheduler, RNG, EMA state (accelerator.save_state)
+    state/latest.json        which state to resume from, written after the state itself
+
+Re-running the same command after a kill resumes from state/latest.json: same step count, same
+learning-rate schedule, same data order. Only max_steps and epochs may change on resume.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch.utils.data import DataLoader, Sampler
+
+from spacedex.config import Config, check_choice, check_range, get_preset, parse_overrides
+from spacedex.errors import ConfigError, SpaceDexError
+from spacedex.io import append_jsonl, atomic_write_json, atomic_write_text, read_jsonl
+from spacedex.policy.config import PolicyConfig
+
+RESUMABLE_CHANGES = ("max_steps", "epochs")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig(Config):
+    policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
+    lr: float = 1e-4
+    weight_decay: float = 1e-4
+    batch_size: int = 16
+    epochs: int = 120
+    max_steps: int = 0  # 0: epochs x steps per epoch; otherwise stop after this many steps
+    warmup_steps: int = 2000
+    grad_clip: float = 1.0  # 0 disables clipping
+    ema: bool = False
+    ema_decay: float = 0.9999  # upper bound; the warm-up schedule ramps towards it
+    checkpoint_every: int = 1000
+    keep_checkpoints: int = 3  # 0 keeps every one
+    log_every: int = 50
+    seed: int = 0
+    num_workers: int = 0
+    mixed_precision: str = "no"  # "bf16" uses autocast (AMX on recent x86 CPUs, any GPU)
+    num_threads: int = 0  # torch intra-op threads; 0 leaves torch's default
+
+    def validate(self) -> None:
+        check_range("lr", self.lr, 0.0)
+        check_range("weight_decay", self.weight_decay, 0.0)
+        for f in ("batch_size", "epochs", "checkpoint_every", "log_every"):
+            check_range(f, getattr(self, f), 1)
+        for f in ("max_steps", "warmup_steps", "keep_checkpoints", "num_workers", "num_threads"):
+            check_range(f, getattr(self, f), 0)
+        check_range("grad_clip", self.grad_clip, 0.0)
+        check_range("ema_decay", self.ema_decay, 0.0, 1.0)
+        check_choice("mixed_precision", self.mixed_precision, ["no", "bf16", "fp16"])
+
+
+class EpochSampler(Sampler[int]):
+    """A permutation per epoch from (seed, epoch), so a resumed run sees the same order.
+
+    ``skip`` drops the first samples of the permutation once, to resume mid-epoch.
+    """
+
+    def __init__(self, n: int, seed: int) -> None:
+        self.n, self.seed, self.epoch, self.skip = n, seed, 0, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __iter__(self):
+        g = torch.Generator().manual_seed(self.seed * 100_003 + self.epoch)
+        order = torch.randperm(self.n, generator=g).tolist()
+        skip, self.skip = self.skip, 0
+        return iter(order[skip:])
+
+    def __len__(self) -> int:
+        return self.n - self.skip
+
+
+def _check_resume_config(out: Path, resolved: dict[str, Any]) -> None:
+    path = out / "config.json"
+    if not path.is_file():
+        return
+    old = json.loads(path.read_text())
+    keys = sorted(set(old) | set(resolved))
+    diff = []
+    for k in keys:
+        if k == "train":
+            a, b = old.get(k, {}), resolved.get(k, {})
+            diff += [
+                f"train.{f}"
+                for f in sorted(set(a) | set(b))
+                if f not in RESUMABLE_CHANGES and a.get(f) != b.get(f)
+            ]
+        elif old.get(k) != resolved.get(k):
+            diff.append(k)
+    if diff:
+        raise ConfigError(
+            f"{out} holds a run with different settings ({', '.join(diff)}); resume with the same "
+            f"command (only {list(RESUMABLE_CHANGES)} may change) or pick a new --out"
+        )
+
+
+def _prune(folder: Path, keep: int) -> None:
+    if keep <= 0 or not folder.is_dir():
+        return
+    dirs = sorted(p for p in folder.iterdir() if p.is_dir() and p.name.startswith("step_"))
+    for p in dirs[:-keep]:
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def train(
+    cfg: TrainConfig, data_dir: str | Path, out_dir: str | Path, progress: bool = True
+) -> dict:
+    """Train (or resume) a policy; returns a summary of the last step."""
+    from accelerate import Accelerator
+    from accelerate.utils import set_seed
+    from diffusers.optimization import get_cosine_schedule_with_warmup
+    from diffusers.training_utils import EMAModel
+    from tqdm.auto import tqdm
+
+    from spacedex.data import SequenceDataset, load_stats
+    from spacedex.policy.policy import SpaceDexPolicy
+
+    data_dir, out = Path(data_dir), Path(out_dir)
+    if cfg.num_threads:
+        torch.set_num_threads(cfg.num_threads)
+    resolved = {"train": cfg.to_dict(), "data": str(data_dir.resolve())}
+    _check_resume_config(out, resolved)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "config.json", resolved)
+
+    accelerator = Accelerator(mixed_precision=cfg.mixed_precision)
+    set_seed(cfg.seed)
+    stats = load_stats(data_dir)
+    dataset = SequenceDataset.from_config(data_dir, cfg.policy)
+    global_batch = cfg.batch_size * accelerator.num_processes
+    drop_last = len(dataset) >= global_batch
+    steps_per_epoch = len(dataset) // global_batch if drop_last else 1
+    total = cfg.max_steps or cfg.epochs * steps_per_epoch
+
+    policy = SpaceDexPolicy(cfg.policy)
+    policy.set_normalization(stats)
+    params = [p for p in policy.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    scheduler = get_cosine_schedule_with_warmup(optimizer, cfg.warmup_steps, total)
+    sampler = EpochSampler(len(dataset), cfg.seed)
+    loader = DataLoader(
+        dataset,
+        batch_size=cfg.batch_size,
+        sampler=sampler,
+        drop_last=drop_last,
+        num_workers=cfg.num_workers,
+        persistent_workers=cfg.num_workers > 0,
+        # Its own generator: creating an iterator must not draw from the global RNG, or a
+        # resumed run would sample different noise than an uninterrupted one.
+        generator=torch.Generator().manual_seed(cfg.seed),
+    )
+    ema = (
+        EMAModel(params, decay=cfg.ema_decay, use_ema_warmup=True, power=0.75) if cfg.ema else None
+    )
+    policy, optimizer, scheduler, loader = accelerator.prepare(policy, optimizer, scheduler, loader)
+    if ema is not None:
+        ema.to(accelerator.device)
+        accelerator.register_for_checkpointing(ema)
+
+    step = 0
+    pointer = out / "state" / "latest.json"
+    if pointer.is_file():
+        info = json.loads(pointer.read_text())
+        accelerator.load_state(str(out / "state" / info["dir"]))
+        step = int(info["step"])
+        # Drop log lines of steps whose state was lost with the kill.
+        kept = [r for r in read_jsonl(out / "train_log.jsonl") if r.get("step", 0) <= step]
+        atomic_write_text(out / "train_log.jsonl", "".join(json.dumps(r) + "\n" for r in kept))
+
+    def save(at: int) -> None:
+        model = accelerator.unwrap_model(policy)
+        if ema is not None:
+            ema.store(model.parameters())
+            ema.copy_to(model.parameters())
+        try:
+            model.save_pretrained(out / "checkpoints" / f"step_{at:07d}")
+            model.save_pretrained(out / "latest")
+        finally:
+            if ema is not None:
+                ema.restore(model.parameters())
+        name = f"step_{at:07d}"
+        accelerator.save_state(str(out / "state" / name))
+        atomic_write_json(pointer, {"step": at, "dir": name})
+        _prune(out / "state", 1)
+        _prune(out / "checkpoints", cfg.keep_checkpoints)
+
+    bar = tqdm(total=total, initial=step, disable=not progress, desc="train", unit="step")
+    last: dict[str, float] = {}
+    policy.train()
+    t0, seen = time.perf_counter(), 0
+    try:
+        while step < total:
+            epoch, offset = divmod(step, steps_per_epoch)
+            loader.set_epoch(epoch)
+            sampler.skip = offset * global_batch
+            for batch in loader:
+                losses = policy(batch)
+                accelerator.backward(losses["loss"])
+                if cfg.grad_clip > 0:
+                    accelerator.clip_grad_norm_(params, cfg.grad_clip)
+                optimizer.step()
+                scheduler.step()
+                optimizer.zero_grad(set_to_none=True)
+                if ema is not None:
+                    ema.step(params)
+                step += 1
+                seen += batch["action"].shape[0]
+                last = {k: float(v.detach()) for k, v in losses.items()}
+                bar.update(1)
+                bar.set_postfix(loss=f"{last['loss']:.4f}")
+                if step % cfg.log_every == 0 or step == total:
+                    rate = seen / max(time.perf_counter() - t0, 1e-9)
+                    rec = {
+                        "step": step,
+                        "epoch": epoch,
+                        **last,
+                        "lr": scheduler.get_last_lr()[0],
+                        "samples_per_s": rate,
+                    }
+                    if not math.isfinite(last["loss"]):
+                        raise SpaceDexError(f"loss became {last['loss']} at step {step}")
+                    if accelerator.is_main_process:
+                        append_jsonl(out / "train_log.jsonl", rec)
+                    t0, seen = time.perf_counter(), 0
+                if step % cfg.checkpoint_every == 0 or step == total:
+                    save(step)
+                if step >= total:
+                    break
+    except KeyboardInterrupt:
+        bar.close()
+        save(step)  # an interrupt keeps everything up to now
+        raise
+    bar.close()
+    return {"step": step, "total_steps": total, **last}
+
+
+def build_config(preset: str, overrides: dict[str, Any], max_steps: int | None) -> TrainConfig:
+    cfg = TrainConfig(policy=get_preset("policy", preset))
+    if overrides:
+        cfg = cfg.override(**overrides)
+    if max_steps is not None:
+        cfg = cfg.override(max_steps=max_steps)
+    return cfg
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``spacedex train --preset NAME --data DIR --out DIR [--max-steps N] [--set k=v ...]``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["train"]:
+        argv = argv[1:]
+    parser = argparse.ArgumentParser(
+        prog="spacedex train", description="Train the low-level controller on a demo dataset."
+    )
+    parser.add_argument("--preset", default="cpu", help="policy preset (default: cpu)")
+    parser.add_argument("--data", required=True, help="dataset directory (holds dataset.zarr)")
+    parser.add_argument("--out", required=True, help="output directory; re-run to resume")
+    parser.add_argument("--max-steps", type=int, default=None, help="stop after N steps")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        nargs="+",
+        action="extend",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config overrides, e.g. lr=3e-4 policy.d_model=128 (see docs/policy.md)",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    args = parser.parse_args(argv)
+    try:
+        cfg = build_config(args.preset, parse_overrides(args.overrides), args.max_steps)
+        summary = train(cfg, args.data, args.out, progress=not args.no_progress)
+    except SpaceDexError as e:
+        print(f"spacedex train: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            "spacedex train: interrupted; state saved, re-run the command to resume",
+            file=sys.stderr,
+        )
+        return 130
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

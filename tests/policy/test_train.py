@@ -1,0 +1,137 @@
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
+from data_helpers import write_synthetic_dataset  # noqa: E402
+from policy_helpers import make_obs  # noqa: E402
+
+from spacedex.errors import ConfigError  # noqa: E402
+from spacedex.io import read_jsonl  # noqa: E402
+from spacedex.policy import load_policy  # noqa: E402
+from spacedex.train import TrainConfig, build_config, main, train  # noqa: E402
+
+TINY = [
+    "policy.image_size=28",
+    "policy.vision_width=32",
+    "policy.vision_layers=1",
+    "policy.vision_heads=2",
+    "policy.mask_channels=8",
+    "policy.d_model=32",
+    "policy.xattn_heads=2",
+    "policy.dit_layers=2",
+    "policy.dit_heads=2",
+    "policy.wrist_layers=1",
+    "policy.horizon=8",
+    "policy.n_action_steps=4",
+    "policy.num_inference_steps=4",
+    "warmup_steps=2",
+    "batch_size=8",
+    "log_every=1",
+    "checkpoint_every=5",
+    "num_threads=2",
+]
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory) -> Path:
+    return write_synthetic_dataset(tmp_path_factory.mktemp("train") / "ds", n_episodes=3, length=10)
+
+
+def test_loss_decreases(tmp_path, data_dir) -> None:
+    from spacedex.config import parse_overrides
+
+    cfg = build_config("cpu", parse_overrides([*TINY, "lr=3e-3"]), max_steps=40)
+    train(cfg, data_dir, tmp_path / "run", progress=False)
+    log = read_jsonl(tmp_path / "run" / "train_log.jsonl")
+    losses = [r["loss"] for r in log]
+    assert len(losses) == 40
+    assert np.mean(losses[-8:]) < 0.75 * np.mean(losses[:8])
+
+
+def test_cli_resume_continues_step_count(tmp_path, data_dir) -> None:
+    out = tmp_path / "run"
+    args = [
+        "train",
+        "--preset",
+        "cpu",
+        "--data",
+        str(data_dir),
+        "--out",
+        str(out),
+        "--no-progress",
+        "--set",
+        *TINY,
+    ]
+    assert main([*args, "--max-steps", "7"]) == 0
+    assert json.loads((out / "state" / "latest.json").read_text())["step"] == 7
+    assert (out / "checkpoints" / "step_0000005").is_dir() and (out / "latest").is_dir()
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["train"]["policy"]["d_model"] == 32 and cfg["train"]["max_steps"] == 7
+    # Simulate a kill after step 9's log line but before its state: the line is dropped on resume.
+    with open(out / "train_log.jsonl", "a") as f:
+        f.write(json.dumps({"step": 9, "loss": 1.0}) + "\n")
+    assert main([*args, "--max-steps", "12"]) == 0
+    steps = [r["step"] for r in read_jsonl(out / "train_log.jsonl")]
+    assert steps == list(range(1, 13))
+    assert json.loads((out / "state" / "latest.json").read_text())["step"] == 12
+    assert sorted(p.name for p in (out / "state").iterdir()) == ["latest.json", "step_0000012"]
+    policy = load_policy(out)
+    a = policy.predict_chunk(make_obs(policy.cfg), seed=0)
+    assert a.shape == (8, 22) and np.isfinite(a).all()
+    # A different config in the same --out is refused with a clear message.
+    assert main([*args, "--set", "lr=0.5"]) == 2
+    with pytest.raises(ConfigError, match="train.lr"):
+        train(build_config("cpu", {"lr": 0.5, "policy.d_model": 32}, None), data_dir, out)
+
+
+def test_interrupted_run_resumes_exactly(tmp_path, data_dir, monkeypatch) -> None:
+    import spacedex.train as train_mod
+    from spacedex.config import parse_overrides
+
+    cfg = build_config("cpu", parse_overrides([*TINY, "checkpoint_every=100"]), max_steps=6)
+    train(cfg, data_dir, tmp_path / "a", progress=False)
+
+    real_append = train_mod.append_jsonl
+
+    def append_then_interrupt(path, record):
+        real_append(path, record)
+        if record["step"] == 3:
+            raise KeyboardInterrupt  # Ctrl-C in the middle of the run
+
+    monkeypatch.setattr(train_mod, "append_jsonl", append_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, data_dir, tmp_path / "b", progress=False)
+    assert json.loads((tmp_path / "b" / "state" / "latest.json").read_text())["step"] == 3
+    monkeypatch.setattr(train_mod, "append_jsonl", real_append)
+    train(cfg, data_dir, tmp_path / "b", progress=False)
+
+    la = read_jsonl(tmp_path / "a" / "train_log.jsonl")
+    lb = read_jsonl(tmp_path / "b" / "train_log.jsonl")
+    assert [r["step"] for r in lb] == [1, 2, 3, 4, 5, 6]
+    assert np.allclose([r["loss"] for r in la], [r["loss"] for r in lb], rtol=1e-5)
+    pa, pb = load_policy(tmp_path / "a"), load_policy(tmp_path / "b")
+    for (n, x), (_, y) in zip(pa.state_dict().items(), pb.state_dict().items(), strict=True):
+        assert torch.allclose(x, y, atol=1e-6), n
+
+
+def test_ema_checkpoint(tmp_path, data_dir) -> None:
+    from spacedex.config import parse_overrides
+
+    cfg = build_config("cpu", parse_overrides([*TINY, "ema=true"]), max_steps=3)
+    train(cfg, data_dir, tmp_path / "e", progress=False)
+    assert load_policy(tmp_path / "e").cfg.d_model == 32
+
+
+def test_train_config_strict() -> None:
+    with pytest.raises(ConfigError, match="unknown key"):
+        TrainConfig().override(learning_rate=1.0)
+    with pytest.raises(ConfigError, match="mixed_precision"):
+        TrainConfig(mixed_precision="fp8")
+    assert main(["--preset", "nope", "--data", "x", "--out", "y"]) == 2
