@@ -50,8 +50,10 @@ class ArmIK:
         *,
         posture_cost: float = 1e-2,
         shelf_clearance: float = 0.01,
+        first_guarded_link: str = "arm_link3",
     ) -> None:
         cfg = cfg or SimConfig()
+        self.front_x = cfg.shelf_front_x
         self.model = _ik_model(shelf_variant, cfg.shelf_front_x)
         self.robot = RobotIndex.from_model(self.model)
         self.configuration = mink.Configuration(self.model)
@@ -68,7 +70,7 @@ class ArmIK:
                 self.model.geom(g).name
                 for g in self.robot.geoms
                 if self.model.geom(g).name
-                and self.model.geom_bodyid[g] >= self.model.body("arm_link5").id
+                and self.model.geom_bodyid[g] >= self.model.body(first_guarded_link).id
             ]
             self.limits.append(
                 mink.CollisionAvoidanceLimit(
@@ -93,7 +95,9 @@ class ArmIK:
         q[self.robot.qpos] = q_seed
         self.configuration.update(q)
         self.posture.set_target(q)
-        target = mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(np.asarray(rotation)), np.asarray(position))
+        target = mink.SE3.from_rotation_and_translation(
+            mink.SO3.from_matrix(np.asarray(rotation)), np.asarray(position)
+        )
         self.task.set_target(target)
         tasks = [self.task, self.posture]
         for _ in range(iterations):
@@ -113,6 +117,13 @@ class ArmIK:
             min_shelf_distance=self._shelf_distance(),
         )
 
+    def shelf_distance_at(self, q: np.ndarray) -> float:
+        """Smallest robot-shelf signed distance at joint positions ``q`` (22,)."""
+        qq = np.zeros(self.model.nq)
+        qq[self.robot.qpos] = q
+        self.configuration.update(qq)
+        return self._shelf_distance()
+
     def _shelf_distance(self) -> float:
         if self._shelf_geoms.size == 0:
             return float("inf")
@@ -125,3 +136,72 @@ class ArmIK:
                 dist = mujoco.mj_geomDistance(self.model, d, int(g), int(s), 0.05, fromto)
                 best = min(best, dist)
         return best
+
+
+def ready_pose(
+    ik: ArmIK, position: np.ndarray, rotation: np.ndarray, elbow_side: float | None = None
+) -> np.ndarray:
+    """A collision-free seed in front of the shelf at the target's height, with the hand already
+    turned to ``rotation`` and the elbow out to one side at about the hand's height: from there
+    the forearm enters the shelf level, under the ceiling board, and IK into the shelf converges.
+    """
+    from spacedex.sim.robot import home_qpos
+
+    position = np.asarray(position, float)
+    if elbow_side is None:
+        elbow_side = -1.0 if position[1] <= 0.1 else 1.0
+    front = np.array([ik.front_x - 0.12, position[1], position[2]])
+    # A point 5 cm above the wrist line, off to the side and out of the shelf.
+    elbow = np.array([ik.front_x - 0.10, position[1] + elbow_side * 0.16, position[2] + 0.08])
+    free = _free_ik()
+    q = np.zeros(free.model.nq)
+    q[free.robot.qpos] = home_qpos()
+    free.configuration.update(q)
+    free.posture.set_target(q)
+    free.task.set_target(
+        mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(np.asarray(rotation)), front)
+    )
+    elbow_task = mink.FrameTask("arm_link4", "body", position_cost=0.3, orientation_cost=0.0)
+    elbow_task.set_target(mink.SE3.from_translation(elbow))
+    for _ in range(250):
+        v = mink.solve_ik(
+            free.configuration,
+            [free.task, elbow_task, free.posture],
+            0.05,
+            "daqp",
+            1e-3,
+            limits=free.limits,
+        )
+        v[free.robot.qvel[N_ARM:]] = 0.0
+        free.configuration.integrate_inplace(v, 0.05)
+    out = home_qpos()
+    out[:N_ARM] = free.configuration.q[free.robot.qpos[:N_ARM]]
+    return out
+
+
+@functools.lru_cache(maxsize=1)
+def _free_ik() -> ArmIK:
+    return ArmIK(None)
+
+
+def solve_path(
+    ik: ArmIK,
+    q_start: np.ndarray,
+    positions: np.ndarray,
+    rotation: np.ndarray,
+    *,
+    iterations: int = 40,
+) -> tuple[list[np.ndarray], bool]:
+    """IK along a sequence of nearby positions (each solve seeded by the last): a Cartesian path
+    that the collision limit keeps clear of the shelf. Returns the joint waypoints and whether
+    every point was reached."""
+    q = np.asarray(q_start, float)
+    out, ok = [], True
+    for p in positions:
+        res = ik.solve(q, np.asarray(p), rotation, iterations=iterations)
+        ok &= res.position_error < 8e-3 and res.rotation_error < 0.08
+        q = res.q
+        out.append(q)
+    final = ik.solve(q, np.asarray(positions[-1]), rotation, iterations=150)
+    out[-1] = final.q
+    return out, bool(ok and final.ok and final.min_shelf_distance > -0.003)
