@@ -305,10 +305,12 @@ class SubTaskResult:
     view: str
     steps: int = 0
     chunks: int = 0
-    outcome: str = "not_started"  # done | not_removed | success | failed | mask_lost | skipped
+    # done | not_removed | success | failed | mask_lost | policy_error | skipped
+    outcome: str = "not_started"
     max_shelf_force: float = 0.0
     tactile_saturated_steps: int = 0
     max_lift: float = 0.0
+    error: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -372,8 +374,15 @@ class SpaceDexAgent:
             planner = TierAwarePlanner(planner_cfg)
         self.planner = planner
         self._takes_seed = "seed" in inspect.signature(policy.predict_chunk).parameters
+        # A policy with act(obs) advances its own state each step (the scripted expert's
+        # predict_chunk is a side-effect-free look-ahead): step it with act, one action a time.
+        self.stepwise = callable(getattr(policy, "act", None))
         pcfg = getattr(policy, "cfg", None)
-        self.horizon_exec = self.cfg.n_action_steps or int(getattr(pcfg, "n_action_steps", 16))
+        self.horizon_exec = (
+            1
+            if self.stepwise
+            else self.cfg.n_action_steps or int(getattr(pcfg, "n_action_steps", 16))
+        )
         self.n_obs_steps = int(getattr(pcfg, "n_obs_steps", 1))
         self._ik: Any | None = None
         self._ik_variant: str | None = None
@@ -469,7 +478,12 @@ class SpaceDexAgent:
             robot.set_goal(task.object, final)
         reset = getattr(self.policy, "reset", None)
         if callable(reset):
-            reset(getattr(robot, "policy_context", robot))
+            try:
+                reset(getattr(robot, "policy_context", robot))
+            except InputError as e:  # e.g. the scripted expert found no reachable grasp
+                res.outcome = "policy_error"
+                res.error = str(e)
+                return
         view_index = HEAD_VIEWS.index(task.view)
         tracker = self._start_tracker(task, view_index)
         if tracker is None:
@@ -553,7 +567,9 @@ class SpaceDexAgent:
         pobs["view"] = view_index
         pobs["instruction"] = task.instruction or f"grasp the {task.object}"
         t0 = time.perf_counter()
-        if self._takes_seed:
+        if self.stepwise:
+            chunk = np.asarray(self.policy.act(pobs))[None]
+        elif self._takes_seed:
             seed = (self.cfg.policy_seed * 1_000_003 + self._seed * 7919 + self._chunks_total) % (
                 2**31 - 1
             )

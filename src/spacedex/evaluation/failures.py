@@ -15,7 +15,9 @@
 5. the step budget ran out (``timeout`` from the simulator) and the target's grasp sub-task ran:
    ``tactile_saturation`` if the target was never lifted to ``success_lift_m`` and some fingertip
    saturated during the grasp (the sensor could not resolve the contact force);
-   ``no_grasp`` if the target was never lifted to ``success_lift_m``;
+   ``no_grasp`` if the target was never lifted to ``success_lift_m``, or the controller could
+   not start the grasp at all (``reset`` raised, e.g. the scripted expert found no reachable
+   grasp);
 6. ``timeout``: anything else that ran out of steps (the target was lifted but not held for
    ``success_hold_s``, or the blockers' removal used the whole budget).
 """
@@ -37,7 +39,10 @@ FAILURE_CLASSES: dict[str, tuple[str, str]] = {
         "tactile saturation",
         "out of steps, target never lifted, a fingertip saturated during the grasp",
     ),
-    "no_grasp": ("no grasp", "out of steps, the target was never lifted to success_lift_m"),
+    "no_grasp": (
+        "no grasp",
+        "target never lifted to success_lift_m, or the controller could not start its grasp",
+    ),
     "timeout": (
         "timeout",
         "out of steps otherwise (lifted but not held long enough, or stuck removing blockers)",
@@ -78,6 +83,8 @@ def classify(result: dict[str, Any], success_lift_m: float) -> str | None:
             f"unknown simulator failure {failure!r}; expected one of {[*_ENV_TERMINAL, 'timeout']}"
         )
     grasp = next((s for s in subtasks if s.get("kind") == "grasp"), None)
+    if grasp is not None and grasp.get("outcome") == "policy_error":
+        return "no_grasp"
     ran = grasp is not None and grasp.get("steps", 0) > 0
     if ran and grasp.get("max_lift", 0.0) < success_lift_m:
         return "tactile_saturation" if grasp.get("tactile_saturated_steps", 0) > 0 else "no_grasp"

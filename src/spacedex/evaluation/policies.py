@@ -1,6 +1,6 @@
 """Turn a ``--policy`` argument into a controller the agent can run.
 
-* ``expert`` -- the scripted expert (``spacedex.expert.ScriptedExpert``; privileged: it reads the
+* ``expert`` -- the scripted expert (``spacedex.expert.expert.ScriptedExpert``; privileged: it reads the
   simulator through ``reset(env)``);
 * a directory -- a trained checkpoint (``save_pretrained`` dir or a training run's OUT, which
   resolves to ``OUT/latest``), e.g. the full SpaceDex model, an ablation or the
@@ -37,7 +37,7 @@ def load_eval_policy(spec: str, overrides: dict[str, Any] | None = None, env: An
     overrides = dict(overrides or {})
     if spec == "expert":
         try:
-            from spacedex.expert import ScriptedExpert
+            from spacedex.expert.expert import ScriptedExpert
         except ImportError as e:
             raise InputError(
                 "--policy expert needs spacedex.expert.ScriptedExpert, which this checkout "

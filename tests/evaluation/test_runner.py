@@ -1,0 +1,158 @@
+"""End-to-end evaluation on the real simulator with a tiny random policy (small and short)."""
+
+import json
+
+import pytest
+from eval_helpers import tiny_eval_config
+
+import spacedex.evaluation.runner as runner
+from spacedex.errors import InputError
+from spacedex.evaluation.cli import main as eval_main
+from spacedex.evaluation.compare import compare_main, write_comparison
+from spacedex.evaluation.failures import FAILURE_CLASSES
+from spacedex.evaluation.report import build_summary
+from spacedex.evaluation.runner import TRIALS_FILE, evaluate, load_records
+
+REQUIRED = {
+    "trial_id", "scene_seed", "object", "category", "layer", "shelf_variant", "chosen_view",
+    "subtasks", "success", "failure", "recoveries", "steps", "wall_time_s", "tactile_trace",
+}  # fmt: skip
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    """Count the trials a worker actually runs."""
+    ran: list[int] = []
+    original = runner.TrialWorker.run
+
+    def run(self, spec, video_path):
+        ran.append(spec.index)
+        return original(self, spec, video_path)
+
+    monkeypatch.setattr(runner.TrialWorker, "run", run)
+    return ran
+
+
+def test_evaluate_writes_records_report_and_resumes_after_a_kill(tmp_path, counted):
+    out = tmp_path / "ev"
+    cfg = tiny_eval_config(trials=3, videos=1)
+    summary = evaluate(cfg, out, progress=False)
+    assert counted == [0, 1, 2]
+    assert summary["n_trials"] == 3 and summary["complete"]
+    for name in ("config.json", "results.json", "report.md", TRIALS_FILE):
+        assert (out / name).is_file()
+    for png in ("success_by_category", "success_by_layer", "failure_breakdown", "tactile_profiles"):
+        assert (out / "plots" / f"{png}.png").stat().st_size > 1000
+    assert (out / "videos" / "trial_0000.mp4").stat().st_size > 0
+    recs = load_records(out)
+    assert [r["index"] for r in recs] == [0, 1, 2]
+    for r in recs:
+        assert set(r) >= REQUIRED
+        assert r["failure"] in FAILURE_CLASSES or (r["success"] and r["failure"] is None)
+    assert recs[0]["video"] == "videos/trial_0000.mp4" and recs[1]["video"] is None
+
+    report = (out / "report.md").read_text()
+    for needle in ("| Object Category | Trials |", "| Rigid Cuboids |", "| **Overall Average** | 3 |",
+                   "| Layer | Trials | SR % [95% CI]", "| Failure class | Count |", "tactile"):  # fmt: skip
+        assert needle in report
+    results = json.loads((out / "results.json").read_text())
+    assert results["overall"]["trials"] == 3 and len(results["overall"]["ci95"]) == 2
+
+    # Simulated kill: keep the first record, leave a torn half line behind.
+    lines = (out / TRIALS_FILE).read_text().splitlines(keepends=True)
+    (out / TRIALS_FILE).write_text(lines[0] + lines[1][: len(lines[1]) // 2])
+    counted.clear()
+    summary2 = evaluate(cfg, out, progress=False)
+    assert counted == [1, 2]  # only the missing trials ran
+    assert summary2["n_trials"] == 3
+    again = load_records(out)
+    assert [r["trial_id"] for r in again] == [r["trial_id"] for r in recs]
+    # Same seed, same trial: the rerun reproduces the scene and the outcome.
+    for a, b in zip(recs, again, strict=True):
+        assert (a["object"], a["chosen_view"], a["success"], a["failure"], a["steps"]) == (
+            b["object"], b["chosen_view"], b["success"], b["failure"], b["steps"])  # fmt: skip
+    counted.clear()
+    evaluate(cfg, out, progress=False)
+    assert counted == []  # nothing left to run
+
+
+def test_resume_refuses_different_settings(tmp_path):
+    out = tmp_path / "ev"
+    evaluate(tiny_eval_config(trials=1), out, progress=False)
+    with pytest.raises(InputError, match=r"different settings \(config fields \['max_steps'\]"):
+        evaluate(tiny_eval_config(trials=1, max_steps=13), out, progress=False)
+
+
+def test_cli_and_compare(tmp_path, capsys):
+    args = ["--policy", "random:cpu", "--planner", "cpu", "--seed-set", "smoke-8", "--trials", "1",
+            "--image-size", "32", "--max-steps", "8", "--no-progress", "--torch-threads", "1"]  # fmt: skip
+    from eval_helpers import TINY_POLICY
+
+    for k, v in TINY_POLICY.items():
+        args += ["--policy-set", f"{k}={v}"]
+    assert eval_main([*args, "--out", str(tmp_path / "a"), "--method", "tiny-a"]) == 0
+    assert (
+        eval_main(
+            [
+                *args,
+                "--out",
+                str(tmp_path / "b"),
+                "--method",
+                "tiny-b",
+                "--policy-set",
+                "init_seed=1",
+            ]
+        )
+        == 0
+    )
+    assert '"success_rate"' in capsys.readouterr().out
+    assert (
+        compare_main([str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "cmp")])
+        == 0
+    )
+    text = (tmp_path / "cmp" / "compare.md").read_text()
+    assert "tiny-a (ref)" in text and "McNemar" in text and "| tiny-b |" in text
+    assert (tmp_path / "cmp" / "success_by_category.png").is_file()
+
+
+def _fake_run(tmp_path, name, ids, outcomes):
+    """A results.json built by the real summariser from hand-made records."""
+    recs = [
+        {"trial_id": t, "index": i, "success": o, "failure": None if o else "no_grasp",
+         "category": "cuboid", "layer": 1, "shelf_variant": "oak_plain", "occluded": False,
+         "recoveries": [], "n_recoveries": 0, "chosen_view": "front", "steps": 10,
+         "wall_time_s": 1.0, "policy_s": 0.1, "planner_s": 0.01}
+        for i, (t, o) in enumerate(zip(ids, outcomes, strict=True))
+    ]  # fmt: skip
+    s = build_summary(recs, name, "custom", ids)
+    d = tmp_path / name
+    d.mkdir()
+    (d / "results.json").write_text(json.dumps(s))
+    return d
+
+
+def test_compare_paired_significance_and_refuses_mismatched_seeds(tmp_path):
+    ids = [f"unseen/{i}/cuboid/L1/oak_plain" for i in range(30)]
+    a = _fake_run(tmp_path, "base", ids, [i < 10 for i in range(30)])
+    b = _fake_run(tmp_path, "ours", ids, [i < 22 for i in range(30)])
+    result, text = write_comparison([a, b], tmp_path / "cmp")
+    t = result["tests_vs_reference"]["ours"]
+    assert (t["a_only"], t["b_only"]) == (0, 12)
+    assert t["significant"] and t["p_value"] == pytest.approx(2 / 2**12)
+    assert "| ours | 73.3 | +40.0 |" in text
+
+    other = _fake_run(tmp_path, "other", [i.replace("unseen/", "train/") for i in ids], [True] * 30)
+    with pytest.raises(InputError, match="trial seeds differ"):
+        write_comparison([a, other], None)
+    with pytest.raises(InputError, match="at least two"):
+        write_comparison([a], None)
+
+
+@pytest.mark.slow
+def test_two_workers_match_one(tmp_path):
+    one = evaluate(tiny_eval_config(trials=2), tmp_path / "one", progress=False)
+    two = evaluate(tiny_eval_config(trials=2, workers=2), tmp_path / "two", progress=False)
+    assert one["outcomes"] == two["outcomes"]
+    a = [(r["steps"], r["failure"]) for r in load_records(tmp_path / "one")]
+    b = [(r["steps"], r["failure"]) for r in load_records(tmp_path / "two")]
+    assert a == b
