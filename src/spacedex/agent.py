@@ -234,18 +234,17 @@ class SlipDetector:
     ) -> None:
         self.contact_force_n, self.min_fingers = contact_force_n, min_fingers
         self.min_steps, self.drop_ratio = min_steps, drop_ratio
+        self.slip_peak = self.slip_total = 0.0
         self.reset()
 
     def reset(self) -> None:
         self.hold_run = 0  # consecutive steps with a multi-finger contact
         self.held = False
         self.peak = 0.0  # largest total force during the current hold
-        self.last_total = 0.0
 
     def update(self, tactile: np.ndarray) -> bool:
         f = np.asarray(tactile, dtype=float).reshape(-1)
         total = float(f.sum())
-        self.last_total = total
         fingers = int((f > self.contact_force_n).sum())
         if fingers >= self.min_fingers:
             self.hold_run += 1
@@ -256,6 +255,7 @@ class SlipDetector:
         if self.held:
             self.peak = max(self.peak, total)
             if total < self.drop_ratio * self.peak:
+                self.slip_peak, self.slip_total = self.peak, total  # kept for the log
                 self.reset()
                 return True
         return False
@@ -523,7 +523,11 @@ class SpaceDexAgent:
                 if slipped and regrasps < cfg.max_regrasps:
                     regrasps += 1
                     self._recover(
-                        "regrasp", i, task, res, {"peak_force": slip.peak, "total": slip.last_total}
+                        "regrasp",
+                        i,
+                        task,
+                        res,
+                        {"peak_force": slip.slip_peak, "total": slip.slip_total},
                     )
                     hit.reset()
                     break

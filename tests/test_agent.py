@@ -1,0 +1,218 @@
+"""The agent on the real simulator with the sim planner and a tiny random SpaceDexPolicy;
+recovery detectors on synthetic tactile/force sequences, and injected into a real episode."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from spacedex.agent import (
+    AgentConfig,
+    CollisionDetector,
+    RobotInterface,
+    SimRobot,
+    SlipDetector,
+    SpaceDexAgent,
+    StepFeedback,
+)
+from spacedex.errors import InputError
+from spacedex.evaluation.policies import load_eval_policy
+from spacedex.evaluation.seeds import trial_spec
+from spacedex.evaluation.trial import run_trial
+from spacedex.sim.config import SimConfig
+from spacedex.sim.env import TieredShelfGraspEnv
+from spacedex.sim.robot import home_qpos
+
+TINY = {
+    "image_size": 28, "vision_width": 32, "vision_layers": 1, "vision_heads": 2,
+    "mask_channels": 8, "d_model": 32, "xattn_heads": 2, "dit_layers": 1, "dit_heads": 2,
+    "wrist_layers": 1, "num_inference_steps": 2, "n_action_steps": 4,
+}  # fmt: skip
+SPEC = trial_spec("unseen", 100_000, 1)  # planned at 32 px: remove a blocker, then grasp
+
+
+def slip() -> SlipDetector:
+    c = AgentConfig()
+    return SlipDetector(c.contact_force_n, c.hold_min_fingers, c.hold_min_steps, c.slip_drop_ratio)
+
+
+# -- detectors on synthetic signals ------------------------------------------------------------
+
+
+def test_slip_fires_on_force_collapse_while_held():
+    d = slip()
+    held = np.array([1.2, 0.9, 1.0, 0.0, 0.0])
+    fired = [d.update(held) for _ in range(5)]
+    assert not any(fired) and d.held and d.peak == pytest.approx(3.1)
+    assert not d.update(held * 0.5)  # loosening, above 30 % of the peak
+    assert d.update(np.array([0.3, 0.0, 0.1, 0.0, 0.0]))  # collapse: 0.4 N < 0.3 * 3.1
+    assert not d.held  # starts over
+    assert not any(d.update(np.zeros(5)) for _ in range(5))
+
+
+def test_slip_ignores_brushes_and_single_finger_contact():
+    d = slip()
+    brush = [np.array([0.5, 0.5, 0, 0, 0])] * 2 + [np.zeros(5)] * 3  # two steps: no hold yet
+    assert not any(d.update(f) for f in brush)
+    one = [np.array([2.0, 0, 0, 0, 0])] * 6 + [np.zeros(5)]  # one finger never forms a hold
+    assert not any(d.update(f) for f in one)
+    ramp = [np.array([x, x, x, 0, 0]) for x in np.linspace(0.1, 2.0, 10)]
+    assert not any(d.update(f) for f in ramp)  # rising force is never a slip
+
+
+def test_collision_detector_force_and_persistence():
+    d = CollisionDetector(force_n=10.0, persist_steps=4)
+    assert not d.update(3.0, ("shelf_contact",))
+    assert d.update(12.0, ("shelf_contact",))  # hard hit
+    d.reset()
+    seq = [1.0, 1.0, 1.0, 1.0]
+    assert [d.update(f) for f in seq] == [False, False, False, True]  # lasting contact
+    assert not any(d.update(f) for f in [1.0, 0.0, 1.0, 0.0, 1.0, 0.0])  # intermittent
+
+
+# -- the agent on the real env -------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=16), render_mode="rgb_array")
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
+def policy(env):
+    return load_eval_policy("random:cpu", TINY, env)
+
+
+def test_full_short_trial_writes_a_valid_record(env, policy, tmp_path):
+    agent = SpaceDexAgent(policy, AgentConfig(planner="cpu", remove_max_steps=6))
+    rec = run_trial(SPEC, env, agent, "tiny", video_path=tmp_path / "t.mp4")
+    json.dumps(rec)  # JSON-ready
+    assert rec["trial_id"] == SPEC.trial_id and rec["scene_seed"] == SPEC.scene_seed
+    assert (rec["category"], rec["layer"]) == (SPEC.category, SPEC.layer)
+    assert rec["plan_type"] == "plan" and rec["chosen_view"] in ("left", "front", "right")
+    kinds = [s["kind"] for s in rec["subtasks"]]
+    assert kinds[-1] == "grasp" and all(k == "remove" for k in kinds[:-1])
+    assert 0 < rec["steps"] <= 16 and rec["policy_s"] > 0
+    assert rec["success"] is False and rec["failure"] is not None
+    assert (tmp_path / "t.mp4").stat().st_size > 0
+    assert isinstance(SimRobot(env), RobotInterface)
+
+
+def test_policy_sees_tracked_mask_on_the_chosen_view_only(env, policy):
+    seen = []
+
+    class Spy:
+        cfg = policy.cfg
+
+        def predict_chunk(self, obs, seed=None):
+            seen.append(obs)
+            return policy.predict_chunk(obs, seed=seed)
+
+    robot = SimRobot(env)
+    robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+    result = SpaceDexAgent(Spy(), AgentConfig(planner="cpu", remove_max_steps=4)).run(robot, seed=1)
+    v = ("left", "front", "right").index(result.chosen_view)
+    first = seen[0]
+    assert first["view"] == v and first["head_mask"][v].any()
+    assert not np.delete(first["head_mask"], v, axis=0).any()
+
+
+class InjectedSlip(SimRobot):
+    """The real env, with the fingertip signal replaced by a hold followed by a collapse."""
+
+    def __init__(self, env, at: int) -> None:
+        super().__init__(env)
+        self.at, self.n = at, 0
+        self.actions: list[np.ndarray] = []
+
+    def apply(self, action):
+        self.actions.append(np.asarray(action, float))
+        self.n += 1
+        return super().apply(action)
+
+    def observe(self):
+        obs = dict(super().observe())
+        if self.at <= self.n < self.at + 4:
+            obs["tactile"] = np.array([1.0, 1.0, 1.0, 0.0, 0.0], np.float32)
+        elif self.n >= self.at + 4:
+            obs["tactile"] = np.zeros(5, np.float32)
+        return obs
+
+
+def _long_env():
+    # No terminal shelf collision, so the episode lasts long enough to recover.
+    cfg = SimConfig(image_size=32, max_steps=30, collision_force_n=1e9)
+    return TieredShelfGraspEnv(cfg)
+
+
+def test_slip_triggers_regrasp_and_opens_the_hand(policy):
+    e = _long_env()
+    try:
+        robot = InjectedSlip(e, at=2)
+        robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+        cfg = AgentConfig(planner="cpu", max_backoffs=0, remove_max_steps=25, regrasp_open_steps=4)
+        result = SpaceDexAgent(policy, cfg).run(robot, seed=0)
+    finally:
+        e.close()
+    regrasps = [r for r in result.recoveries if r.kind == "regrasp"]
+    assert regrasps, result.recoveries
+    r = regrasps[0]
+    assert r.step == 2 + 4 and r.trigger["peak_force"] == pytest.approx(3.0)
+    assert r.steps_used == 4
+    opened = robot.actions[r.step + r.steps_used - 1]
+    np.testing.assert_allclose(opened[7:], home_qpos()[7:], atol=1e-9)  # hand fully open
+    assert len(regrasps) <= cfg.max_regrasps
+
+
+class InjectedHit(SimRobot):
+    def __init__(self, env, at: int) -> None:
+        super().__init__(env)
+        self.at, self.n = at, 0
+        self.arms: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+
+    def apply(self, action):
+        self.arms.append(np.asarray(self.observe()["proprio"], float)[:7])
+        self.actions.append(np.asarray(action, float))
+        fb = super().apply(action)
+        self.n += 1
+        if self.n == self.at:
+            return StepFeedback(
+                ("shelf_contact",),
+                40.0,
+                fb.terminated,
+                fb.truncated,
+                fb.success,
+                fb.failure,
+                fb.info,
+            )
+        return fb
+
+
+def test_shelf_hit_triggers_backoff_along_the_recent_path(policy):
+    e = _long_env()
+    try:
+        robot = InjectedHit(e, at=5)
+        robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+        cfg = AgentConfig(
+            planner="cpu", max_regrasps=0, backoff_steps=3, contact_persist_steps=1000
+        )
+        result = SpaceDexAgent(policy, cfg).run(robot, seed=0)
+    finally:
+        e.close()
+    backoffs = [r for r in result.recoveries if r.kind == "backoff"]
+    assert backoffs and backoffs[0].step == 5 and backoffs[0].trigger["shelf_force"] == 40.0
+    # The next actions revisit the arm positions measured before steps 5, 4, 3, 2 (newest first).
+    replay = [a[:7] for a in robot.actions[5 : 5 + backoffs[0].steps_used]]
+    expected = robot.arms[4:0:-1][: len(replay)]
+    for got, want in zip(replay, expected, strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-6)
+
+
+def test_bad_policies_are_refused(env):
+    with pytest.raises(InputError, match="no predict_chunk"):
+        SpaceDexAgent(object())
