@@ -478,12 +478,15 @@ class SpaceDexAgent:
             robot.set_goal(task.object, final)
         reset = getattr(self.policy, "reset", None)
         if callable(reset):
+            t0 = time.perf_counter()
             try:
                 reset(getattr(robot, "policy_context", robot))
             except InputError as e:  # e.g. the scripted expert found no reachable grasp
                 res.outcome = "policy_error"
                 res.error = str(e)
                 return
+            finally:
+                self._policy_s += time.perf_counter() - t0  # a planning expert spends it here
         view_index = HEAD_VIEWS.index(task.view)
         tracker = self._start_tracker(task, view_index)
         if tracker is None:
