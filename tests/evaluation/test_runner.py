@@ -156,3 +156,17 @@ def test_two_workers_match_one(tmp_path):
     a = [(r["steps"], r["failure"]) for r in load_records(tmp_path / "one")]
     b = [(r["steps"], r["failure"]) for r in load_records(tmp_path / "two")]
     assert a == b
+
+
+def test_ablation_runner_writes_table_iv(tmp_path):
+    from spacedex.evaluation import run_ablation
+
+    base = tiny_eval_config(trials=1, max_steps=6)
+    result = run_ablation(
+        {"full": "random:cpu", "w/o thing": "random:cpu"}, base, tmp_path, progress=False
+    )
+    text = (tmp_path / "ablation.md").read_text()
+    assert "| Model Variant | SR % [95% CI] | Relative Drop (pp) |" in text
+    assert "| **full (Full)** |" in text and "| w/o thing |" in text
+    assert result["n_trials"] == 1 and (tmp_path / "full" / "report.md").is_file()
+    assert (tmp_path / "w_o_thing" / "results.json").is_file()

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -170,7 +171,8 @@ def run_ablation(
     runs: dict[str, dict] = {}
     for name, spec in variants.items():
         cfg = base.override(policy=spec, method=name)
-        runs[name] = evaluate(cfg, out / name, progress=progress)
+        # Table names like "w/o Arm-Hand Separation" become safe directory names.
+        runs[name] = evaluate(cfg, out / re.sub(r"[^A-Za-z0-9._-]+", "_", name), progress=progress)
     result = compare_runs(runs)
     full = next(iter(runs))
     L = [
