@@ -199,6 +199,8 @@ def cpu_config(**kw) -> PolicyConfig:
         xattn_heads=4,
         dit_layers=4,
         dit_heads=4,
+        # One wrist refiner layer instead of the paper's 3 buys ~15 % train throughput on CPU.
+        wrist_layers=1,
         share_wrist_backbone=True,
     )
     return PolicyConfig(**{**base, **kw})

@@ -62,24 +62,31 @@ def build_backbone(cfg: PolicyConfig, load_pretrained: bool = True) -> Dinov2Mod
     return Dinov2Model(dcfg)
 
 
-def resize_images(rgb: torch.Tensor, size: int) -> torch.Tensor:
-    """(N, H, W, 3) uint8 -> (N, 3, size, size) float, ImageNet-normalised."""
-    x = rgb.permute(0, 3, 1, 2).float().div_(255.0)
+def _resize_uint8(x: torch.Tensor, size: int) -> torch.Tensor:
+    """(N, C, H, W) uint8 -> (N, C, size, size) float in [0, 1].
+
+    Resizing in uint8 (antialiased bilinear) takes torch's vectorised uint8 path, an order of
+    magnitude faster on CPU than resizing float images; the rounding error is below 1/255.
+    """
     if x.shape[-2:] != (size, size):
         x = F.interpolate(
             x, size=(size, size), mode="bilinear", antialias=True, align_corners=False
         )
+    return x.float().div_(255.0)
+
+
+def resize_images(rgb: torch.Tensor, size: int) -> torch.Tensor:
+    """(N, H, W, 3) uint8 -> (N, 3, size, size) float, ImageNet-normalised."""
+    x = _resize_uint8(rgb.permute(0, 3, 1, 2), size)  # a channels-last view, no copy
     mean = x.new_tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
     std = x.new_tensor(IMAGENET_STD).view(1, 3, 1, 1)
-    return (x - mean) / std
+    return ((x - mean) / std).contiguous()
 
 
 def resize_masks(mask: torch.Tensor, size: int) -> torch.Tensor:
-    """(N, H, W) uint8 0/1 -> (N, 1, size, size) float; area resampling keeps partial coverage."""
-    x = mask.unsqueeze(1).float()
-    if x.shape[-2:] != (size, size):
-        x = F.interpolate(x, size=(size, size), mode="area")
-    return x
+    """(N, H, W) uint8 0/1 -> (N, 1, size, size) float in [0, 1]; antialiasing keeps partial
+    coverage at the mask's edge."""
+    return _resize_uint8((mask * 255).unsqueeze(1), size)
 
 
 class MaskEncoder(nn.Module):
