@@ -25,7 +25,7 @@ from torch import nn
 from transformers import Dinov2Config, Dinov2Model
 
 from spacedex.config import get_preset
-from spacedex.policy import PolicyConfig, SpaceDexPolicy
+from spacedex.policy import PolicyConfig, SpaceDexPolicy, prepare_observation
 
 
 class StandIn(nn.Module):
@@ -221,7 +221,7 @@ def main() -> None:
 
     def chunk_policy(cache: bool) -> None:
         policy.eval()
-        b, _ = __import__("spacedex.policy.inputs", fromlist=["x"]).prepare_observation(obs, cfg)
+        b, _ = prepare_observation(obs, cfg)
         policy.sample_actions(b, torch.Generator().manual_seed(0), cache_kv=cache)
 
     def chunk_standin() -> None:
