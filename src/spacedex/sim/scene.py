@@ -44,6 +44,10 @@ GAP = 0.006  # minimum free gap between footprints (m)
 WALL_MARGIN = 0.01  # keep clear of side walls, divider and back panel
 FRONT_MARGIN = 0.03  # keep objects off the very front edge of the board
 HAND_ROOM = 0.03  # free height left above a stack, under the ceiling
+# The (right) hand grasps from the target's -y side with its palm facing +y and enters through
+# the front: the target leaves room for the hand beside it and stays within the arm's reach.
+TARGET_HAND_ROOM = 0.085  # m free between the target's -y side and a wall or the divider
+TARGET_MAX_DEPTH = 0.28  # m from the shelf's front edge to the target's centre
 BESIDE_GAP = (0.008, 0.02)  # a "tight" side gap: no finger fits between
 FRONT_GAP = (0.008, 0.03)
 _GOLDEN = (math.sqrt(5) - 1) / 2
@@ -260,13 +264,18 @@ class _Placer:
         )
         return inside and not any(foot.overlaps(f) for f in self.feet[layer])
 
-    def random(self, layer: int, obj: ObjectSpec, yaw: float, tries: int = 60) -> _Foot | None:
+    def random(
+        self, layer: int, obj: ObjectSpec, yaw: float, tries: int = 60, *, target: bool = False
+    ) -> _Foot | None:
         lay = self.layout.layer(layer)
         hx, hy = _half_footprint(obj, yaw)
         z0 = lay.board_top_z
         for _ in range(tries):
             comp = lay.compartments[int(self.rng.integers(len(lay.compartments)))]
             x0, x1, y0, y1 = self.region(comp, hx, hy)
+            if target:
+                x1 = min(x1, self.layout.front_x + TARGET_MAX_DEPTH)
+                y0 = max(y0, comp.y_min + TARGET_HAND_ROOM + hy)
             if x0 > x1 or y0 > y1:
                 continue
             foot = _Foot(
@@ -347,7 +356,7 @@ def sample_scene(
         block = want_block and attempt < attempts - 1
         placer = _Placer(layout, rng)
         t_yaw = _yaw(rng)
-        t_foot = placer.random(layer, target_obj, t_yaw)
+        t_foot = placer.random(layer, target_obj, t_yaw, target=True)
         if t_foot is None:
             raise InputError(
                 f"object {target_obj.key!r} does not fit on layer {layer} of shelf {variant!r}"
