@@ -21,7 +21,10 @@ _DELEGATED = {
     ),
     "collect": ("spacedex.expert.collect", "collect expert demonstrations into a dataset"),
     "plan": ("spacedex.perception.cli", "run the tier-aware planner on a simulated scene"),
-    "eval": ("spacedex.evaluation.cli", "evaluate a policy on paired trials: report, plots, videos"),
+    "eval": (
+        "spacedex.evaluation.cli",
+        "evaluate a policy on paired trials: report, plots, videos",
+    ),
     "compare": ("spacedex.evaluation.compare", "compare evaluations on their paired trials"),
 }
 
