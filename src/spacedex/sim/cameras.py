@@ -96,6 +96,7 @@ class CameraRig:
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
                      mujoco.mjtRndFlag.mjRND_SKYBOX):  # fmt: skip
             flags[flag] = 0
+        self._seg_scratch = np.empty((size, size, 2), dtype=np.int32)
         self.set_segmentation_lookup(seg_lookup or {})
 
     def set_segmentation_lookup(self, seg_lookup: dict[tuple[int, int], int]) -> None:
@@ -106,30 +107,37 @@ class CameraRig:
         for (objtype, objid), index in seg_lookup.items():
             table[objtype + 1, objid + 1] = index
         self._seg_table = table
+        self._seg_flat = table.ravel()
+        self._seg_cols = np.int32(table.shape[1])
         self._lookup = dict(seg_lookup)
 
-    def rgb(self, data: mujoco.MjData, camera: str) -> np.ndarray:
+    def rgb(self, data: mujoco.MjData, camera: str, out: np.ndarray | None = None) -> np.ndarray:
         self.renderer.update_scene(data, camera=camera)
-        return self.renderer.render()  # a fresh array per call
+        return self.renderer.render(out=out)  # a fresh array unless ``out`` is given
 
-    def depth(self, data: mujoco.MjData, camera: str) -> np.ndarray:
+    def depth(self, data: mujoco.MjData, camera: str, out: np.ndarray | None = None) -> np.ndarray:
         self.renderer.enable_depth_rendering()
         try:
             self.renderer.update_scene(data, camera=camera)
-            return self.renderer.render()  # float32 metres
+            return self.renderer.render(out=out)  # float32 metres
         finally:
             self.renderer.disable_depth_rendering()
 
-    def segmentation(self, data: mujoco.MjData, camera: str) -> np.ndarray:
+    def segmentation(
+        self, data: mujoco.MjData, camera: str, out: np.ndarray | None = None
+    ) -> np.ndarray:
         """(H, W) int32 object index per pixel, -1 for the robot, shelf and background."""
         self.renderer.enable_segmentation_rendering()
         try:
             self.renderer.update_scene(data, camera=camera)
-            seg = self.renderer.render()
+            seg = self.renderer.render(out=self._seg_scratch)
         finally:
             self.renderer.disable_segmentation_rendering()
-        # One gather through a padded table: background (-1) reads column 0 of a row of -1s.
-        return self._seg_table[seg[..., 1] + 1, seg[..., 0] + 1]
+        # One gather through a padded, flattened table: background (-1, -1) reads entry 0 (-1).
+        flat = seg[..., 1] * self._seg_cols
+        flat += seg[..., 0]
+        flat += self._seg_cols + 1
+        return self._seg_flat.take(flat, out=out)
 
     def segmentation_alone(self, data: mujoco.MjData, camera: str, index: int) -> np.ndarray:
         """Segmentation with every geom and flex but object ``index`` hidden: its unoccluded

@@ -358,8 +358,13 @@ class TieredShelfGraspEnv(gym.Env):
     def _observe(self) -> dict[str, Any]:
         d, rig, robot = self.data, self._rig, self.world.robot
         reading = self.tactile.read(d, self._sensor_rng)
+        n = self.cfg.image_size
+        # Render straight into the observation arrays: no per-view copies.
+        head_rgb = np.empty((len(HEAD_CAMERAS), n, n, 3), dtype=np.uint8)
+        for i, cam in enumerate(HEAD_CAMERAS):
+            rig.rgb(d, cam, out=head_rgb[i])
         obs: dict[str, Any] = {
-            "head_rgb": np.stack([rig.rgb(d, c) for c in HEAD_CAMERAS]),
+            "head_rgb": head_rgb,
             "wrist_rgb": rig.rgb(d, "wrist"),
             "tactile_raw": reading.raw,
             "tactile": reading.reduced,
@@ -369,11 +374,16 @@ class TieredShelfGraspEnv(gym.Env):
             "instruction": self._instruction,
         }
         if self.cfg.render_segmentation:
-            seg = np.stack([rig.segmentation(d, c) for c in HEAD_CAMERAS])
+            seg = np.empty((len(HEAD_CAMERAS), n, n), dtype=np.int32)
+            for i, cam in enumerate(HEAD_CAMERAS):
+                rig.segmentation(d, cam, out=seg[i])
             obs["head_seg"] = seg
-            obs["head_mask"] = (seg == self._goal).astype(np.uint8)
+            obs["head_mask"] = (seg == self._goal).view(np.uint8)
         if self.cfg.render_depth:
-            obs["head_depth"] = np.stack([rig.depth(d, c) for c in HEAD_CAMERAS])
+            depth = np.empty((len(HEAD_CAMERAS), n, n), dtype=np.float32)
+            for i, cam in enumerate(HEAD_CAMERAS):
+                rig.depth(d, cam, out=depth[i])
+            obs["head_depth"] = depth
             obs["wrist_depth"] = rig.depth(d, "wrist")
         self._last_saturated = reading.saturated
         return obs
