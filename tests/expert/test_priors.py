@@ -73,14 +73,14 @@ def test_ferrari_canny_opposed_vs_one_sided():
 
 
 # Known gap (see docs/expert.md): every candidate is a side grasp, whose 8.8 cm palm cannot
-# clear the board beside short cubes and fruit, so those categories get no candidates yet.
-_NO_SIDE_GRASP = pytest.mark.xfail(strict=True, reason="side grasps only; short objects get none")
+# clear the board beside small fruit, so that category gets no candidates yet.
+_NO_SIDE_GRASP = pytest.mark.xfail(strict=True, reason="side grasps only; small fruit get none")
 
 
 @pytest.mark.parametrize(
     "cat",
     [
-        pytest.param("cuboid", marks=_NO_SIDE_GRASP),
+        "cuboid",
         "cylinder",
         "deformable",
         pytest.param("spherical", marks=_NO_SIDE_GRASP),

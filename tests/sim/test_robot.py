@@ -74,3 +74,29 @@ def test_holds_home_pose_under_gravity():
     mujoco.mj_step(model, data, nstep=500)
     assert np.abs(data.qpos[robot.qpos] - q).max() < 1e-3
     assert np.all(np.isfinite(data.qpos))
+
+
+def test_thumb_opposes_the_fingers_in_front_of_the_palm():
+    """The thumb stands out of the palm face and flexes towards the fingertips, so an object in
+    front of the palm is clamped between the thumb and the curled fingers."""
+    model = _model()
+    data = mujoco.MjData(model)
+    robot = RobotIndex.from_model(model)
+    hand = model.body("hand").id
+
+    def thumb_tip_in_hand(q):
+        data.qpos[robot.qpos] = q
+        mujoco.mj_forward(model, data)
+        tip = data.site_xpos[robot.taxel_sites[0]].mean(axis=0)
+        rot = data.xmat[hand].reshape(3, 3)
+        return rot.T @ (tip - data.xpos[hand])
+
+    open_q = home_qpos()
+    flexed = open_q.copy()
+    flexed[JOINTS.index("thumb_mcp")] = 1.0
+    flexed[JOINTS.index("thumb_ip")] = 0.8
+    a, b = thumb_tip_in_hand(open_q), thumb_tip_in_hand(flexed)
+    assert a[0] > 0.06  # out in front of the palm face
+    assert b[2] > a[2] + 0.015  # flexion moves the tip towards the fingertips
+    index_tip = data.site_xpos[robot.taxel_sites[1]].mean(axis=0)
+    assert index_tip[2] > 0  # sanity: fingers extend along +z of the hand

@@ -69,9 +69,9 @@ LONG_FINGERS = {
     "little": ((0.0, -0.031, 0.092), (0.036, 0.022, 0.020)),
 }
 FLEX_LIMITS = ((-0.1, 1.6), (0.0, 1.7), (0.0, 1.4))
-THUMB_BASE = (0.012, 0.040, 0.022)
+THUMB_BASE = (0.016, 0.012, 0.010)  # on the palm face, at its wrist end
 THUMB_LENGTHS = (0.040, 0.032, 0.026)  # metacarpal, proximal, distal
-THUMB_LIMITS = ((0.0, 1.6), (-0.2, 1.2), (0.0, 1.3))
+THUMB_LIMITS = ((-0.8, 0.8), (-0.3, 1.3), (0.0, 1.3))
 HAND_KP, HAND_KV, HAND_TORQUE = 2.5, 0.03, 0.8
 
 
@@ -156,16 +156,18 @@ def _add_thumb(palm) -> None:
     base = palm.add_body()
     base.name = "thumb_0"
     base.pos = THUMB_BASE
-    # Opposition: rotating about -z swings the thumb from lateral (+y) to in front of the palm (+x).
-    _add_joint(base, "thumb_rot", (0, 0, -1), *THUMB_LIMITS[0], 0.02, 0.0008)
+    # The thumb stands out of the palm face at the wrist end and flexes towards the fingertips,
+    # so an object held in front of the palm is clamped between thumb and curled fingers.
+    # thumb_rot swings it across the palm (about the finger axis).
+    _add_joint(base, "thumb_rot", (0, 0, 1), *THUMB_LIMITS[0], 0.02, 0.0008)
     knuckle = base.add_geom()
     knuckle.name = "thumb_0_geom"
     knuckle.type = mujoco.mjtGeom.mjGEOM_SPHERE
     knuckle.size = (FINGER_RADIUS + 0.003, 0, 0)
     knuckle.rgba = HAND_RGBA
     knuckle.density = 900
-    direction = np.array([0.0, 0.8, 0.6])
-    quat = _quat_from_axes(np.array([0.0, -0.6, 0.8]), direction)
+    direction = np.array([1.0, 0.0, 0.25])
+    quat = _quat_from_axes(np.array([-0.25, 0.0, 1.0]), direction)
     parent = base
     names = ("thumb_mcp", "thumb_ip", None)
     for i, length in enumerate(THUMB_LENGTHS):
@@ -303,7 +305,6 @@ def home_qpos() -> np.ndarray:
     front camera's view, open."""
     q = np.zeros(len(JOINTS))
     q[:7] = [-1.0, -0.6, 0.0, 2.2, 0.0, -1.5, 0.0]
-    q[7] = 0.6
     return q
 
 
