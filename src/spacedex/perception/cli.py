@@ -1,7 +1,8 @@
 """``spacedex plan``: run the tier-aware planner on one simulated scene and save what it decided.
 
     spacedex plan --seed 7 --out outputs/plan7 [--instruction "grasp the red soda can"]
-                  [--preset cpu|sim|paper] [--set key=value ...] [--image-size 256]
+                  [--vlm sim|openai|transformers] [--preset cpu|sim|paper] [--set key=value ...]
+                  [--image-size 256]
 
 Writes plan.json (every view's answer, the chosen view, the dependency graph, the sub-tasks and
 timings), overlay.png (boxes and confidences per view, the chosen view framed) and scene.json.
@@ -24,6 +25,12 @@ def main(argv: list[str]) -> int:
     p.add_argument("--instruction", default=None, help="default: the scene's own instruction")
     p.add_argument("--preset", default="cpu", help="planner preset (cpu, sim, paper)")
     p.add_argument(
+        "--vlm",
+        choices=["sim", "openai", "transformers"],
+        default=None,
+        help="VLM back-end (default: the preset's)",
+    )
+    p.add_argument(
         "--set",
         action="append",
         default=[],
@@ -41,6 +48,8 @@ def main(argv: list[str]) -> int:
 
     cfg = get_preset("planner", args.preset)
     overrides = parse_overrides(args.set)
+    if args.vlm is not None:
+        overrides["backend"] = args.vlm
     if overrides:
         cfg = cfg.override(**overrides)
     env = TieredShelfGraspEnv(SimConfig(image_size=args.image_size), split=args.split)
@@ -64,6 +73,13 @@ def main(argv: list[str]) -> int:
         "instruction": instruction,
         "result": type(result).__name__,
         "view": getattr(result, "view", None),
+        "views": {v: a.to_dict() for v, a in result.answers.items()},
+        "graph": [
+            f"{e.blocker} -> {e.blocked} ({e.relation})"
+            for e in getattr(result, "graph", None).edges
+        ]
+        if hasattr(result, "graph")
+        else [],
         "subtasks": [f"{s.kind} {s.object}" for s in getattr(result, "subtasks", ())],
         "scene_blockers": info["blockers"],
         "target_visibility": info["target_visibility"],
