@@ -1,7 +1,8 @@
 """Evaluation: fixed paired trial sets, the agent on the simulator, metrics, reports, plots.
 
 CLI entry points: ``spacedex.evaluation.cli:main`` (``spacedex eval``) and
-``spacedex.evaluation.compare:main`` (``spacedex compare``; also ``cli.compare_main``).
+``spacedex.evaluation.compare:main`` (``spacedex compare``; also ``cli.compare_main``) and
+``spacedex.evaluation.ablate:main`` (``spacedex ablate``; also ``ablate.ablate_main``).
 """
 
 from spacedex.evaluation.compare import compare_runs, run_ablation, write_comparison

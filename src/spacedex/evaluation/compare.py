@@ -152,6 +152,11 @@ main = compare_main  # so the top-level CLI can dispatch "compare" to this modul
 # -- ablations (Table IV) ---------------------------------------------------------------------
 
 
+def safe_name(name: str) -> str:
+    """Table names like "w/o Arm-Hand Separation" as directory names ("w_o_Arm-Hand_Separation")."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", name)
+
+
 def run_ablation(
     variants: Mapping[str, str],
     base: Any,
@@ -171,8 +176,7 @@ def run_ablation(
     runs: dict[str, dict] = {}
     for name, spec in variants.items():
         cfg = base.override(policy=spec, method=name)
-        # Table names like "w/o Arm-Hand Separation" become safe directory names.
-        runs[name] = evaluate(cfg, out / re.sub(r"[^A-Za-z0-9._-]+", "_", name), progress=progress)
+        runs[name] = evaluate(cfg, out / safe_name(name), progress=progress)
     result = compare_runs(runs)
     full = next(iter(runs))
     L = [
@@ -186,7 +190,7 @@ def run_ablation(
     L.append(f"| **{full} (Full)** | {_fmt(runs[full]['overall'])} | --- | --- |")
     for n, t in result["tests_vs_reference"].items():
         L.append(
-            f"| {n} | {_fmt(runs[n]['overall'])} | {-100 * t['difference']:.1f} | {t['p_value']:.4f} |"
+            f"| {n} | {_fmt(runs[n]['overall'])} | {0.0 - 100 * t['difference']:.1f} | {t['p_value']:.4f} |"
         )
     text = "\n".join(L) + "\n"
     atomic_write_json(out / "ablation.json", {**result, "variants": dict(variants)})

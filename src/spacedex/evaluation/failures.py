@@ -20,6 +20,9 @@
    grasp);
 6. ``timeout``: anything else that ran out of steps (the target was lifted but not held for
    ``success_hold_s``, or the blockers' removal used the whole budget).
+
+A seventh class, ``error``, is never returned by ``classify``: the runner gives it to a trial
+that raised an exception (its traceback goes to ``errors.log``); it counts as a failure.
 """
 
 from __future__ import annotations
@@ -54,6 +57,8 @@ FAILURE_CLASSES: dict[str, tuple[str, str]] = {
     "mask_lost": ("mask lost", "the plan's box no longer covered its object; no mask track"),
     "knocked_off": ("neighbour knocked off", "another object fell off its board"),
     "instability": ("simulation instability", "the physics diverged (state rolled back)"),
+    # Not from classify(): the runner's record of a trial that raised (traceback in errors.log).
+    "error": ("trial error", "the trial raised an exception (traceback in errors.log)"),
 }
 
 _ENV_TERMINAL = (

@@ -56,15 +56,171 @@ def load_eval_policy(spec: str, overrides: dict[str, Any] | None = None, env: An
             raise InputError("random policies need the env for their joint-limit statistics")
         policy.set_normalization(joint_limit_stats(env, policy.cfg))
         return policy.eval()
+    path = checkpoint_dir(spec)
+    from spacedex.policy import load_policy
+
+    try:
+        return load_policy(path, **overrides)
+    except InputError:
+        raise
+    except Exception as e:  # corrupt JSON/safetensors, a config from another version, ...
+        raise InputError(
+            f"checkpoint {path} could not be loaded ({type(e).__name__}: {e}); it is corrupt or "
+            "was not written by SpaceDexPolicy.save_pretrained"
+        ) from e
+
+
+# -- checkpoints and their fit to the environment ---------------------------------------------
+
+
+def checkpoint_dir(spec: str) -> Path:
+    """The save_pretrained directory of ``--policy`` (a training run's OUT resolves to latest)."""
     path = Path(spec)
     if not path.exists():
         raise InputError(
             f"--policy {spec!r} is neither 'expert', 'random:PRESET' nor an existing checkpoint "
             "directory"
         )
-    from spacedex.policy import load_policy
+    if not path.is_dir():
+        raise InputError(f"--policy {spec!r} is a file; expected a checkpoint directory")
+    if (path / "latest").is_dir() and not (path / "model.safetensors").is_file():
+        path = path / "latest"
+    missing = [n for n in ("config.json", "model.safetensors") if not (path / n).is_file()]
+    if missing:
+        hint = (
+            " (a training run that has not saved a checkpoint yet?)"
+            if (path / "train_log.jsonl").exists() or path.name == "latest"
+            else ""
+        )
+        raise InputError(
+            f"{path} is not a policy checkpoint: {', '.join(missing)} missing{hint}; expected "
+            "config.json and model.safetensors"
+        )
+    return path
 
-    return load_policy(path, **overrides)
+
+def read_checkpoint_config(spec: str, overrides: dict[str, Any] | None = None) -> Any:
+    """The PolicyConfig of a checkpoint, without building the model; clear errors when the
+    config or the weights file header is unreadable."""
+    import json
+
+    from safetensors import safe_open
+
+    from spacedex.policy.config import PolicyConfig
+
+    path = checkpoint_dir(spec)
+    cfg_path = path / "config.json"
+    try:
+        meta = json.loads(cfg_path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(f"checkpoint config {cfg_path} is not valid JSON ({e}); corrupt?") from e
+    if not isinstance(meta, dict) or meta.get("type") != "spacedex" or "config" not in meta:
+        raise InputError(
+            f"{cfg_path} is not a SpaceDex policy config (expected {{'type': 'spacedex', "
+            "'config': {...}}, as save_pretrained writes)"
+        )
+    try:
+        cfg = PolicyConfig.from_dict(meta["config"])
+        if overrides:
+            cfg = cfg.override(**overrides)
+    except Exception as e:
+        raise InputError(f"checkpoint config {cfg_path} is not a valid PolicyConfig: {e}") from e
+    w_path = path / "model.safetensors"
+    try:
+        with safe_open(str(w_path), framework="pt") as f:
+            if not list(f.keys()):
+                raise InputError(f"checkpoint weights {w_path} hold no tensors")
+    except InputError:
+        raise
+    except Exception as e:
+        raise InputError(
+            f"checkpoint weights {w_path} are unreadable ({type(e).__name__}: {e}); corrupt or "
+            "truncated?"
+        ) from e
+    return cfg
+
+
+def policy_config(spec: str, overrides: dict[str, Any] | None = None) -> Any | None:
+    """The PolicyConfig a ``--policy`` spec will run with; None for the scripted expert."""
+    overrides = {k: v for k, v in (overrides or {}).items() if k != "init_seed"}
+    if spec == "expert":
+        return None
+    if spec.startswith(RANDOM_PREFIX):
+        from spacedex.config import get_preset
+
+        cfg = get_preset("policy", spec[len(RANDOM_PREFIX) :])
+        return cfg.override(**overrides) if overrides else cfg
+    return read_checkpoint_config(spec, overrides)
+
+
+def sim_dims(sim_cfg: Any) -> dict[str, int]:
+    """What the simulator gives and takes, from its config (no env is built)."""
+    from spacedex.sim.config import HEAD_CAMERAS
+    from spacedex.sim.robot import JOINTS
+    from spacedex.sim.tactile import REDUCED_DIM
+
+    return {
+        "action_dim": len(JOINTS),
+        "proprio_dim": len(JOINTS),
+        "tactile_dim": REDUCED_DIM,
+        "n_head_views": len(HEAD_CAMERAS),
+        "image_size": int(sim_cfg.image_size),
+    }
+
+
+def env_dims(env: Any) -> dict[str, int]:
+    """The same, read from a built env's spaces."""
+    u = getattr(env, "unwrapped", env)
+    obs = u.observation_space
+    return {
+        "action_dim": int(u.action_space.shape[0]),
+        "proprio_dim": int(obs["proprio"].shape[0]),
+        "tactile_dim": int(obs["tactile"].shape[0]),
+        "n_head_views": int(obs["head_rgb"].shape[0]),
+        "image_size": int(obs["head_rgb"].shape[1]),
+    }
+
+
+def check_policy_fits(
+    name: str, cfg: Any | None, dims: dict[str, int], fixed_image_size: int | None = None
+) -> None:
+    """Refuse a policy whose dimensions do not match the environment, naming each mismatch.
+
+    SpaceDexPolicy resizes camera images to its own ``image_size``, so any camera resolution
+    works for it; a policy that cannot resize declares ``input_image_size`` (pixels) and then
+    the simulator's ``image_size`` must equal it.
+    """
+    from spacedex.agent import N_ARM
+
+    problems = []
+    if cfg is not None:
+        for field in ("action_dim", "proprio_dim", "n_head_views"):
+            if getattr(cfg, field) != dims[field]:
+                problems.append(
+                    f"{field}={getattr(cfg, field)} but the environment has {dims[field]}"
+                )
+        if cfg.use_tactile and cfg.tactile_dim != dims["tactile_dim"]:
+            problems.append(
+                f"tactile_dim={cfg.tactile_dim} but the environment reports "
+                f"{dims['tactile_dim']} reduced fingertip forces"
+            )
+        if cfg.n_arm != N_ARM:
+            problems.append(f"n_arm={cfg.n_arm} but the robot arm has {N_ARM} joints")
+    if fixed_image_size is not None and fixed_image_size != dims["image_size"]:
+        problems.append(
+            f"it takes {fixed_image_size} px images and cannot resize, but the cameras render "
+            f"{dims['image_size']} px (set --image-size {fixed_image_size})"
+        )
+    if problems:
+        raise InputError(f"policy {name!r} does not fit this environment: " + "; ".join(problems))
+
+
+def check_loaded_policy(name: str, policy: Any, env: Any) -> None:
+    """check_policy_fits on a loaded policy object and a built env."""
+    cfg = getattr(policy, "cfg", None)
+    if cfg is not None and not hasattr(cfg, "action_dim"):
+        cfg = None  # not a PolicyConfig (e.g. the scripted expert's own config)
+    check_policy_fits(name, cfg, env_dims(env), getattr(policy, "input_image_size", None))
 
 
 def joint_limit_stats(env: Any, cfg: Any) -> dict[str, Any]:

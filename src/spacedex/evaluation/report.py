@@ -54,7 +54,7 @@ def build_summary(
         "per_shelf_variant": _rates(group_rates(recs, "shelf_variant", variants)),
         "occlusion": {
             "occluded": rate(r["success"] for r in recs if r["occluded"]).to_dict(),
-            "unoccluded": rate(r["success"] for r in recs if not r["occluded"]).to_dict(),
+            "unoccluded": rate(r["success"] for r in recs if r["occluded"] is False).to_dict(),
         },
         "failures": {c: failures.get(c, 0) for c in FAILURE_CLASSES},
         "failures_by_category": {
@@ -82,6 +82,11 @@ def build_summary(
         "mean_planner_s": mean_or_nan(r["planner_s"] for r in recs),
         "trial_ids": [r["trial_id"] for r in recs],
         "outcomes": {r["trial_id"]: bool(r["success"]) for r in recs},
+        "errors": [
+            {"index": r["index"], "trial_id": r["trial_id"], "error": r.get("error")}
+            for r in recs
+            if r["failure"] == "error"
+        ],
     }
 
 
@@ -175,6 +180,15 @@ def render_report(
         f"- trials: {s['n_trials']} ({status}); policy `{cfg['policy']}`, planner `{cfg['planner']}`, "
         f"image {cfg['image_size']} px, max {cfg['max_steps']} steps per trial",
         f"- overall success: **{_fmt(s['overall'])}** (% [95% Wilson interval])",
+        *(
+            [
+                f"- **{len(s['errors'])} trial(s) raised an error** (counted as failures; "
+                "tracebacks in `errors.log`; a rerun retries them): "
+                + "; ".join(f"trial {e['index']}: {e['error']}" for e in s["errors"][:5])
+            ]
+            if s.get("errors")
+            else []
+        ),
         "",
         "## Success by object category (Table II layout)",
         "",

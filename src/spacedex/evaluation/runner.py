@@ -6,7 +6,14 @@
 * ``trials.jsonl`` -- one record per finished trial, appended and fsync'ed as each finishes; a
   killed run loses at most the trial in flight, and a rerun with the same config skips every
   trial already recorded (a torn last line is dropped before appending);
-* ``results.json``, ``report.md``, ``plots/*.png`` and ``videos/*.mp4`` (see report.py).
+* ``results.json``, ``report.md``, ``plots/*.png`` and ``videos/*.mp4`` (see report.py);
+* ``errors.log`` -- the traceback of every trial that raised. Such a trial is recorded as a
+  failure of class ``error`` and the evaluation goes on; a rerun retries it.
+
+Before any trial runs, the policy is checked against the simulator (``preflight``): a missing or
+corrupt checkpoint, or one whose action / proprio / tactile dimensions, head-camera count or
+(for a policy that cannot resize) image resolution differ from the environment's, is refused
+with an error naming the checkpoint and each mismatch.
 
 ``workers > 1`` starts that many processes (spawn), each with its own simulator, planner and
 policy; the parent alone writes records, so appends never interleave.
@@ -25,12 +32,20 @@ from tqdm import tqdm
 
 from spacedex.errors import InputError
 from spacedex.evaluation.config import EvalConfig
-from spacedex.evaluation.policies import describe_policy, load_eval_policy
+from spacedex.evaluation.policies import (
+    check_loaded_policy,
+    check_policy_fits,
+    describe_policy,
+    load_eval_policy,
+    policy_config,
+    sim_dims,
+)
 from spacedex.evaluation.seeds import TrialSpec, resolve_trials
 from spacedex.io import append_jsonl, atomic_write_json, atomic_write_text, read_jsonl
 
 TRIALS_FILE = "trials.jsonl"
 CONFIG_FILE = "config.json"
+ERRORS_FILE = "errors.log"
 
 
 def method_name(cfg: EvalConfig) -> str:
@@ -50,14 +65,29 @@ class TrialWorker:
             torch.set_num_threads(threads)
         self.cfg = cfg
         self.env = TieredShelfGraspEnv(cfg.sim_config(), render_mode="rgb_array")
-        policy = load_eval_policy(cfg.policy, cfg.policy_overrides, self.env)
+        try:
+            policy = load_eval_policy(cfg.policy, cfg.policy_overrides, self.env)
+            check_loaded_policy(cfg.policy, policy, self.env)
+        except BaseException:
+            self.env.close()
+            raise
         self.agent = SpaceDexAgent(policy, cfg.agent.override(planner=cfg.planner))
         self.method = method_name(cfg)
 
     def run(self, spec: TrialSpec, video_path: str | None) -> dict[str, Any]:
-        from spacedex.evaluation.trial import run_trial
+        """The trial's record; a trial that raises gives an ``error`` record (with traceback)."""
+        import time
+        import traceback
 
-        return run_trial(spec, self.env, self.agent, self.method, video_path)
+        from spacedex.evaluation.trial import error_record, run_trial
+
+        t0 = time.perf_counter()
+        try:
+            return run_trial(spec, self.env, self.agent, self.method, video_path)
+        except Exception as e:
+            return error_record(
+                spec, self.method, e, traceback.format_exc(), time.perf_counter() - t0
+            )
 
     def close(self) -> None:
         self.env.close()
@@ -92,8 +122,8 @@ def _check_same_run(out: Path, cfg: EvalConfig, trial_ids: Sequence[str]) -> Non
     import json
 
     path = out / CONFIG_FILE
-    if not path.exists():
-        return
+    if not path.exists() or not load_records(out):
+        return  # nothing recorded yet (e.g. a run refused before its first trial): start afresh
     old = json.loads(path.read_text())
     mine = {"identity": cfg.identity(), "trial_ids": list(trial_ids)}
     theirs = {"identity": old.get("identity"), "trial_ids": old.get("trial_ids")}
@@ -121,6 +151,24 @@ def load_records(out: str | Path, trial_ids: Sequence[str] | None = None) -> lis
     return sorted(by_id.values(), key=lambda r: r["index"])
 
 
+def preflight(cfg: EvalConfig) -> None:
+    """Refuse a policy that cannot run on ``cfg``'s simulator, before any trial (and before
+    any worker starts): unreadable checkpoints and dimension mismatches, named."""
+    check_policy_fits(
+        cfg.policy, policy_config(cfg.policy, cfg.policy_overrides), sim_dims(cfg.sim_config())
+    )
+
+
+def _log_error(out: Path, rec: dict[str, Any]) -> None:
+    import datetime
+
+    stamp = datetime.datetime.now().isoformat(timespec="seconds")
+    with open(out / ERRORS_FILE, "a", encoding="utf-8") as f:
+        f.write(f"=== {stamp} trial {rec['index']} ({rec['trial_id']}): {rec['error']}\n")
+        f.write(rec.get("traceback") or "(no traceback)\n")
+        f.write("\n")
+
+
 def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict[str, Any]:
     """Run (or resume) an evaluation into ``out``; returns the summary written to results.json."""
     from spacedex.evaluation.report import write_report
@@ -130,6 +178,7 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict[st
     ids = [s.trial_id for s in specs]
     if len(set(ids)) != len(ids):
         raise InputError(f"trial set {set_name!r} has duplicate trials")
+    preflight(cfg)
     out.mkdir(parents=True, exist_ok=True)
     _check_same_run(out, cfg, ids)
     atomic_write_json(
@@ -145,7 +194,8 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict[st
     )
     path = out / TRIALS_FILE
     _repair_jsonl(path)
-    done = {r["trial_id"] for r in load_records(out, ids)}
+    # A trial whose last record is an error is not finished: a rerun tries it again.
+    done = {r["trial_id"] for r in load_records(out, ids) if r.get("failure") != "error"}
     todo = [s for s in specs if s.trial_id not in done]
     first_indices = {s.index for s in specs[: cfg.videos]}
 
@@ -154,6 +204,8 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict[st
         if rec.get("video"):
             rec["video"] = os.path.relpath(rec["video"], out)
         append_jsonl(path, rec)
+        if rec.get("failure") == "error":
+            _log_error(out, rec)
         bar.update(1)
         bar.set_postfix(success=rec["success"], failure=rec["failure"])
         return rec

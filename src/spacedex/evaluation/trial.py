@@ -74,3 +74,48 @@ def run_trial(
         "lift_trace": r["lift_trace"],
         "video": video,
     }
+
+
+def error_record(
+    spec: TrialSpec, method: str, exc: BaseException, tb: str, wall_time_s: float
+) -> dict[str, Any]:
+    """The record of a trial that raised: a failure of class ``error``, with the traceback.
+
+    It has every field a normal record has (unknown ones empty), so summaries, tables and
+    paired comparisons count it as a failed trial.
+    """
+    return {
+        "version": RECORD_VERSION,
+        "method": method,
+        **spec.to_dict(),
+        "object": None,
+        "object_key": None,
+        "instruction": None,
+        "occluded": None,  # unknown: counted in neither occlusion row
+        "blockers": [],
+        "target_visibility": None,
+        "plan_type": None,
+        "chosen_view": None,
+        "plan_confidence": None,
+        "plan_reason": None,
+        "subtasks": [],
+        "success": False,
+        "failure": "error",
+        "env_failure": None,
+        "recoveries": [],
+        "n_recoveries": 0,
+        "steps": 0,
+        "sim_time_s": 0.0,
+        "wall_time_s": float(wall_time_s),
+        "planner_s": 0.0,
+        "policy_s": 0.0,
+        "max_shelf_force": 0.0,
+        "goal_touched": False,
+        "control_hz": None,
+        "tactile_trace": [],
+        "saturated_trace": [],
+        "lift_trace": [],
+        "video": None,
+        "error": f"{type(exc).__name__}: {exc}",
+        "traceback": tb,
+    }

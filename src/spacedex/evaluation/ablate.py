@@ -1,0 +1,450 @@
+"""``spacedex ablate``: train the full model, the Table IV variants and the DexGraspVLA-style
+baseline from one config, evaluate them all on the same paired trials, write one report.
+
+    spacedex ablate --data DIR --out DIR [--preset-family cpu|paper] [--max-steps N]
+                    [--variants full,no_separation,...] [--seed-set NAME | --seeds A:B]
+                    [--trials N] [--workers K] [--train-set KEY=VALUE ...] [--plan]
+
+Variants (``VARIANTS``; policy preset ``cpu``/``paper`` for the full model, ``cpu_<key>`` /
+``<key>`` for the others, see ``spacedex.policy.config.ABLATIONS``):
+
+==============  ==========================  ================================================
+key             name in the tables          what changes from the full model
+==============  ==========================  ================================================
+full            SpaceDex                    nothing (the reference; always trained first)
+no_separation   w/o Arm-Hand Separation     one action head, no arm/hand auxiliary losses
+no_recovery     w/o Recovery Data           the dataset filter drops error-recovery demos
+single_camera   Single External Camera      always the front head camera, in training too
+dexgraspvla     DexGraspVLA                 the baseline controller (no tactile, no split, ...)
+==============  ==========================  ================================================
+
+Every variant gets the same TrainConfig (``--train-set`` and ``--max-steps`` apply to all); only
+the preset's ablation fields differ, and a ``--train-set`` that would overwrite one of those
+fields is refused. Outputs in OUT/:
+
+    ablate.json            the resolved plan (presets, train configs, evaluation config)
+    train/<key>/           one training run per variant (spacedex train's layout)
+    train/<key>/ablate_done.json   written when that run finished with this exact config
+    eval/<name>/           one evaluation directory per variant (spacedex eval's layout)
+    eval/ablation.md|json  run_ablation's Table IV
+    ablation.md|json       the combined report: Table IV with the paper's numbers, Table II
+                           layout per variant, paired tests, training summary
+
+Resumable at both levels: a rerun skips a variant whose ``ablate_done.json`` matches its
+config (and resumes an unfinished run from its last saved state: the train loop does that), and
+evaluation skips every finished trial. ``--plan`` prints what would run and exits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from spacedex.errors import InputError
+
+# key -> (name in the tables, ablation suffix of the policy preset or "" for the full model,
+#         the paper's success rate in %: Table IV, DexGraspVLA from Table II)
+VARIANTS: dict[str, tuple[str, str, float]] = {
+    "full": ("SpaceDex", "", 63.0),
+    "no_separation": ("w/o Arm-Hand Separation", "no_separation", 44.0),
+    "no_recovery": ("w/o Recovery Data", "no_recovery", 52.0),
+    "single_camera": ("Single External Camera", "single_camera", 52.0),
+    "dexgraspvla": ("DexGraspVLA", "dexgraspvla", 39.0),
+}
+FAMILIES = ("cpu", "paper")
+DONE_FILE = "ablate_done.json"
+
+
+def preset_for(family: str, key: str) -> str:
+    """Policy preset of a variant: cpu, cpu_no_separation, ... or paper, no_separation, ..."""
+    if family not in FAMILIES:
+        raise InputError(f"--preset-family {family!r} is not valid; expected one of {FAMILIES}")
+    if key not in VARIANTS:
+        raise InputError(f"unknown variant {key!r}; expected some of {list(VARIANTS)}")
+    suffix = VARIANTS[key][1]
+    if not suffix:
+        return family
+    return f"cpu_{suffix}" if family == "cpu" else suffix
+
+
+@dataclasses.dataclass(frozen=True)
+class VariantRun:
+    key: str
+    name: str
+    preset: str
+    train_cfg: Any  # spacedex.train.TrainConfig
+    train_dir: Path
+    eval_dir: Path
+    paper_sr: float
+
+    def done_marker(self, data_dir: Path) -> dict[str, Any]:
+        return {"train": self.train_cfg.to_dict(), "data": str(Path(data_dir).resolve())}
+
+    def is_trained(self, data_dir: Path) -> bool:
+        """Finished with exactly this config (a changed max_steps, say, means resume)."""
+        path = self.train_dir / DONE_FILE
+        if not path.is_file() or not (self.train_dir / "latest" / "model.safetensors").is_file():
+            return False
+        try:
+            done = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            return False
+        mine = self.done_marker(data_dir)
+        return {k: done.get(k) for k in mine} == mine
+
+    def status(self, data_dir: Path) -> str:
+        if self.is_trained(data_dir):
+            return "trained"
+        if (self.train_dir / "state" / "latest.json").is_file():
+            return "resume"
+        return "train"
+
+
+def parse_variants(text: str | None) -> list[str]:
+    keys = list(VARIANTS) if not text else [k.strip() for k in text.split(",") if k.strip()]
+    unknown = [k for k in keys if k not in VARIANTS]
+    if unknown:
+        raise InputError(f"unknown variant(s) {unknown}; expected some of {list(VARIANTS)}")
+    if len(set(keys)) != len(keys):
+        raise InputError(f"--variants {text!r} names a variant twice")
+    if "full" not in keys:
+        raise InputError(
+            "--variants must include 'full' (the reference every drop is measured from)"
+        )
+    if len(keys) < 2:
+        raise InputError("--variants needs 'full' and at least one other variant")
+    return ["full", *[k for k in keys if k != "full"]]
+
+
+def _check_overrides(overrides: dict[str, Any], keys: Sequence[str]) -> None:
+    """Refuse a --train-set that would undo what a variant changes."""
+    from spacedex.policy.config import ABLATIONS
+
+    for key in keys:
+        suffix = VARIANTS[key][1]
+        if not suffix:
+            continue
+        clash = sorted(f"policy.{f}" for f in ABLATIONS[suffix] if f"policy.{f}" in overrides)
+        if clash:
+            raise InputError(
+                f"--train-set {clash} would overwrite what the {key!r} variant changes; drop it "
+                "or leave that variant out of --variants"
+            )
+
+
+def plan_runs(
+    out: str | Path,
+    family: str,
+    keys: Sequence[str],
+    overrides: dict[str, Any] | None = None,
+    max_steps: int | None = None,
+) -> list[VariantRun]:
+    """One VariantRun per variant, the full model first."""
+    from spacedex.evaluation.compare import safe_name
+    from spacedex.train import build_config
+
+    overrides = dict(overrides or {})
+    _check_overrides(overrides, keys)
+    out = Path(out)
+    runs = []
+    for key in keys:
+        preset = preset_for(family, key)
+        name, _, paper = VARIANTS[key]
+        runs.append(
+            VariantRun(
+                key=key,
+                name=name,
+                preset=preset,
+                train_cfg=build_config(preset, overrides, max_steps),
+                train_dir=out / "train" / key,
+                eval_dir=out / "eval" / safe_name(name),
+                paper_sr=paper,
+            )
+        )
+    return runs
+
+
+def _check_data(data_dir: Path, runs: Sequence[VariantRun]) -> dict[str, int]:
+    """The dataset exists and every variant's filter keeps something; episode counts."""
+    from spacedex.data.reader import DatasetReader
+    from spacedex.data.schema import is_recovery
+
+    reader = DatasetReader(data_dir)
+    eps = reader.episodes
+    counts = {
+        "episodes": len(eps),
+        "successful": sum(1 for m in eps if m.get("success", True)),
+        "recovery": sum(1 for m in eps if is_recovery(m)),
+    }
+    for r in runs:
+        p = r.train_cfg.policy
+        kept = [
+            m
+            for m in eps
+            if (p.include_recovery or not is_recovery(m))
+            and (p.include_failures or m.get("success", True))
+        ]
+        if not kept:
+            raise InputError(
+                f"no episode of {data_dir} is left for variant {r.key!r} (include_recovery="
+                f"{p.include_recovery}, include_failures={p.include_failures}); the dataset has "
+                f"{counts['episodes']} episodes, {counts['recovery']} of them recovery demos"
+            )
+    return counts
+
+
+def train_variants(
+    runs: Sequence[VariantRun], data_dir: str | Path, progress: bool = True
+) -> dict[str, dict[str, Any]]:
+    """Train each variant not yet finished (resuming partial runs); summaries by key."""
+    from spacedex.io import atomic_write_json
+    from spacedex.train import train
+
+    data_dir = Path(data_dir)
+    out: dict[str, dict[str, Any]] = {}
+    for r in runs:
+        if r.is_trained(data_dir):
+            out[r.key] = {
+                **json.loads((r.train_dir / DONE_FILE).read_text())["summary"],
+                "skipped": True,
+            }
+            continue
+        if progress:
+            print(f"spacedex ablate: training {r.key} ({r.preset}) into {r.train_dir}", flush=True)
+        summary = train(r.train_cfg, data_dir, r.train_dir, progress=progress)
+        atomic_write_json(r.train_dir / DONE_FILE, {**r.done_marker(data_dir), "summary": summary})
+        out[r.key] = {**summary, "skipped": False}
+    return out
+
+
+def _paper_drop(runs: Sequence[VariantRun], r: VariantRun) -> str:
+    return "---" if r.key == "full" else f"{runs[0].paper_sr - r.paper_sr:.1f}"
+
+
+def render_report(
+    runs: Sequence[VariantRun],
+    summaries: dict[str, dict[str, Any]],
+    result: dict[str, Any],
+    training: dict[str, dict[str, Any]],
+    data_counts: dict[str, int],
+    family: str,
+) -> str:
+    from spacedex.evaluation.report import _fmt, category_table
+
+    full = runs[0]
+    tests = result["tests_vs_reference"]
+    L = [
+        f"# Ablations (Table IV) on {result['seed_set']} ({result['n_trials']} paired trials)",
+        "",
+        f"Preset family `{family}`; every variant trained with the same TrainConfig "
+        f"({runs[0].train_cfg.max_steps or 'epochs x'} steps, batch {runs[0].train_cfg.batch_size}, "
+        f"lr {runs[0].train_cfg.lr:g}) on {data_counts['episodes']} episodes "
+        f"({data_counts['recovery']} recovery demos, {data_counts['successful']} successful), "
+        "and evaluated with the same agent on the same trials.",
+        "",
+        "| Model Variant | SR % [95% CI] | Relative Drop (pp) | p (McNemar vs full) | Paper SR % | Paper drop (pp) |",
+        "|---|---|---|---|---|---|",
+        f"| **{full.name} (Full)** | {_fmt(summaries[full.name]['overall'])} | --- | --- | "
+        f"{full.paper_sr:.1f} | --- |",
+    ]
+    for r in runs[1:]:
+        t = tests[r.name]
+        L.append(
+            f"| {r.name} | {_fmt(summaries[r.name]['overall'])} | {0.0 - 100 * t['difference']:.1f} | "
+            f"{t['p_value']:.4f}{' *' if t['significant'] else ''} | {r.paper_sr:.1f} | "
+            f"{_paper_drop(runs, r)} |"
+        )
+    L += [
+        "",
+        "`*` significant at p < 0.05 (McNemar exact, two-sided, on the discordant trials). "
+        "Paper numbers: Table IV (DexGraspVLA: Table II), 100 trials on real hardware.",
+        "",
+        "## Success by object category (Table II layout)",
+        "",
+        *category_table({r.name: summaries[r.name] for r in runs}),
+        "",
+        "## Paired differences to the full model",
+        "",
+        "| Variant | Δ SR (pp) | bootstrap 95% CI (pp) | full-only / variant-only trials |",
+        "|---|---|---|---|",
+    ]
+    for r in runs[1:]:
+        t = tests[r.name]
+        lo, hi = t["ci95"]
+        L.append(
+            f"| {r.name} | {100 * t['difference']:+.1f} | [{100 * lo:+.1f}, {100 * hi:+.1f}] | "
+            f"{t['a_only']} / {t['b_only']} |"
+        )
+    L += [
+        "",
+        "## Training",
+        "",
+        "| Variant | Preset | Steps | Final loss | Run | Evaluation |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in runs:
+        tr = training.get(r.key, {})
+        loss = tr.get("loss")
+        L.append(
+            f"| {r.name} | `{r.preset}` | {tr.get('step', '--')} | "
+            f"{f'{loss:.4f}' if isinstance(loss, float) else '--'} | `{r.train_dir.parent.name}/"
+            f"{r.train_dir.name}` | `{r.eval_dir.parent.name}/{r.eval_dir.name}/report.md` |"
+        )
+    errors = {r.name: len(summaries[r.name].get("errors") or []) for r in runs}
+    if any(errors.values()):
+        L += ["", "Trials that raised (counted as failures; see each errors.log): "
+              + ", ".join(f"{k}: {v}" for k, v in errors.items() if v)]  # fmt: skip
+    if data_counts["recovery"] == 0 and any(r.key == "no_recovery" for r in runs):
+        L += ["", "Note: the dataset holds no recovery demos, so `w/o Recovery Data` trained on "
+              "the same episodes as the full model."]  # fmt: skip
+    L.append("")
+    return "\n".join(L)
+
+
+def run_ablate(
+    data_dir: str | Path,
+    out: str | Path,
+    base: Any,
+    family: str = "cpu",
+    keys: Sequence[str] | None = None,
+    overrides: dict[str, Any] | None = None,
+    max_steps: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Train (or resume) every variant, evaluate each on ``base``'s trials, write the report.
+
+    ``base`` is an EvalConfig; its ``policy`` and ``method`` are replaced per variant.
+    """
+    from spacedex.evaluation.compare import load_run, run_ablation
+    from spacedex.evaluation.policies import check_policy_fits, sim_dims
+    from spacedex.evaluation.seeds import resolve_trials
+    from spacedex.io import atomic_write_json, atomic_write_text
+
+    data_dir, out = Path(data_dir), Path(out)
+    keys = parse_variants(",".join(keys) if keys else None)
+    runs = plan_runs(out, family, keys, overrides, max_steps)
+    # Everything that can be checked before hours of training: the trial set, the dataset,
+    # and that each variant's policy fits the evaluation's simulator.
+    set_name, specs = resolve_trials(base.seed_set, base.seeds, base.split, base.trials)
+    counts = _check_data(data_dir, runs)
+    dims = sim_dims(base.sim_config())
+    for r in runs:
+        check_policy_fits(r.preset, r.train_cfg.policy, dims)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "ablate.json", {
+        "data": str(data_dir.resolve()), "family": family, "seed_set": set_name,
+        "n_trials": len(specs), "eval": base.to_dict(),
+        "variants": {r.key: {"name": r.name, "preset": r.preset, "train": r.train_cfg.to_dict(),
+                             "train_dir": str(r.train_dir), "eval_dir": str(r.eval_dir)} for r in runs},
+    })  # fmt: skip
+
+    training = train_variants(runs, data_dir, progress=progress)
+    result = run_ablation(
+        {r.name: str(r.train_dir) for r in runs}, base, out / "eval", progress=progress
+    )
+    summaries = {r.name: load_run(r.eval_dir) for r in runs}
+    text = render_report(runs, summaries, result, training, counts, family)
+    atomic_write_json(out / "ablation.json", {
+        **{k: v for k, v in result.items() if k != "table"},
+        "family": family, "data": counts, "training": training,
+        "paper_sr": {r.name: r.paper_sr for r in runs},
+        "presets": {r.name: r.preset for r in runs},
+    })  # fmt: skip
+    atomic_write_text(out / "ablation.md", text)
+    return {**result, "report": text, "training": training}
+
+
+# -- command line --------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from spacedex.evaluation.seeds import SEED_SETS
+
+    p = argparse.ArgumentParser(
+        prog="spacedex ablate",
+        description="train the full model, the Table IV variants and the DexGraspVLA-style "
+        "baseline, evaluate all on the same trials (resumable)",
+    )
+    p.add_argument("--data", required=True, help="dataset directory (holds dataset.zarr)")
+    p.add_argument("--out", required=True, help="output directory; rerun to resume")
+    p.add_argument("--preset-family", default="cpu", choices=FAMILIES, help="policy size")
+    p.add_argument("--variants", default=None, help=f"comma list of {','.join(VARIANTS)} (default all; must include full)")  # fmt: skip
+    p.add_argument("--max-steps", type=int, default=None, help="training steps per variant")
+    p.add_argument("--train-set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                   help="TrainConfig overrides for every variant, e.g. lr=3e-4 policy.d_model=128")  # fmt: skip
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--seed-set", default=None, help=f"named trial set: {', '.join(SEED_SETS)}")
+    g.add_argument("--seeds", default=None, help="explicit trial indices A:B (base 0)")
+    p.add_argument("--split", default=None, choices=["train", "unseen"], help="split for --seeds")
+    p.add_argument("--trials", type=int, default=None, help="only the first N trials of the set")
+    p.add_argument("--workers", type=int, default=1, help="parallel simulator processes")
+    p.add_argument("--torch-threads", type=int, default=0, help="per eval worker; 0 = cores / workers")  # fmt: skip
+    p.add_argument("--planner", default="sim", help="planner preset: cpu, sim, paper")
+    p.add_argument("--image-size", type=int, default=128, help="camera resolution (px) in evaluation")  # fmt: skip
+    p.add_argument("--eval-max-steps", type=int, default=300, help="control steps per trial")
+    p.add_argument("--videos", type=int, default=0, help="mp4 of the first N trials per variant")
+    for flag, what in (("--policy-set", "run-time PolicyConfig"), ("--agent-set", "AgentConfig"), ("--sim-set", "SimConfig")):  # fmt: skip
+        p.add_argument(flag, action="append", default=[], metavar="KEY=VALUE", help=f"override a {what} field in evaluation")  # fmt: skip
+    p.add_argument("--plan", action="store_true", help="print the runs and their status; run nothing")  # fmt: skip
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def base_eval_config(args: argparse.Namespace) -> Any:
+    from spacedex.agent import AgentConfig
+    from spacedex.config import parse_overrides
+    from spacedex.evaluation.config import EvalConfig
+
+    agent = AgentConfig().override(**parse_overrides(args.agent_set)) if args.agent_set else AgentConfig()  # fmt: skip
+    return EvalConfig(
+        policy="expert",  # replaced per variant
+        policy_overrides=parse_overrides(args.policy_set),
+        planner=args.planner,
+        seed_set=args.seed_set,
+        seeds=args.seeds,
+        split=args.split,
+        trials=args.trials,
+        image_size=args.image_size,
+        max_steps=args.eval_max_steps,
+        sim_overrides=parse_overrides(args.sim_set),
+        agent=agent.override(planner=args.planner),
+        workers=args.workers,
+        torch_threads=args.torch_threads,
+        videos=args.videos,
+    )
+
+
+def ablate_main(argv: Sequence[str]) -> int:
+    from spacedex.config import parse_overrides
+
+    args = build_parser().parse_args(list(argv))
+    base = base_eval_config(args)
+    overrides = parse_overrides(args.train_set)
+    keys = parse_variants(args.variants)
+    if args.plan:
+        from spacedex.evaluation.seeds import resolve_trials
+
+        set_name, specs = resolve_trials(base.seed_set, base.seeds, base.split, base.trials)
+        runs = plan_runs(args.out, args.preset_family, keys, overrides, args.max_steps)
+        data = Path(args.data)
+        print(json.dumps({
+            "seed_set": set_name, "n_trials": len(specs),
+            "runs": [{"key": r.key, "name": r.name, "preset": r.preset, "status": r.status(data),
+                      "max_steps": r.train_cfg.max_steps, "train_dir": str(r.train_dir),
+                      "eval_dir": str(r.eval_dir)} for r in runs],
+        }, indent=2))  # fmt: skip
+        return 0
+    result = run_ablate(
+        args.data, args.out, base, args.preset_family, keys, overrides, args.max_steps,
+        progress=not args.no_progress,
+    )  # fmt: skip
+    print(result["report"])
+    print(f"report: {Path(args.out) / 'ablation.md'}")
+    return 0
+
+
+main = ablate_main  # so the top-level CLI can dispatch "ablate" to this module's main
