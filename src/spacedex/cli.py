@@ -26,6 +26,10 @@ _DELEGATED = {
         "evaluate a policy on paired trials: report, plots, videos",
     ),
     "compare": ("spacedex.evaluation.compare", "compare evaluations on their paired trials"),
+    "ablate": (
+        "spacedex.evaluation.ablate",
+        "train and evaluate the full model, the Table IV variants and the baseline",
+    ),
 }
 
 
