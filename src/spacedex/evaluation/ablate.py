@@ -395,27 +395,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def base_eval_config(args: argparse.Namespace) -> Any:
-    from spacedex.agent import AgentConfig
-    from spacedex.config import parse_overrides
-    from spacedex.evaluation.config import EvalConfig
+    """The evaluation settings shared by every variant, built as ``spacedex eval`` builds them;
+    the policy is replaced per variant."""
+    from spacedex.evaluation.cli import config_from_args
 
-    agent = AgentConfig().override(**parse_overrides(args.agent_set)) if args.agent_set else AgentConfig()  # fmt: skip
-    return EvalConfig(
-        policy="expert",  # replaced per variant
-        policy_overrides=parse_overrides(args.policy_set),
-        planner=args.planner,
-        seed_set=args.seed_set,
-        seeds=args.seeds,
-        split=args.split,
-        trials=args.trials,
-        image_size=args.image_size,
-        max_steps=args.eval_max_steps,
-        sim_overrides=parse_overrides(args.sim_set),
-        agent=agent.override(planner=args.planner),
-        workers=args.workers,
-        torch_threads=args.torch_threads,
-        videos=args.videos,
-    )
+    shared = {**vars(args), "policy": "expert", "method": "", "max_steps": args.eval_max_steps}
+    return config_from_args(argparse.Namespace(**shared))
 
 
 def ablate_main(argv: Sequence[str]) -> int:
