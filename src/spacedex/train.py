@@ -19,6 +19,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import shutil
 import sys
 import time
@@ -139,13 +140,17 @@ def train(
     if cfg.num_threads:
         torch.set_num_threads(cfg.num_threads)
     resolved = {"train": cfg.to_dict(), "data": str(data_dir.resolve())}
-    _check_resume_config(out, resolved)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / "config.json", resolved)
-
     accelerator = Accelerator(mixed_precision=cfg.mixed_precision)
-    set_seed(cfg.seed)
-    stats = load_stats(data_dir)
+    main_proc = accelerator.is_main_process
+    # Under `accelerate launch` every process runs this function; files shared by all of them
+    # (run config, statistics, checkpoints, log) are written by the main process only.
+    with accelerator.main_process_first():
+        _check_resume_config(out, resolved)
+        if main_proc:
+            out.mkdir(parents=True, exist_ok=True)
+            atomic_write_json(out / "config.json", resolved)
+        stats = load_stats(data_dir)
+    set_seed(cfg.seed)  # the same seed on every process: identical initial weights
     dataset = SequenceDataset.from_config(data_dir, cfg.policy)
     global_batch = cfg.batch_size * accelerator.num_processes
     drop_last = len(dataset) >= global_batch
@@ -156,7 +161,12 @@ def train(
     policy.set_normalization(stats)
     params = [p for p in policy.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
-    scheduler = get_cosine_schedule_with_warmup(optimizer, cfg.warmup_steps, total)
+    # The prepared scheduler advances num_processes times per optimizer step (Accelerate's
+    # convention for split_batches=False), so its lengths are counted in those units.
+    n_proc = accelerator.num_processes
+    scheduler = get_cosine_schedule_with_warmup(
+        optimizer, cfg.warmup_steps * n_proc, total * n_proc
+    )
     sampler = EpochSampler(len(dataset), cfg.seed)
     loader = DataLoader(
         dataset,
@@ -176,6 +186,9 @@ def train(
     if ema is not None:
         ema.to(accelerator.device)
         accelerator.register_for_checkpointing(ema)
+    if accelerator.num_processes > 1:
+        # Different diffusion noise / timesteps / camera dropout on each process.
+        set_seed(cfg.seed + accelerator.process_index)
 
     step = 0
     pointer = out / "state" / "latest.json"
@@ -184,27 +197,37 @@ def train(
         accelerator.load_state(str(out / "state" / info["dir"]))
         step = int(info["step"])
         # Drop log lines of steps whose state was lost with the kill.
-        kept = [r for r in read_jsonl(out / "train_log.jsonl") if r.get("step", 0) <= step]
-        atomic_write_text(out / "train_log.jsonl", "".join(json.dumps(r) + "\n" for r in kept))
+        if main_proc:
+            kept = [r for r in read_jsonl(out / "train_log.jsonl") if r.get("step", 0) <= step]
+            text = "".join(json.dumps(r) + "\n" for r in kept)
+            atomic_write_text(out / "train_log.jsonl", text)
+        accelerator.wait_for_everyone()
 
     def save(at: int) -> None:
-        model = accelerator.unwrap_model(policy)
-        if ema is not None:
-            ema.store(model.parameters())
-            ema.copy_to(model.parameters())
-        try:
-            model.save_pretrained(out / "checkpoints" / f"step_{at:07d}")
-            model.save_pretrained(out / "latest")
-        finally:
-            if ema is not None:
-                ema.restore(model.parameters())
+        # Called on every process: save_state writes each process's RNG state.
         name = f"step_{at:07d}"
+        if main_proc:
+            model = accelerator.unwrap_model(policy)
+            # The EMA tracks the trainable parameters only (frozen ones never change).
+            if ema is not None:
+                ema.store(params)
+                ema.copy_to(params)
+            try:
+                model.save_pretrained(out / "checkpoints" / name)
+                model.save_pretrained(out / "latest")
+            finally:
+                if ema is not None:
+                    ema.restore(params)
         accelerator.save_state(str(out / "state" / name))
-        atomic_write_json(pointer, {"step": at, "dir": name})
-        _prune(out / "state", 1)
-        _prune(out / "checkpoints", cfg.keep_checkpoints)
+        accelerator.wait_for_everyone()
+        if main_proc:
+            atomic_write_json(pointer, {"step": at, "dir": name})
+            _prune(out / "state", 1)
+            _prune(out / "checkpoints", cfg.keep_checkpoints)
 
-    bar = tqdm(total=total, initial=step, disable=not progress, desc="train", unit="step")
+    bar = tqdm(
+        total=total, initial=step, disable=not (progress and main_proc), desc="train", unit="step"
+    )
     last: dict[str, float] = {}
     policy.train()
     t0, seen = time.perf_counter(), 0
@@ -224,7 +247,7 @@ def train(
                 if ema is not None:
                     ema.step(params)
                 step += 1
-                seen += batch["action"].shape[0]
+                seen += batch["action"].shape[0] * accelerator.num_processes
                 last = {k: float(v.detach()) for k, v in losses.items()}
                 bar.update(1)
                 bar.set_postfix(loss=f"{last['loss']:.4f}")
@@ -239,12 +262,14 @@ def train(
                     }
                     if not math.isfinite(last["loss"]):
                         raise SpaceDexError(f"loss became {last['loss']} at step {step}")
-                    if accelerator.is_main_process:
+                    if main_proc:
                         append_jsonl(out / "train_log.jsonl", rec)
                     t0, seen = time.perf_counter(), 0
                 if step % cfg.checkpoint_every == 0 or step == total:
                     save(step)
-                if step >= total:
+                # An epoch is steps_per_epoch steps on every process, whatever the sharded
+                # loader yields (with several processes it may pad an uneven last batch round).
+                if step >= total or step % steps_per_epoch == 0:
                     break
     except KeyboardInterrupt:
         bar.close()
@@ -298,7 +323,8 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 130
-    print(json.dumps(summary))
+    if int(os.environ.get("RANK", "0")) == 0:  # one summary line under `accelerate launch`
+        print(json.dumps(summary))
     return 0
 
 

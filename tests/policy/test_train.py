@@ -135,3 +135,18 @@ def test_train_config_strict() -> None:
     with pytest.raises(ConfigError, match="mixed_precision"):
         TrainConfig(mixed_precision="fp8")
     assert main(["--preset", "nope", "--data", "x", "--out", "y"]) == 2
+
+
+def test_ema_with_frozen_backbone(tmp_path, data_dir) -> None:
+    """EMA covers the trainable parameters only; frozen backbone weights stay as built."""
+    from spacedex.config import parse_overrides
+    from spacedex.policy import SpaceDexPolicy
+
+    over = [*TINY, "ema=true", "policy.freeze_backbone=true"]
+    cfg = build_config("cpu", parse_overrides(over), max_steps=2)
+    train(cfg, data_dir, tmp_path / "f", progress=False)
+    torch.manual_seed(cfg.seed)
+    init = SpaceDexPolicy(cfg.policy).obs_encoder.vision.head_backbone.state_dict()
+    got = load_policy(tmp_path / "f").obs_encoder.vision.head_backbone.state_dict()
+    for k, v in init.items():
+        assert torch.equal(v, got[k]), k

@@ -41,7 +41,7 @@ def build_backbone(cfg: PolicyConfig, load_pretrained: bool = True) -> Dinov2Mod
                 f"backbone {cfg.backbone!r} has (hidden_size, patch_size, layers)={got} but the "
                 f"policy config says (vision_width, patch_size, vision_layers)={want}; make them agree"
             )
-        return model
+        return _freeze_unused(model)
     if load_pretrained and cfg.require_pretrained_backbone and not cfg.allow_random_init:
         raise ConfigError(
             f"preset {cfg.name!r} needs pretrained DINOv2 weights but backbone is not set. Pass "
@@ -59,7 +59,15 @@ def build_backbone(cfg: PolicyConfig, load_pretrained: bool = True) -> Dinov2Mod
         num_channels=3,
     )
     dcfg._attn_implementation = "sdpa"
-    return Dinov2Model(dcfg)
+    return _freeze_unused(Dinov2Model(dcfg))
+
+
+def _freeze_unused(model: Dinov2Model) -> Dinov2Model:
+    """DINOv2's ``mask_token`` only enters with ``bool_masked_pos`` (masked-image pre-training),
+    which the policy never passes. Left trainable it never gets a gradient, and DDP (multi-process
+    training) refuses parameters that take no part in the loss."""
+    model.embeddings.mask_token.requires_grad_(False)
+    return model
 
 
 def _resize_uint8(x: torch.Tensor, size: int) -> torch.Tensor:
