@@ -69,9 +69,20 @@ def run(seed, p, verbose=False, opts=None):
     free = ArmIK(None, cfg)
     q_nom = home_qpos()
     q_nom[:N_ARM] = p["nominal"]
+    pitch0 = p["entry_pitch"][tgt.layer - 1]  # rad, + = fingers up
+
+    def rot_at(x: float) -> np.ndarray:
+        # Fingers tilted at the shelf front, level once `level_m` inside: keeps the wrist far
+        # enough from the shoulder for the elbow (j4 stops at 135 deg).
+        u = np.clip((cfg.shelf_front_x + p["level_m"] - x) / (p["level_m"] + p["outx"]), 0.0, 1.0)
+        th = pitch0 * u
+        c, s_ = np.cos(th), np.sin(th)
+        ry = np.array([[c, 0, -s_], [0, 1, 0], [s_, 0, c]])  # +x towards +z for th > 0
+        return ry @ R
+
     for ox in np.arange(p["outx"], 0.035, -0.02):
         out = np.array([cfg.shelf_front_x - ox, pre_gs[1], zg])
-        r_out = free.solve(q_nom, out, R, iterations=200)
+        r_out = free.solve(q_nom, out, rot_at(out[0]), iterations=200)
         if r_out.position_error < 0.01:
             break
     if verbose:
@@ -93,7 +104,12 @@ def run(seed, p, verbose=False, opts=None):
             n = np.linalg.norm(d)
             step = speed / cfg.control_hz
             target = goal.copy() if n <= step else target + d / n * step
-            res = ik.solve(q_cmd if posture is None else posture, target, R, iterations=p["iters"])
+            res = ik.solve(
+                q_cmd if posture is None else posture,
+                target,
+                rot_at(target[0]),
+                iterations=p["iters"],
+            )
             q_cmd = res.q.copy()
             q_cmd[N_ARM:] = hand_cmd
             obs, r, term, trunc, info = env.step(q_cmd.astype(np.float32))
@@ -208,6 +224,8 @@ P = dict(
     v_transit=0.35,
     v_entry=0.15,
     nominal=[-0.7, 0.97, 0.51, 2.31, -0.36, -1.48, 1.15],
+    entry_pitch=[0.0, 0.0, 0.0],  # per layer; e.g. [0, 0.8, -0.45] tilts the entry
+    level_m=0.12,
 )
 if __name__ == "__main__":
     a, b = int(sys.argv[1]), int(sys.argv[2])
