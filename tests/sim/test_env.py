@@ -140,3 +140,51 @@ def test_scene_truth_matches_the_scene(env):
         assert info["target_visibility"][view] == pytest.approx(
             visible / max(vt.unoccluded_pixels[scene.objects[0].name], 1)
         )
+
+
+def test_driving_the_hand_into_a_board_is_a_shelf_collision(env):
+    from spacedex.expert.ik import ArmIK
+
+    obs, info = env.reset(seed=1, options={"layer": 2})
+    board = env.world.shelf.layer(2).board_top_z
+    # Joint targets that put the grasp site 3 cm inside board 2: the position servos push hard.
+    ik = ArmIK(None, env.cfg)
+    fingers_forward = np.column_stack([[0, 1, 0], [0, 0, 1], [1, 0, 0]]).astype(float)
+    q = ik.solve(
+        obs["proprio"], np.array([0.5, 0.0, board - 0.03]), fingers_forward, iterations=300
+    ).q
+    for _ in range(SMALL.max_steps):
+        obs, _, terminated, truncated, info = env.step(q.astype(np.float32))
+        if terminated or truncated:
+            break
+    assert terminated and info["failure"] == "shelf_collision"
+    assert info["shelf_contact_force"] > env.cfg.collision_force_n
+
+
+def test_an_object_falling_off_its_board_is_knocked_off(env):
+    obs, info = env.reset(seed=3)
+    w, d = env.world, env.data
+    assert len(w.object_bodies) > 1
+    # Move a distractor in front of the shelf, in mid-air: it falls to the floor.
+    from spacedex.sim.objects import object_qpos_address
+
+    adr = object_qpos_address(env.model, w.object_bodies[1])
+    d.qpos[adr : adr + 3] = (env.cfg.shelf_front_x - 0.3, 0.5, 1.2)
+    d.qvel[:] = 0
+    mujoco.mj_forward(env.model, d)
+    for _ in range(20):
+        obs, _, terminated, truncated, info = env.step(obs["proprio"])
+        if terminated:
+            break
+    assert terminated and info["failure"] == "knocked_off"
+
+
+def test_simulator_blow_up_ends_the_episode_without_crashing(env):
+    obs, _ = env.reset(seed=5)
+    before = env.data.qpos.copy()
+    env.data.qvel[:] = 1e12  # a state no integrator survives
+    obs, _, terminated, truncated, info = env.step(obs["proprio"])
+    assert terminated and info["failure"] == "instability"
+    assert np.all(np.isfinite(env.data.qpos))
+    assert env.observation_space.contains(obs)
+    np.testing.assert_allclose(env.data.qpos, before, atol=1e-9)
