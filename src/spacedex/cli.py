@@ -77,7 +77,14 @@ def _cmd_render(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from spacedex.demo import run_demo
 
-    summary = run_demo(args.out, seed=args.seed, cfg=_sim_config(args), steps=args.steps)
+    summary = run_demo(
+        args.out,
+        seed=args.seed,
+        layer=args.layer,
+        cfg=_sim_config(args),
+        steps=args.steps,
+        scripted_reach_only=args.scripted_reach,
+    )
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -104,8 +111,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="run the demo on the simulator and write a video")
     p.add_argument("--seed", type=int, default=3)
+    p.add_argument("--layer", type=int, default=1, help="shelf layer for the target (1-3)")
     p.add_argument("--out", default="outputs/demo")
     p.add_argument("--steps", type=int, default=None, help="control steps (default: whole motion)")
+    p.add_argument("--scripted-reach", action="store_true", help="the open-loop IK reach only")
     _add_sim_args(p)
     p.set_defaults(func=_cmd_demo)
 

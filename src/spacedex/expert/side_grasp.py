@@ -1,0 +1,180 @@
+"""A scripted side grasp driven by online differential IK, step by step like a teleoperator.
+
+Each control step moves a Cartesian target for ``grasp_site`` at a capped speed and runs a few
+mink iterations of ``ArmIK`` from the previous command, so the arm never jumps between IK
+branches and the shelf-collision limit acts on every step. Phases: to a point in front of the
+target's layer, into the shelf beside the target, onto its side, per-joint closing until
+tactile contact or stall, lift. The hand comes from the target's -y side (palm +y, thumb up).
+
+Measured with ``tools/probe_side_grasp.py`` (same logic): 13 of 36 train scenes over the three
+layers; it fails on fruit and small cubes and where the arm cannot level the hand in front of
+layers 2–3 (docs/expert.md). It is the demo's motion and a starting point for the expert, not
+the expert.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Generator
+
+import numpy as np
+
+from spacedex.expert.ik import ArmIK
+from spacedex.sim.robot import FINGERS, JOINTS, N_ARM, home_qpos
+
+# Hand axes in the world (columns: palm normal, thumb side, fingers): palm +y, thumb up.
+SIDE_ROTATION = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+PALM_FACE_TO_SITE = 0.031  # m: grasp_site is 4.5 cm from the palm's mid-plane, 3.1 from its face
+_FINGER_JOINTS = {f: [JOINTS.index(j) for j in JOINTS[N_ARM:] if j.startswith(f) and not j.endswith("rot")] for f in FINGERS}  # fmt: skip
+
+
+@dataclasses.dataclass(frozen=True)
+class SideGraspConfig:
+    min_height: float = 0.056  # m above the board: keeps the upright palm's lower edge clear
+    palm_gap: float = 0.006  # m between palm face and the target's side before closing
+    along: float = -0.015  # m: target centre this far behind grasp_site along the fingers
+    lateral: float = 0.04  # m: enter this far off the target's side, then close in
+    out_x: float = 0.12  # m in front of the shelf for the first waypoint
+    transit_speed: float = 0.35  # m/s
+    entry_speed: float = 0.15
+    lift_m: float = 0.06
+    lift_speed: float = 0.08
+    ik_iterations: int = 6
+    contact_n: float = 0.6  # reduced tactile per finger that counts as contact
+    deformable_contact_n: float = 0.3
+    squeeze_rad: float = 0.3  # extra flexion commanded past contact
+    deformable_squeeze_rad: float = 0.12
+    close_rate: float = 0.1  # rad per control step
+    close_steps: int = 40
+    hold_steps: int = 30
+    # An arm pose that reaches into layer 2 well: seeds the search for a reachable first waypoint.
+    nominal_arm: tuple[float, ...] = (-0.7, 0.97, 0.51, 2.31, -0.36, -1.48, 1.15)
+
+
+class SideGrasp:
+    """``reset(env)`` then ``act(obs) -> (22,)`` joint targets each control step."""
+
+    def __init__(self, cfg: SideGraspConfig | None = None) -> None:
+        self.cfg = cfg or SideGraspConfig()
+        self._script: Generator[np.ndarray, dict, None] | None = None
+        self._last: np.ndarray | None = None
+        self.phase = "idle"
+
+    def reset(self, env) -> None:
+        self._script = self._run(env.unwrapped)
+        self._last = None
+        next(self._script)  # prime: the first send() receives an observation
+
+    def act(self, obs: dict) -> np.ndarray:
+        """The next joint targets; once the script has finished, it keeps holding the last."""
+        if self._script is None and self._last is None:
+            raise RuntimeError("call reset(env) before act(obs)")
+        if self._script is not None:
+            try:
+                self._last = self._script.send(obs)
+            except StopIteration:
+                self._script = None
+                self.phase = "done"
+        return self._last
+
+    # -- the script ---------------------------------------------------------------------------
+    def _run(self, env) -> Generator[np.ndarray, dict, None]:
+        cfg, w, d = self.cfg, env.world, env.data
+        goal = w.scene.objects[env._goal]
+        centre = d.xipos[w.object_body_ids[env._goal]].copy()
+        half_x, half_y = _half_extents(goal.category, goal.extents, goal.yaw)
+        board = w.shelf.layer(goal.layer).board_top_z
+        z = max(centre[2], board + cfg.min_height)
+        grasp = np.array(
+            [centre[0] - cfg.along, centre[1] - half_y - cfg.palm_gap + PALM_FACE_TO_SITE, z]
+        )
+        beside = grasp - np.array([0.0, cfg.lateral, 0.0])
+        ik = ArmIK(w.scene.shelf_variant, env.cfg)
+        out = self._reachable_front_point(env, beside)
+        hand = home_qpos()[N_ARM:].copy()
+        hand[0] = 0.0  # thumb_rot: thumb straight out of the palm
+        obs = yield np.zeros(len(JOINTS), np.float32)
+        q = np.asarray(obs["proprio"], dtype=float).copy()
+        target = d.site_xpos[w.robot.grasp_site].copy()
+
+        def follow(goal_pos, speed, steps, tol, hand_cmd):
+            nonlocal q, target, obs
+            for _ in range(steps):
+                step = speed / env.cfg.control_hz
+                delta = goal_pos - target
+                dist = np.linalg.norm(delta)
+                target = goal_pos.copy() if dist <= step else target + delta / dist * step
+                q = ik.solve(q, target, SIDE_ROTATION, iterations=cfg.ik_iterations).q
+                q[N_ARM:] = hand_cmd
+                obs = yield q.astype(np.float32)
+                site = env.data.site_xpos[w.robot.grasp_site]
+                if dist <= step and np.linalg.norm(site - goal_pos) < tol:
+                    return
+
+        for self.phase, goal_pos, speed, steps, tol in (
+            ("transit", out, cfg.transit_speed, 120, 0.03),
+            ("enter", beside, cfg.entry_speed, 80, 0.012),
+            ("approach", grasp, cfg.entry_speed, 30, 0.012),
+        ):
+            yield from follow(goal_pos, speed, steps, tol, hand)
+
+        self.phase = "close"
+        deformable = goal.category == "deformable"
+        threshold = cfg.deformable_contact_n if deformable else cfg.contact_n
+        squeeze = cfg.deformable_squeeze_rad if deformable else cfg.squeeze_rad
+        high = env.action_space.high
+        cmd = q.copy()
+        done = dict.fromkeys(FINGERS, False)
+        for _ in range(cfg.close_steps):
+            now = np.asarray(obs["proprio"], dtype=float)
+            for i, finger in enumerate(FINGERS):
+                idx = _FINGER_JOINTS[finger]
+                if done[finger]:
+                    continue
+                if obs["tactile"][i] > threshold:  # contact: hold a fixed squeeze past it
+                    done[finger] = True
+                    cmd[idx] = np.minimum(now[idx] + squeeze, high[idx])
+                    continue
+                moving = [j for j in idx if cmd[j] - now[j] < squeeze and cmd[j] < high[j] - 1e-3]
+                if not moving:  # every joint stalled against the object or at its limit
+                    done[finger] = True
+                for j in moving:
+                    cmd[j] = min(cmd[j] + cfg.close_rate, high[j])
+            obs = yield cmd.astype(np.float32)
+            if all(done.values()):
+                break
+        for _ in range(6):
+            obs = yield cmd.astype(np.float32)
+
+        self.phase = "lift"
+        q = cmd.copy()
+        yield from follow(
+            grasp + np.array([0.0, 0.0, cfg.lift_m]), cfg.lift_speed, 40, 0.01, cmd[N_ARM:]
+        )
+        self.phase = "hold"
+        for _ in range(cfg.hold_steps):
+            obs = yield q.astype(np.float32)
+
+    def _reachable_front_point(self, env, beside: np.ndarray) -> np.ndarray:
+        """The farthest point in front of the shelf, at the grasp height, that the arm reaches
+        with the hand level (none may exist near y = 0 on layers 2–3; then the nearest)."""
+        cfg = self.cfg
+        free = ArmIK(None, env.cfg)
+        seed = home_qpos()
+        seed[:N_ARM] = cfg.nominal_arm
+        point = beside
+        for offset in np.arange(cfg.out_x, 0.035, -0.02):
+            point = np.array([env.cfg.shelf_front_x - offset, beside[1], beside[2]])
+            if free.solve(seed, point, SIDE_ROTATION, iterations=200).position_error < 0.01:
+                break
+        return point
+
+
+def _half_extents(category: str, extents, yaw: float) -> tuple[float, float]:
+    """Half sizes along world x and y of the object's footprint (round objects ignore yaw)."""
+    ex, ey = extents[0] / 2, extents[1] / 2
+    if category in ("cylinder", "spherical"):
+        r = max(ex, ey)
+        return r, r
+    c, s = abs(np.cos(yaw)), abs(np.sin(yaw))
+    return c * ex + s * ey, s * ex + c * ey

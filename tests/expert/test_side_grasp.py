@@ -1,0 +1,34 @@
+"""The scripted side grasp lifts a bottle off the bottom layer with real contacts."""
+
+import numpy as np
+import pytest
+
+from spacedex.expert.side_grasp import SideGrasp
+from spacedex.sim.config import SimConfig
+from spacedex.sim.env import TieredShelfGraspEnv
+
+
+def test_side_grasp_lifts_a_bottle_by_touch():
+    env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False))
+    try:
+        obs, info = env.reset(seed=3, options={"layer": 1})
+        assert info["category"] == "cylinder"
+        policy = SideGrasp()
+        policy.reset(env)
+        peak = np.zeros(5)
+        while True:
+            obs, _, terminated, truncated, info = env.step(policy.act(obs))
+            peak = np.maximum(peak, obs["tactile"])
+            if terminated or truncated:
+                break
+        assert info["is_success"], info["failure"]
+        assert info["goal_lift"] >= env.cfg.success_lift_m
+        # The thumb and at least two fingers press the bottle through their taxels.
+        assert peak[0] > 0.5 and (peak[1:] > 0.5).sum() >= 2
+    finally:
+        env.close()
+
+
+def test_act_before_reset_is_an_error():
+    with pytest.raises(RuntimeError, match="reset"):
+        SideGrasp().act({"proprio": np.zeros(22)})
