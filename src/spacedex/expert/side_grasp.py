@@ -80,8 +80,8 @@ class SideGrasp:
     # -- the script ---------------------------------------------------------------------------
     def _run(self, env) -> Generator[np.ndarray, dict, None]:
         cfg, w, d = self.cfg, env.world, env.data
-        goal = w.scene.objects[env._goal]
-        centre = d.xipos[w.object_body_ids[env._goal]].copy()
+        goal = w.scene.objects[env.goal_index]
+        centre = d.xipos[w.object_body_ids[env.goal_index]].copy()
         half_x, half_y = _half_extents(goal.category, goal.extents, goal.yaw)
         board = w.shelf.layer(goal.layer).board_top_z
         z = max(centre[2], board + cfg.min_height)

@@ -219,6 +219,11 @@ class TieredShelfGraspEnv(gym.Env):
     def goal(self) -> str:
         return self.world.scene.objects[self._goal].name
 
+    @property
+    def goal_index(self) -> int:
+        """Index of the current goal in ``world.scene.objects`` (0, the target, after reset)."""
+        return self._goal
+
     # -- internals ---------------------------------------------------------------------------
 
     def _load(self, scene: SceneSpec) -> None:
