@@ -1,7 +1,8 @@
 """Turn a ``--policy`` argument into a controller the agent can run.
 
-* ``expert`` -- the scripted expert (``spacedex.expert.expert.ScriptedExpert``; privileged: it reads the
-  simulator through ``reset(env)``);
+* ``expert`` -- the scripted side grasp (``spacedex.expert.side_grasp.SideGrasp``; privileged: it
+  reads the simulator through ``reset(env)``); ``prior-expert`` -- the grasp-prior planner
+  (``spacedex.expert.expert.ScriptedExpert``), which does not grasp yet;
 * a directory -- a trained checkpoint (``save_pretrained`` dir or a training run's OUT, which
   resolves to ``OUT/latest``), e.g. the full SpaceDex model, an ablation or the
   DexGraspVLA-style baseline: they differ only in their saved config;
@@ -25,9 +26,12 @@ from spacedex.errors import InputError
 RANDOM_PREFIX = "random:"
 
 
+SCRIPTED = ("expert", "prior-expert")
+
+
 def describe_policy(spec: str) -> str:
     """A short, stable method name for tables: the checkpoint's directory name or the spec."""
-    if spec == "expert" or spec.startswith(RANDOM_PREFIX):
+    if spec in SCRIPTED or spec.startswith(RANDOM_PREFIX):
         return spec
     p = Path(spec)
     return p.parent.name if p.name == "latest" else p.name
@@ -36,13 +40,19 @@ def describe_policy(spec: str) -> str:
 def load_eval_policy(spec: str, overrides: dict[str, Any] | None = None, env: Any = None) -> Any:
     overrides = dict(overrides or {})
     if spec == "expert":
+        import dataclasses
+
+        from spacedex.expert.side_grasp import SideGrasp, SideGraspConfig
+
         try:
-            from spacedex.expert.expert import ScriptedExpert
-        except ImportError as e:
+            return SideGrasp(dataclasses.replace(SideGraspConfig(), **overrides))
+        except TypeError as e:
             raise InputError(
-                "--policy expert needs spacedex.expert.ScriptedExpert, which this checkout "
-                f"does not have ({e})"
+                f"--policy-set for the expert: {e}; fields: {[f.name for f in dataclasses.fields(SideGraspConfig)]}"
             ) from e
+    if spec == "prior-expert":
+        from spacedex.expert.expert import ScriptedExpert
+
         return ScriptedExpert(**overrides) if overrides else ScriptedExpert()
     if spec.startswith(RANDOM_PREFIX):
         import torch
@@ -143,7 +153,7 @@ def read_checkpoint_config(spec: str, overrides: dict[str, Any] | None = None) -
 def policy_config(spec: str, overrides: dict[str, Any] | None = None) -> Any | None:
     """The PolicyConfig a ``--policy`` spec will run with; None for the scripted expert."""
     overrides = {k: v for k, v in (overrides or {}).items() if k != "init_seed"}
-    if spec == "expert":
+    if spec in SCRIPTED:
         return None
     if spec.startswith(RANDOM_PREFIX):
         from spacedex.config import get_preset

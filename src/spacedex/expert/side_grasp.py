@@ -77,6 +77,12 @@ class SideGrasp:
                 self.phase = "done"
         return self._last
 
+    def predict_chunk(self, obs: dict, horizon: int = 32) -> np.ndarray:
+        """A reactive script has no open-loop future: its current command held for ``horizon``
+        steps, without advancing it. Run it with ``act`` (the agent does)."""
+        held = self._last if self._last is not None else np.asarray(obs["proprio"], np.float32)
+        return np.tile(held, (horizon, 1))
+
     # -- the script ---------------------------------------------------------------------------
     def _run(self, env) -> Generator[np.ndarray, dict, None]:
         cfg, w, d = self.cfg, env.world, env.data
