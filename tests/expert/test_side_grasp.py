@@ -32,3 +32,26 @@ def test_side_grasp_lifts_a_bottle_by_touch():
 def test_act_before_reset_is_an_error():
     with pytest.raises(RuntimeError, match="reset"):
         SideGrasp().act({"proprio": np.zeros(22)})
+
+
+def test_holding_an_intermediate_goal_is_an_event_not_the_episode_end():
+    """A blocker being removed is held (goal_held) without ending the episode or counting as
+    the episode's success; only the final goal does that."""
+    env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False, max_steps=190))
+    try:
+        obs, info = env.reset(seed=3, options={"layer": 1})
+        env.set_goal(info["target"], terminate_on_success=False)
+        policy = SideGrasp()
+        policy.reset(env)
+        held_at = None
+        while True:
+            obs, reward, terminated, truncated, info = env.step(policy.act(obs))
+            assert not info["is_success"] and reward == 0.0
+            if "goal_held" in info["events"] and held_at is None:
+                held_at = info["steps"]
+            if terminated or truncated:
+                break
+        assert held_at is not None, "the bottle was never held"
+        assert truncated and not terminated and info["failure"] == "timeout"
+    finally:
+        env.close()

@@ -180,7 +180,10 @@ class TieredShelfGraspEnv(gym.Env):
         self._steps += 1
         if failure is None:
             failure = self._update_outcome(shelf_force, events)
-        success = failure is None and self._held_for >= self.cfg.success_hold_s - 1e-9
+        held = failure is None and self._held_for >= self.cfg.success_hold_s - 1e-9
+        # Holding an intermediate goal (a blocker being removed) is an event, not the episode's
+        # success: only the final goal ends the episode.
+        success = held and self._terminate_on_success
         terminated = success or failure is not None
         truncated = not terminated and self._steps >= self.cfg.max_steps
         if truncated:
@@ -351,8 +354,6 @@ class TieredShelfGraspEnv(gym.Env):
             return "knocked_off"
         if self._held_for >= cfg.success_hold_s - 1e-9:
             events.append("goal_held")
-            if not self._terminate_on_success:
-                return None
         return None
 
     def _is_shelf_side(self) -> np.ndarray:
