@@ -341,6 +341,7 @@ class TieredShelfGraspEnv(gym.Env):
         else:
             if self._lifted and hand_contacts == 0 and lift < 0.5 * cfg.success_lift_m:
                 self._dropped = True
+                self._lifted = False  # one event per drop; a re-grasp can lift it again
                 events.append("slip_or_drop")
             self._held_for = 0.0
         if objects_lib.deformation(self.model, d, w.object_bodies[goal]) > cfg.crush_threshold:
