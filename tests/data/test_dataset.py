@@ -164,7 +164,8 @@ def test_filter_that_keeps_nothing(tmp_path) -> None:
 def test_stats_computed_once_and_refreshed(dataset_dir) -> None:
     stats = load_stats(dataset_dir)
     assert (dataset_dir / STATS_NAME).is_file()
-    a = DatasetReader(dataset_dir).low_dim["action"]
+    # Episode 3 is a failure: it does not widen the ranges.
+    a = DatasetReader(dataset_dir).low_dim["action"][: 12 + 13 + 14]
     assert torch.allclose(stats["action.min"], torch.from_numpy(a.min(0)))
     assert torch.allclose(stats["action.std"], torch.from_numpy(a.std(0)), atol=1e-6)
     mtime = (dataset_dir / STATS_NAME).stat().st_mtime_ns

@@ -1,7 +1,15 @@
-"""DatasetReader: read-only view of DIR/dataset.zarr up to its last complete episode."""
+"""DatasetReader: read-only view of DIR/dataset.zarr up to its last complete episode.
+
+Damage is reported, not hidden: a missing array, a per-frame shape or dtype other than the
+schema's, an array shorter than the episodes recorded in ``meta/episode_ends``, an episode
+record without a required field, or a chunk that no longer decodes each raise ``InputError``
+naming the episode and the key. A writer killed mid-episode is not damage: its partial episode
+is simply not visible (see ``spacedex.data.writer``).
+"""
 
 from __future__ import annotations
 
+import json
 import os
 from functools import cached_property
 from pathlib import Path
@@ -10,7 +18,15 @@ from typing import Any
 import numpy as np
 import zarr
 
-from spacedex.data.schema import EPISODE_ENDS, SCHEMA_VERSION, ZARR_NAME, frame_spec
+from spacedex.data.schema import (
+    EPISODE_ENDS,
+    SCHEMA_VERSION,
+    ZARR_NAME,
+    describe_robot,
+    frame_spec,
+    robot_layout,
+    validate_episode_meta,
+)
 from spacedex.errors import InputError
 
 LOW_DIM_KEYS = ("tactile_raw", "tactile", "proprio", "action", "timestamp")
@@ -34,33 +50,91 @@ def valid_episode_ends(ends: np.ndarray, n_rows: int) -> np.ndarray:
 class DatasetReader:
     def __init__(self, directory: str | os.PathLike) -> None:
         self.directory = Path(directory)
-        path = self.directory / ZARR_NAME
+        self.path = path = self.directory / ZARR_NAME
         if not (path / "zarr.json").is_file():
             raise InputError(f"{self.directory} holds no dataset: expected {path}")
-        self.root = zarr.open_group(str(path), mode="r")
-        attrs = dict(self.root.attrs)
+        try:
+            self.root = zarr.open_group(str(path), mode="r")
+            attrs = dict(self.root.attrs)
+        except (OSError, ValueError, KeyError, json.JSONDecodeError) as e:
+            raise InputError(f"{path} cannot be opened ({type(e).__name__}: {e}); corrupt") from e
         if attrs.get("schema_version") != SCHEMA_VERSION:
             raise InputError(
                 f"{path} has schema_version {attrs.get('schema_version')!r}; "
                 f"expected {SCHEMA_VERSION}"
             )
+        for key in ("image_size", "control_hz"):
+            if key not in attrs:
+                raise InputError(f"{path} lacks the root attribute {key!r}")
         self.image_size: int = int(attrs["image_size"])
         self.control_hz: float = float(attrs["control_hz"])
-        data = self.root["data"]
+        self.robot: dict[str, Any] | None = attrs.get("robot")
         spec = frame_spec(self.image_size)
-        missing = sorted(set(spec) - set(data.array_keys()))
+        try:
+            data = self.root["data"]
+            present = set(data.array_keys())
+        except (KeyError, OSError, ValueError) as e:
+            raise InputError(f"{path} lacks the group 'data' ({e})") from e
+        missing = sorted(set(spec) - present)
         if missing:
-            raise InputError(f"{path} lacks arrays {missing}")
+            raise InputError(f"{path} lacks arrays {missing} (key 'data/{missing[0]}')")
         self.arrays: dict[str, Any] = {name: data[name] for name in spec}
-        n_rows = min(a.shape[0] for a in self.arrays.values())
-        self.episode_ends = valid_episode_ends(self.root[EPISODE_ENDS][:], n_rows)
+        for name, (shape, dtype) in spec.items():
+            a = self.arrays[name]
+            if tuple(a.shape[1:]) != shape or a.dtype != dtype:
+                raise InputError(
+                    f"{path}: key 'data/{name}' stores frames of shape {tuple(a.shape[1:])} "
+                    f"{a.dtype}; image_size={self.image_size} expects {shape} {dtype}"
+                )
+        try:
+            raw_ends = self.root[EPISODE_ENDS][:]
+        except KeyError as e:
+            raise InputError(f"{path} lacks the key {EPISODE_ENDS!r}") from e
+        except Exception as e:  # a chunk that does not decode: a library error, named here
+            raise InputError(f"{path}: key {EPISODE_ENDS!r} cannot be read ({e}); corrupt") from e
+        # Every array is resized before its episode's end is written, so a recorded end past
+        # one array's rows means that array lost rows: damage, not an interrupted write.
+        max_rows = max(a.shape[0] for a in self.arrays.values())
+        self.episode_ends = valid_episode_ends(raw_ends, max_rows)
+        for name, a in self.arrays.items():
+            if len(self.episode_ends) and a.shape[0] < self.episode_ends[-1]:
+                bad = int(np.searchsorted(self.episode_ends, a.shape[0], side="right"))
+                raise InputError(
+                    f"{path}: key 'data/{name}' holds {a.shape[0]} frames but episode {bad} ends "
+                    f"at frame {int(self.episode_ends[bad])}; the dataset is truncated"
+                )
         episodes = list(attrs.get("episodes", []))
         if len(episodes) < len(self.episode_ends):
             raise InputError(
-                f"{path} has {len(self.episode_ends)} episode ends but only {len(episodes)} records"
+                f"{path} has {len(self.episode_ends)} episode ends but only {len(episodes)} "
+                f"records: episode {len(episodes)} has no record"
             )
         self.episodes: list[dict[str, Any]] = episodes[: len(self.episode_ends)]
+        for i, meta in enumerate(self.episodes):
+            try:
+                validate_episode_meta(meta)
+            except InputError as e:
+                raise InputError(f"{path}: episode {i}: {e}") from None
 
+    # -- compatibility ----------------------------------------------------------------------
+    def require(self, image_size: int | None = None, robot: dict | None | str = "current") -> None:
+        """Refuse a dataset at another resolution or for another robot layout than asked for.
+
+        ``robot="current"`` compares with this build's ``robot_layout()``; ``None`` skips it.
+        """
+        if image_size is not None and int(image_size) != self.image_size:
+            raise InputError(
+                f"{self.path} was written at image_size={self.image_size}; "
+                f"image_size={image_size} was asked for (collect again at that resolution)"
+            )
+        want = robot_layout() if robot == "current" else robot
+        if want is not None and self.robot is not None and self.robot != want:
+            raise InputError(
+                f"{self.path} was written for a robot with {describe_robot(self.robot)}; "
+                f"expected {describe_robot(want)}"
+            )
+
+    # -- sizes ------------------------------------------------------------------------------
     @property
     def n_episodes(self) -> int:
         return len(self.episode_ends)
@@ -78,16 +152,54 @@ class DatasetReader:
             raise InputError(f"episode {i} out of range; dataset has {self.n_episodes}")
         return int(self.episode_starts[i]), int(self.episode_ends[i])
 
+    def episode_of_row(self, row: int) -> int:
+        return int(np.searchsorted(self.episode_ends, row, side="right"))
+
+    # -- reading ----------------------------------------------------------------------------
+    def read(self, key: str, rows: slice | int, episode: int | None = None) -> np.ndarray:
+        """``arrays[key][rows]`` as numpy; a chunk that fails to decode names episode and key."""
+        try:
+            return np.asarray(self.arrays[key][rows])
+        except Exception as e:  # zarr/blosc raise many types; all mean the same thing here
+            if episode is None:
+                first = rows[0] if isinstance(rows, tuple) else rows
+                start = first.start if isinstance(first, slice) else first
+                episode = self.episode_of_row(int(start or 0))
+            raise InputError(
+                f"{self.path}: episode {episode}, key 'data/{key}' cannot be read "
+                f"({type(e).__name__}: {e}); the dataset is corrupt"
+            ) from e
+
     @cached_property
     def low_dim(self) -> dict[str, np.ndarray]:
         """Low-dimensional arrays of the complete episodes, loaded once (a few MB)."""
         n = self.n_frames
-        return {k: np.asarray(self.arrays[k][:n]) for k in LOW_DIM_KEYS}
+        out = {}
+        for k in LOW_DIM_KEYS:
+            try:
+                out[k] = np.asarray(self.arrays[k][:n])
+            except Exception:
+                # Find the damaged episode so the error names it.
+                for i in range(self.n_episodes):
+                    s, e = self.episode_range(i)
+                    self.read(k, slice(s, e), episode=i)
+                raise
+        return out
 
     def episode(self, i: int, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
         start, end = self.episode_range(i)
         keys = keys or tuple(self.arrays)
-        return {k: np.asarray(self.arrays[k][start:end]) for k in keys}
+        unknown = sorted(set(keys) - set(self.arrays))
+        if unknown:
+            raise InputError(
+                f"unknown dataset keys {unknown}; expected some of {list(self.arrays)}"
+            )
+        return {k: self.read(k, slice(start, end), episode=i) for k in keys}
+
+    def verify(self) -> None:
+        """Decode every stored chunk of every complete episode (slow on big datasets)."""
+        for i in range(self.n_episodes):
+            self.episode(i)
 
     def __repr__(self) -> str:
         return (

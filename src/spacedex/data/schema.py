@@ -25,6 +25,34 @@ PROPRIO_DIM = 22
 ACTION_DIM = 22
 
 IMAGE_KEYS = ("head_rgb", "head_mask", "wrist_rgb")
+# Episode records may carry these optional fields (set by ``spacedex collect``).
+OPTIONAL_EPISODE_FIELDS = ("split", "failure", "steps")
+
+
+def robot_layout() -> dict[str, Any]:
+    """What the stored arrays' columns mean: joint order and tactile layout, with a short hash.
+
+    Deliberately not the hash of the robot's geometry (``expert.hand.robot_signature``): a
+    tweak of a link's shape keeps old demonstrations usable, a change of joints or taxels does
+    not (the columns would silently mean something else).
+    """
+    import hashlib
+
+    from spacedex.sim.robot import FINGERS, JOINTS, TAXELS_PER_FINGER
+
+    tactile = f"{len(FINGERS)}x{TAXELS_PER_FINGER}x3"
+    text = ",".join(JOINTS) + "|" + ",".join(FINGERS) + "|" + tactile
+    return {
+        "n_joints": len(JOINTS),
+        "tactile": tactile,
+        "signature": hashlib.sha256(text.encode()).hexdigest()[:16],
+    }
+
+
+def describe_robot(robot: dict[str, Any] | None) -> str:
+    if not robot:
+        return "no robot signature"
+    return f"{robot.get('n_joints')} joints, tactile {robot.get('tactile')}, signature {robot.get('signature')}"
 
 
 def frame_spec(image_size: int) -> dict[str, tuple[tuple[int, ...], np.dtype]]:

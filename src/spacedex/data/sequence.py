@@ -47,8 +47,12 @@ class SequenceDataset(Dataset):
         include_recovery: bool = True,
         include_failures: bool = False,
         view_rule: str = "largest_mask",
+        image_size: int | None = None,
     ) -> None:
         self.reader = reader if isinstance(reader, DatasetReader) else DatasetReader(reader)
+        # Refuse data at another resolution (when asked) or for another robot layout up front,
+        # rather than failing or silently mis-training inside the first batch.
+        self.reader.require(image_size=image_size)
         if view_rule not in ("largest_mask", "front"):
             raise InputError(f"view_rule={view_rule!r}; expected 'largest_mask' or 'front'")
         self.horizon, self.n_obs_steps = int(horizon), int(n_obs_steps)
@@ -78,8 +82,15 @@ class SequenceDataset(Dataset):
     def from_config(
         cls, reader: DatasetReader | str | os.PathLike, cfg: PolicyConfig
     ) -> SequenceDataset:
+        r = reader if isinstance(reader, DatasetReader) else DatasetReader(reader)
+        n_joints = (r.robot or {}).get("n_joints", cfg.action_dim)
+        if n_joints != cfg.action_dim or n_joints != cfg.proprio_dim:
+            raise InputError(
+                f"{r.path} stores {n_joints}-D proprio/actions; the policy expects "
+                f"proprio_dim={cfg.proprio_dim}, action_dim={cfg.action_dim}"
+            )
         return cls(
-            reader,
+            r,
             horizon=cfg.horizon,
             n_obs_steps=cfg.n_obs_steps,
             include_recovery=cfg.include_recovery,
@@ -90,7 +101,7 @@ class SequenceDataset(Dataset):
     def _view(self, first_row: int, rule: str) -> int:
         if rule == "front":
             return FRONT_VIEW
-        mask = np.asarray(self.reader.arrays["head_mask"][first_row])  # (3, H, W)
+        mask = self.reader.read("head_mask", first_row)  # (3, H, W)
         return int(mask.reshape(mask.shape[0], -1).sum(1).argmax())
 
     def __len__(self) -> int:
@@ -109,16 +120,17 @@ class SequenceDataset(Dataset):
         obs_rows, act_rows, pad = window_indices(t, s, e, self.n_obs_steps, self.horizon)
         lo, hi = int(obs_rows[0]), int(obs_rows[-1]) + 1
         sel = obs_rows - lo  # contiguous read, then repeat clamped rows
-        arr = self.reader.arrays
+        ep = int(self.episode_ids[k])
+        read = self.reader.read
         return {
-            "head_rgb": torch.from_numpy(np.asarray(arr["head_rgb"][lo:hi, view])[sel]),
-            "head_mask": torch.from_numpy(np.asarray(arr["head_mask"][lo:hi, view])[sel]),
-            "wrist_rgb": torch.from_numpy(np.asarray(arr["wrist_rgb"][lo:hi])[sel]),
+            "head_rgb": torch.from_numpy(read("head_rgb", (slice(lo, hi), view), ep)[sel]),
+            "head_mask": torch.from_numpy(read("head_mask", (slice(lo, hi), view), ep)[sel]),
+            "wrist_rgb": torch.from_numpy(read("wrist_rgb", slice(lo, hi), ep)[sel]),
             "proprio": torch.from_numpy(self._low["proprio"][obs_rows]),
             "tactile": torch.from_numpy(self._low["tactile"][obs_rows]),
             "view": torch.tensor(view, dtype=torch.long),
             "action": torch.from_numpy(self._low["action"][act_rows]),
             "action_is_pad": torch.from_numpy(pad),
-            "episode": torch.tensor(int(self.episode_ids[k])),
+            "episode": torch.tensor(ep),
             "frame": torch.tensor(t - s),
         }

@@ -18,13 +18,23 @@ from spacedex.io import atomic_write_bytes
 STAT_KEYS = ("action", "proprio", "tactile")
 
 
+def stats_rows(reader: DatasetReader) -> np.ndarray:
+    """Rows the statistics cover: successful episodes (recovery included), so that failures
+    stored with --keep-failures do not widen the ranges; all rows if none succeeded."""
+    keep = [i for i, m in enumerate(reader.episodes) if m.get("success", True)]
+    if not keep:
+        keep = list(range(reader.n_episodes))
+    return np.concatenate([np.arange(*reader.episode_range(i)) for i in keep])
+
+
 def compute_stats(reader: DatasetReader) -> dict[str, torch.Tensor]:
-    """Per-dimension min, max, mean and std over every complete frame (recovery included)."""
+    """Per-dimension min, max, mean and std over the frames of :func:`stats_rows`."""
     if reader.n_frames == 0:
         raise InputError(f"{reader.directory} has no complete episode to compute statistics from")
+    rows = stats_rows(reader)
     out: dict[str, torch.Tensor] = {}
     for key in STAT_KEYS:
-        x = reader.low_dim[key].astype(np.float64)
+        x = reader.low_dim[key][rows].astype(np.float64)
         for name, v in (
             ("min", x.min(0)),
             ("max", x.max(0)),

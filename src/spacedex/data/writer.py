@@ -23,7 +23,9 @@ from spacedex.data.schema import (
     IMAGE_KEYS,
     SCHEMA_VERSION,
     ZARR_NAME,
+    describe_robot,
     frame_spec,
+    robot_layout,
     validate_episode_meta,
     validate_frames,
 )
@@ -47,7 +49,9 @@ class DatasetWriter:
     """Append-only writer; use as a context manager or call :meth:`close`.
 
     ``chunk_frames`` frames share one compressed chunk; image arrays are chunked per head view
-    too, so a training sample decompresses only the view it uses.
+    too, so a training sample decompresses only the view it uses. ``robot`` is the layout the
+    columns follow (default: this build's ``robot_layout()``); appending to a dataset written at
+    another image size, control rate or robot layout is refused.
     """
 
     def __init__(
@@ -57,8 +61,10 @@ class DatasetWriter:
         control_hz: float,
         chunk_frames: int = 8,
         compression_level: int = 3,
+        robot: dict[str, Any] | None = None,
     ) -> None:
         self.directory = Path(directory)
+        self.robot = dict(robot) if robot is not None else robot_layout()
         self.directory.mkdir(parents=True, exist_ok=True)
         self.image_size = int(image_size)
         self.control_hz = float(control_hz)
@@ -125,8 +131,16 @@ class DatasetWriter:
                 if attrs.get(key) != mine:
                     raise InputError(
                         f"{path} was written with {key}={attrs.get(key)!r}; cannot append "
-                        f"episodes with {key}={mine!r}"
+                        f"episodes with {key}={mine!r} (use {key}={attrs.get(key)!r} or a new "
+                        "directory)"
                     )
+            stored = attrs.get("robot")
+            if stored != self.robot:
+                raise InputError(
+                    f"{path} was written for a robot with {describe_robot(stored)}; cannot append "
+                    f"episodes for one with {describe_robot(self.robot)} (collect into a new "
+                    "directory)"
+                )
             self.root = root
             self._truncate_to_complete()
             return
@@ -153,6 +167,7 @@ class DatasetWriter:
                 "episodes": [],
                 "image_size": self.image_size,
                 "control_hz": self.control_hz,
+                "robot": self.robot,
                 "schema_version": SCHEMA_VERSION,
             }
         )
