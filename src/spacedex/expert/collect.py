@@ -1,18 +1,32 @@
-"""``spacedex collect``: run the scripted expert over seeds and append episodes to a dataset.
+"""``spacedex collect``: run the scripted side-grasp expert over scene seeds into a dataset.
 
-Every attempt, kept or not, is logged to ``DIR/collection_log.jsonl`` (seed, success, failure,
-steps, perturbation). Episodes go through ``spacedex.data.DatasetWriter`` (zarr layout of
-docs/CONTRACTS.md). Resuming: seeds already logged are skipped, so a killed and re-run
-collection continues after the last complete episode and never duplicates a seed (the writer
-itself drops a half-written episode). Normalisation stats are computed once at the end.
+``--episodes N`` is the number of episodes to *store*. Without ``--keep-failures`` only
+successful expert episodes are stored, so N is the number of training demonstrations; with it,
+failed episodes are stored too, flagged ``success: false`` (``SequenceDataset`` leaves them out
+of training unless ``include_failures``), and N counts them.
+
+About ``--recovery-fraction`` of the seeds (deterministic per seed) carry one perturbation
+(``spacedex.expert.recovery``); its type and control step go into the episode record.
+
+Every attempt, stored or not, is logged to ``DIR/collection_log.jsonl``. Episodes are committed
+one at a time, in seed order, through ``spacedex.data.DatasetWriter`` (a killed run keeps every
+complete episode). Re-running with the same arguments resumes: logged or stored seeds are not
+attempted again, and because attempts run in seed order and each is deterministic, a collection
+interrupted and resumed stores the same episodes as one that ran straight through. The settings
+that change what an episode holds are kept in ``DIR/collect_config.json``; a resume with other
+values is refused. The run ends by printing one JSON line (counts, success rates by category
+and layer, wall time).
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
+import json
 import sys
 import time
+import traceback
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -20,10 +34,18 @@ from typing import Any
 import numpy as np
 
 from spacedex.errors import InputError, SpaceDexError
-from spacedex.io import append_jsonl, read_jsonl
+from spacedex.io import append_jsonl, atomic_write_json, read_jsonl
 
 LOG_NAME = "collection_log.jsonl"
+CONFIG_NAME = "collect_config.json"
+EXPERT_NAME = "side_grasp"
 FRAME_KEYS = ("head_rgb", "head_mask", "wrist_rgb", "tactile_raw", "tactile", "proprio")
+META_KEYS = (
+    "instruction", "object", "category", "layer", "shelf_variant", "seed", "success",
+    "perturbation", "perturbation_step", "split", "failure", "steps",
+)  # fmt: skip
+# Settings that change an episode's content: a resume must use the same values.
+RESUME_KEYS = ("expert", "split", "resolution", "max_steps", "recovery_fraction", "keep_failures")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,10 +56,20 @@ class CollectConfig:
     seed_start: int = 0
     seed_stop: int | None = None
     recovery_fraction: float = 0.05
-    image_size: int = 128
+    resolution: int = 128
     workers: int = 1
     keep_failures: bool = False
     max_steps: int = 300
+
+    def settings(self) -> dict[str, Any]:
+        return {
+            "expert": EXPERT_NAME,
+            "split": self.split,
+            "resolution": self.resolution,
+            "max_steps": self.max_steps,
+            "recovery_fraction": self.recovery_fraction,
+            "keep_failures": self.keep_failures,
+        }
 
 
 def _parse_seeds(text: str) -> tuple[int, int | None]:
@@ -57,161 +89,160 @@ def _parse_seeds(text: str) -> tuple[int, int | None]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="spacedex collect", description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="dataset directory (created; resumed if present)")
-    p.add_argument("--episodes", type=int, required=True, help="successful episodes to keep")
+    p.add_argument("--episodes", type=int, required=True, help="episodes to store (see above)")
     p.add_argument("--split", default="train", help="object split: train or unseen")
     p.add_argument("--seeds", default="0:", help="scene seed range A:B (B exclusive, open)")
     p.add_argument("--recovery-fraction", type=float, default=0.05)
-    p.add_argument("--image-size", type=int, default=128)
-    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--resolution", "--image-size", dest="resolution", type=int, default=128,
+                   help="camera resolution in pixels (square)")  # fmt: skip
+    p.add_argument("--workers", type=int, default=1, help="parallel simulation processes")
     p.add_argument("--keep-failures", action="store_true", help="also store failed episodes")
-    p.add_argument("--max-steps", type=int, default=300)
+    p.add_argument("--max-steps", type=int, default=300, help="control steps per episode")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
-def parse_args(argv: list[str]) -> CollectConfig:
+def parse_args(argv: list[str]) -> tuple[CollectConfig, bool]:
     from spacedex.sim.config import SPLITS
 
-    a = build_parser().parse_args(argv)
+    try:
+        a = build_parser().parse_args(argv)
+    except SystemExit as e:  # argparse already printed its message
+        if e.code == 0:
+            raise
+        raise InputError("invalid arguments (see usage above)") from None
     if a.episodes < 1:
         raise InputError(f"--episodes {a.episodes}: expected a positive integer")
     if a.split not in SPLITS:
         raise InputError(f"--split {a.split!r}: expected one of {list(SPLITS)}")
     if not 0.0 <= a.recovery_fraction <= 1.0:
         raise InputError(f"--recovery-fraction {a.recovery_fraction}: expected a number in [0, 1]")
-    if not 16 <= a.image_size <= 2048:
-        raise InputError(f"--image-size {a.image_size}: expected 16..2048 pixels")
+    if not 16 <= a.resolution <= 2048:
+        raise InputError(f"--resolution {a.resolution}: expected 16..2048 pixels")
     if a.workers < 1:
         raise InputError(f"--workers {a.workers}: expected at least 1")
+    if a.max_steps < 1:
+        raise InputError(f"--max-steps {a.max_steps}: expected a positive integer")
     start, stop = _parse_seeds(a.seeds)
-    return CollectConfig(
-        Path(a.out), a.episodes, a.split, start, stop, a.recovery_fraction, a.image_size,
+    cfg = CollectConfig(
+        Path(a.out), a.episodes, a.split, start, stop, a.recovery_fraction, a.resolution,
         a.workers, a.keep_failures, a.max_steps,
     )  # fmt: skip
+    return cfg, not a.no_progress
 
 
-def run_episode(env, seed: int, split: str, recovery_fraction: float) -> tuple[dict, dict | None]:
-    """One expert attempt. Returns (log record, frames or None when planning failed)."""
-    from spacedex.expert.expert import PlanningError, ScriptedExpert
-    from spacedex.expert.recovery import RecoveringExpert, choose_perturbation
+# -- one episode ----------------------------------------------------------------------------
+def make_expert(seed: int, perturbation: str | None):
+    from spacedex.expert.recovery import RecoveryWrapper
+    from spacedex.expert.side_grasp import SideGrasp
 
-    kind = choose_perturbation(seed, recovery_fraction)
-    expert = RecoveringExpert(kind, rng_seed=seed) if kind else ScriptedExpert()
+    expert = SideGrasp()
+    return RecoveryWrapper(expert, perturbation, rng_seed=seed) if perturbation else expert
+
+
+def run_episode(
+    env, seed: int, split: str, recovery_fraction: float, perturbation: str | None = "auto"
+) -> tuple[dict, dict | None]:
+    """One expert attempt. Returns (log record, frames or None when the expert raised).
+
+    ``perturbation="auto"`` picks it with ``choose_perturbation(seed, recovery_fraction)``; a
+    kind or None forces it (tests). A perturbation whose trigger phase is never reached (the
+    episode ended first) is recorded as none: it is not a recovery demo.
+    """
+    from spacedex.expert.recovery import choose_perturbation
+
+    planned = (
+        choose_perturbation(seed, recovery_fraction) if perturbation == "auto" else perturbation
+    )
+    t0 = time.perf_counter()
     obs, info = env.reset(seed=seed, options={"split": split})
     scene = env.unwrapped.world.scene
-    meta: dict[str, Any] = {
+    record: dict[str, Any] = {
         "instruction": obs["instruction"],
         "object": scene.target,
         "category": scene.category,
         "layer": int(scene.layer),
         "shelf_variant": scene.shelf_variant,
         "seed": int(seed),
+        "split": split,
         "success": False,
         "perturbation": None,
         "perturbation_step": None,
+        "perturbation_planned": planned,
     }
-    t0 = time.perf_counter()
-    try:
-        expert.reset(env)
-    except PlanningError as e:
-        return {**meta, "failure": "no_plan", "steps": 0, "error": str(e)}, None
     frames: dict[str, list] = {k: [] for k in (*FRAME_KEYS, "action", "timestamp")}
     dt = env.unwrapped.cfg.control_dt
+    expert = make_expert(seed, planned)
     step = 0
-    while True:
-        action = expert.act(obs)
-        for k in FRAME_KEYS:
-            frames[k].append(obs[k])
-        frames["action"].append(action)
-        frames["timestamp"].append(step * dt)
-        obs, _r, term, trunc, info = env.step(action)
-        step += 1
-        if term or trunc:
-            break
-    if kind is not None:
-        meta["perturbation"] = kind
-        meta["perturbation_step"] = expert.perturbation.step
-        if meta["perturbation_step"] is None:  # ended before the trigger: not a recovery demo
-            meta["perturbation"] = None
-    meta["success"] = bool(info["is_success"])
-    record = {**meta, "failure": info["failure"], "steps": step, "wall_s": time.perf_counter() - t0}
+    try:
+        expert.reset(env)
+        while True:
+            action = expert.act(obs)
+            for k in FRAME_KEYS:
+                frames[k].append(obs[k])
+            frames["action"].append(action)
+            frames["timestamp"].append(step * dt)
+            obs, _r, term, trunc, info = env.step(action)
+            step += 1
+            if term or trunc:
+                break
+    except Exception as e:  # a crash of the script is a failed attempt, logged with its cause
+        record.update(failure="expert_error", steps=step, phase=getattr(expert, "phase", None))
+        record["error"] = "".join(traceback.format_exception_only(type(e), e)).strip()
+        record["wall_s"] = round(time.perf_counter() - t0, 3)
+        return record, None
+    pert = getattr(expert, "perturbation", None)
+    if pert is not None and pert.step is not None:
+        record.update(perturbation=pert.kind, perturbation_step=int(pert.step))
+        record["perturbation_params"] = pert.params
+    record.update(
+        success=bool(info["is_success"]),
+        failure=info["failure"],
+        steps=step,
+        phase=expert.phase,
+        wall_s=round(time.perf_counter() - t0, 3),
+    )
     return record, {k: np.asarray(v) for k, v in frames.items()}
-
-
-def _attempt(job: tuple[int, str, float, int, int]) -> tuple[dict, dict | None]:
-    """Run in a worker process: one env per process, cached."""
-    seed, split, frac, image_size, max_steps = job
-    env = _ENV_CACHE.get((image_size, max_steps))
-    if env is None:
-        from spacedex.sim.config import SimConfig
-        from spacedex.sim.env import TieredShelfGraspEnv
-
-        cfg = SimConfig(image_size=image_size, render_depth=False, max_steps=max_steps)
-        env = _ENV_CACHE[(image_size, max_steps)] = TieredShelfGraspEnv(cfg)
-    return run_episode(env, seed, split, frac)
 
 
 _ENV_CACHE: dict = {}
 
 
-def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
-    from tqdm import tqdm
+def _env(resolution: int, max_steps: int):
+    """One env per process, kept between attempts (building the renderer is slow)."""
+    env = _ENV_CACHE.get((resolution, max_steps))
+    if env is None:
+        from spacedex.sim.config import SimConfig
+        from spacedex.sim.env import TieredShelfGraspEnv
 
-    from spacedex.data import DatasetWriter
-    from spacedex.sim.config import SimConfig
+        cfg = SimConfig(image_size=resolution, render_depth=False, max_steps=max_steps)
+        env = _ENV_CACHE[(resolution, max_steps)] = TieredShelfGraspEnv(cfg)
+    return env
 
-    cfg.out.mkdir(parents=True, exist_ok=True)
-    log_path = cfg.out / LOG_NAME
-    control_hz = SimConfig().control_hz
-    with DatasetWriter(cfg.out, cfg.image_size, control_hz) as writer:
-        stored = {int(e["seed"]) for e in writer.root.attrs["episodes"][: writer.n_episodes]}
-        # The log is appended after the episode is committed: a seed logged but not stored (a
-        # kill between the two) was a failure or a dropped half-write; both are not retried.
-        log = [r for r in read_jsonl(log_path)]
-        done = {int(r["seed"]) for r in log} | stored
-        kept = writer.n_episodes
-        bar = tqdm(total=cfg.episodes, initial=min(kept, cfg.episodes), disable=not progress,
-                   desc="collect", unit="ep")  # fmt: skip
-        seeds = _seed_iter(cfg, done)
-        pool = None
-        if cfg.workers > 1:
-            import multiprocessing as mp
 
-            pool = mp.get_context("spawn").Pool(cfg.workers)
+def _attempt(job: tuple[int, str, float, int, int]) -> tuple[dict, dict | None]:
+    seed, split, frac, resolution, max_steps = job
+    return run_episode(_env(resolution, max_steps), seed, split, frac)
+
+
+# -- the collection loop ----------------------------------------------------------------------
+def _check_settings(cfg: CollectConfig) -> None:
+    path = cfg.out / CONFIG_NAME
+    mine = cfg.settings()
+    if path.is_file():
         try:
-            while kept < cfg.episodes:
-                batch = [next(seeds) for _ in range(cfg.workers)]
-                jobs = [
-                    (s, cfg.split, cfg.recovery_fraction, cfg.image_size, cfg.max_steps)
-                    for s in batch
-                ]
-                results = pool.map(_attempt, jobs) if pool else [_attempt(j) for j in jobs]
-                for record, frames in results:
-                    if kept >= cfg.episodes:
-                        break
-                    meta = {k: record[k] for k in ("instruction", "object", "category", "layer",
-                            "shelf_variant", "seed", "success", "perturbation", "perturbation_step")}  # fmt: skip
-                    if frames is not None and (record["success"] or cfg.keep_failures):
-                        writer.add_episode(frames, meta)
-                        kept += int(record["success"]) if not cfg.keep_failures else 1
-                        bar.update(1)
-                    append_jsonl(log_path, {k: v for k, v in record.items()})
-        finally:
-            if pool is not None:
-                pool.close()
-                pool.join()
-            bar.close()
-        n_frames = writer.n_frames
-    from spacedex.data.stats import load_stats
-
-    if kept:
-        load_stats(cfg.out)
-    log = read_jsonl(log_path)
-    return {
-        "episodes": kept,
-        "frames": n_frames,
-        "attempts": len(log),
-        "successes": sum(bool(r["success"]) for r in log),
-    }
+            stored = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise InputError(f"{path} cannot be read ({e}); delete it to start over") from e
+        diff = {k: (stored.get(k), mine[k]) for k in RESUME_KEYS if stored.get(k) != mine[k]}
+        if diff:
+            text = ", ".join(f"{k}: {a!r} stored, {b!r} asked" for k, (a, b) in diff.items())
+            raise InputError(
+                f"{cfg.out} was collected with other settings ({text}); resume with the stored "
+                "values or collect into a new directory"
+            )
+    else:
+        atomic_write_json(path, mine)
 
 
 def _seed_iter(cfg: CollectConfig, done: set[int]) -> Iterator[int]:
@@ -220,19 +251,142 @@ def _seed_iter(cfg: CollectConfig, done: set[int]) -> Iterator[int]:
         if s not in done:
             yield s
         s += 1
-    raise InputError(
-        f"seed range {cfg.seed_start}:{cfg.seed_stop} exhausted before {cfg.episodes} episodes; "
-        "widen --seeds"
-    )
+
+
+def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
+    """Collect until ``cfg.episodes`` are stored (or the seed range runs out); the summary."""
+    from tqdm import tqdm
+
+    from spacedex.data import DatasetWriter
+    from spacedex.sim.config import SimConfig
+
+    t_start = time.perf_counter()
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    log_path = cfg.out / LOG_NAME
+    control_hz = SimConfig().control_hz
+    with DatasetWriter(cfg.out, cfg.resolution, control_hz) as writer:
+        _check_settings(cfg)
+        stored = writer.root.attrs["episodes"][: writer.n_episodes]
+        logged = {int(r["seed"]) for r in read_jsonl(log_path)}
+        # The log line follows the commit: a kill between the two leaves a stored, unlogged
+        # seed. Log it from its record so attempts stay counted.
+        for meta in stored:
+            if int(meta["seed"]) not in logged:
+                append_jsonl(log_path, {**meta, "stored": True, "reconstructed": True})
+        done = logged | {int(m["seed"]) for m in stored}
+        kept = writer.n_episodes
+        attempts_now = successes_now = 0
+        bar = tqdm(total=cfg.episodes, initial=min(kept, cfg.episodes), disable=not progress,
+                   desc="collect", unit="ep", dynamic_ncols=True)  # fmt: skip
+        seeds = _seed_iter(cfg, done)
+        pool = None
+        if cfg.workers > 1:
+            import multiprocessing as mp
+
+            pool = mp.get_context("spawn").Pool(cfg.workers)
+        pending: collections.deque = collections.deque()
+        exhausted = False
+        try:
+
+            def submit() -> bool:
+                seed = next(seeds, None)
+                if seed is None:
+                    return False
+                job = (seed, cfg.split, cfg.recovery_fraction, cfg.resolution, cfg.max_steps)
+                pending.append(pool.apply_async(_attempt, (job,)) if pool else job)
+                return True
+
+            while kept < cfg.episodes:
+                # Keep every worker busy; results are committed strictly in seed order.
+                while len(pending) < cfg.workers and submit():
+                    pass
+                if not pending:
+                    exhausted = True
+                    break
+                head = pending.popleft()
+                record, frames = head.get() if pool else _attempt(head)
+                attempts_now += 1
+                store = frames is not None and (record["success"] or cfg.keep_failures)
+                if store:
+                    writer.add_episode(frames, {k: record[k] for k in META_KEYS})
+                    kept += 1
+                append_jsonl(log_path, {**record, "stored": store})
+                successes_now += int(record["success"])
+                bar.set_postfix(attempts=attempts_now, successes=successes_now, refresh=False)
+                bar.update(int(store))
+        finally:
+            if pool is not None:
+                pool.terminate()  # results still in flight are not logged: re-run on resume
+                pool.join()
+            bar.close()
+        n_frames = writer.n_frames
+        episodes = list(writer.root.attrs["episodes"][: writer.n_episodes])
+    if kept:
+        from spacedex.data.stats import load_stats
+
+        load_stats(cfg.out)
+    return summarize(cfg, read_jsonl(log_path), episodes, n_frames, time.perf_counter() - t_start,
+                     attempts_now, complete=not exhausted)  # fmt: skip
+
+
+def _rates(records: list[dict], key: str) -> dict[str, dict[str, Any]]:
+    groups: dict[str, list[bool]] = collections.defaultdict(list)
+    for r in records:
+        groups[str(r[key])].append(bool(r["success"]))
+    return {
+        k: {"attempts": len(v), "successes": sum(v), "rate": round(sum(v) / len(v), 4)}
+        for k, v in sorted(groups.items())
+    }
+
+
+def summarize(
+    cfg: CollectConfig,
+    log: list[dict],
+    episodes: list[dict],
+    n_frames: int,
+    wall_s: float,
+    attempts_now: int,
+    complete: bool = True,
+) -> dict[str, Any]:
+    successes = sum(bool(r["success"]) for r in log)
+    return {
+        "out": str(cfg.out),
+        "complete": complete,
+        "episodes_written": len(episodes),
+        "training_episodes": sum(bool(m["success"]) for m in episodes),
+        "failed_episodes_stored": sum(not m["success"] for m in episodes),
+        "recovery_episodes": sum(m.get("perturbation") is not None for m in episodes),
+        "frames": n_frames,
+        "attempts": len(log),
+        "attempts_this_run": attempts_now,
+        "successes": successes,
+        "success_rate": round(successes / len(log), 4) if log else None,
+        "by_category": _rates(log, "category"),
+        "by_layer": _rates(log, "layer"),
+        "failures": dict(collections.Counter(r.get("failure") for r in log if not r["success"])),
+        "resolution": cfg.resolution,
+        "workers": cfg.workers,
+        "wall_s": round(wall_s, 2),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        cfg = parse_args(argv)
-        summary = collect(cfg)
+        cfg, progress = parse_args(argv)
+        summary = collect(cfg, progress=progress)
     except SpaceDexError as e:
         print(f"spacedex collect: error: {e}", file=sys.stderr)
         return 2
-    print(summary)
+    except KeyboardInterrupt:
+        print("spacedex collect: interrupted; re-run the same command to resume", file=sys.stderr)
+        return 130
+    print(json.dumps(summary))
+    if not summary["complete"]:
+        print(
+            f"spacedex collect: seed range {cfg.seed_start}:{cfg.seed_stop} ran out after "
+            f"{summary['episodes_written']} of {cfg.episodes} episodes; widen --seeds",
+            file=sys.stderr,
+        )
+        return 1
     return 0
