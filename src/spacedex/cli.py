@@ -32,6 +32,10 @@ _DELEGATED = {
         "spacedex.evaluation.ablate",
         "train and evaluate the full model, the Table IV variants and the baseline",
     ),
+    "reproduce": (
+        "spacedex.reproduce",
+        "collect, train SpaceDex and the baseline, evaluate, report Table II (resumable)",
+    ),
 }
 
 
