@@ -31,6 +31,7 @@ def main(argv: list[str]) -> None:
     failures: collections.Counter[str] = collections.Counter()
     for seed in range(first, last):
         obs, info = env.reset(seed=seed, options=options)
+        blockers = [b[1] for b in info.get("blockers", [])]
         policy = SideGrasp(cfg)
         policy.reset(env)
         t0 = time.perf_counter()
@@ -47,7 +48,7 @@ def main(argv: list[str]) -> None:
         print(
             f"seed {seed} {info['category']:<10} layer {info['layer']} {info['target']!r}: "
             f"{'success' if ok else info['failure']} (phase {policy.phase}, {info['steps']} steps, "
-            f"blockers {[b[1] for b in info['blockers']]}, {time.perf_counter() - t0:.1f} s)",
+            f"{policy.family}, blockers {blockers}, {time.perf_counter() - t0:.1f} s)",
             flush=True,
         )
     env.close()

@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 
 from spacedex.sim.config import SimConfig
-from spacedex.sim.robot import N_ARM, ROBOT_BASE, RobotIndex, add_robot
+from spacedex.sim.robot import N_ARM, RobotIndex, add_robot
 from spacedex.sim.shelf import add_shelf, get_variant
 
 
@@ -31,10 +31,12 @@ class IKResult:
 
 
 @functools.lru_cache(maxsize=8)
-def _ik_model(shelf_variant: str | None, shelf_front_x: float) -> mujoco.MjModel:
+def _ik_model(
+    shelf_variant: str | None, shelf_front_x: float, base: tuple[float, float, float]
+) -> mujoco.MjModel:
     spec = mujoco.MjSpec()
     spec.compiler.degree = False
-    add_robot(spec, ROBOT_BASE)
+    add_robot(spec, base)
     if shelf_variant is not None:
         add_shelf(spec, get_variant(shelf_variant), shelf_front_x)
     return spec.compile()
@@ -54,7 +56,7 @@ class ArmIK:
     ) -> None:
         cfg = cfg or SimConfig()
         self.front_x = cfg.shelf_front_x
-        self.model = _ik_model(shelf_variant, cfg.shelf_front_x)
+        self.model = _ik_model(shelf_variant, cfg.shelf_front_x, tuple(cfg.robot_base))
         self.robot = RobotIndex.from_model(self.model)
         self.configuration = mink.Configuration(self.model)
         self.task = mink.FrameTask("grasp_site", "site", position_cost=1.0, orientation_cost=0.3)

@@ -21,9 +21,11 @@ import numpy as np
 
 from spacedex.expert.ik import ArmIK
 from spacedex.sim.robot import FINGERS, JOINTS, N_ARM, home_qpos
+from spacedex.sim.scene import grasp_side
 
-# Hand axes in the world (columns: palm normal, thumb side, fingers): palm +y, thumb up.
-SIDE_ROTATION = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+# Hand axes in the world (columns: palm normal, thumb side, fingers), fingers into the shelf.
+SIDE_ROTATION = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # palm +y
+LOW_ROTATION = np.column_stack([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])  # palm -y
 PALM_FACE_TO_SITE = 0.031  # m: grasp_site is 4.5 cm from the palm's mid-plane, 3.1 from its face
 _FINGER_JOINTS = {f: [JOINTS.index(j) for j in JOINTS[N_ARM:] if j.startswith(f) and not j.endswith("rot")] for f in FINGERS}  # fmt: skip
 
@@ -34,6 +36,9 @@ class SideGraspConfig:
     palm_gap: float = 0.006  # m between palm face and the target's side before closing
     along: float = -0.015  # m: target centre this far behind grasp_site along the fingers
     lateral: float = 0.04  # m: enter this far off the target's side, then close in
+    # Thumb-down family (targets too short for the thumb-up palm, ``scene.grasp_side``).
+    low_min_height: float = 0.05  # m: the palm's lower edge, now on the thumb side, stays clear
+    low_thumb_drop: float = 0.012  # m: the thumb sits this far below grasp_site
     out_x: float = 0.12  # m in front of the shelf for the first waypoint
     transit_speed: float = 0.35  # m/s
     entry_speed: float = 0.15
@@ -51,6 +56,16 @@ class SideGraspConfig:
     nominal_arm: tuple[float, ...] = (-0.7, 0.97, 0.51, 2.31, -0.36, -1.48, 1.15)
 
 
+@dataclasses.dataclass(frozen=True)
+class GraspPlan:
+    """Where the hand goes, in order, for one grasp family."""
+
+    family: str  # "side" (thumb up, on the target's -y side) or "low" (thumb down, +y side)
+    rotation: np.ndarray  # hand axes in the world (palm normal, thumb side, fingers)
+    waypoints: tuple[tuple[str, np.ndarray], ...]  # (phase, grasp_site position); last = grasp
+    hand: np.ndarray  # (15,) pre-shape while entering
+
+
 class SideGrasp:
     """``reset(env)`` then ``act(obs) -> (22,)`` joint targets each control step."""
 
@@ -59,6 +74,7 @@ class SideGrasp:
         self._script: Generator[np.ndarray, dict, None] | None = None
         self._last: np.ndarray | None = None
         self.phase = "idle"
+        self.family: str | None = None
 
     def reset(self, env) -> None:
         self._script = self._run(env.unwrapped)
@@ -84,21 +100,36 @@ class SideGrasp:
         return np.tile(held, (horizon, 1))
 
     # -- the script ---------------------------------------------------------------------------
-    def _run(self, env) -> Generator[np.ndarray, dict, None]:
+    def plan(self, env) -> GraspPlan:
+        """The grasp family and waypoints for the current goal, from its pose right now."""
         cfg, w, d = self.cfg, env.world, env.data
         goal = w.scene.objects[env.goal_index]
         centre = d.xipos[w.object_body_ids[env.goal_index]].copy()
         half_x, half_y = _half_extents(goal.category, goal.extents, goal.yaw)
         board = w.shelf.layer(goal.layer).board_top_z
-        z = max(centre[2], board + cfg.min_height)
-        grasp = np.array(
-            [centre[0] - cfg.along, centre[1] - half_y - cfg.palm_gap + PALM_FACE_TO_SITE, z]
-        )
-        beside = grasp - np.array([0.0, cfg.lateral, 0.0])
-        ik = ArmIK(w.scene.shelf_variant, env.cfg)
-        out = self._reachable_front_point(env, beside)
         hand = home_qpos()[N_ARM:].copy()
         hand[0] = 0.0  # thumb_rot: thumb straight out of the palm
+        side = grasp_side(goal.extents[2])
+        if side > 0:  # thumb down: the thumb and the index finger reach low on the target
+            z = max(board + cfg.low_min_height, centre[2] + cfg.low_thumb_drop)
+            family, rotation = "low", LOW_ROTATION
+        else:
+            z = max(centre[2], board + cfg.min_height)
+            family, rotation = "side", SIDE_ROTATION
+        y = centre[1] + side * (half_y + cfg.palm_gap - PALM_FACE_TO_SITE)
+        grasp = np.array([centre[0] - cfg.along, y, z])
+        beside = grasp + np.array([0.0, side * cfg.lateral, 0.0])
+        out = self._reachable_front_point(env, beside, rotation)
+        waypoints = (("transit", out), ("enter", beside), ("approach", grasp))
+        return GraspPlan(family, rotation, waypoints, hand)
+
+    def _run(self, env) -> Generator[np.ndarray, dict, None]:
+        cfg, w, d = self.cfg, env.world, env.data
+        goal = w.scene.objects[env.goal_index]
+        plan = self.plan(env)
+        self.family = plan.family
+        grasp, hand, rotation = plan.waypoints[-1][1], plan.hand, plan.rotation
+        ik = ArmIK(w.scene.shelf_variant, env.cfg)
         obs = yield np.zeros(len(JOINTS), np.float32)
         q = np.asarray(obs["proprio"], dtype=float).copy()
         target = d.site_xpos[w.robot.grasp_site].copy()
@@ -110,19 +141,17 @@ class SideGrasp:
                 delta = goal_pos - target
                 dist = np.linalg.norm(delta)
                 target = goal_pos.copy() if dist <= step else target + delta / dist * step
-                q = ik.solve(q, target, SIDE_ROTATION, iterations=cfg.ik_iterations).q
+                q = ik.solve(q, target, rotation, iterations=cfg.ik_iterations).q
                 q[N_ARM:] = hand_cmd
                 obs = yield q.astype(np.float32)
                 site = env.data.site_xpos[w.robot.grasp_site]
                 if dist <= step and np.linalg.norm(site - goal_pos) < tol:
                     return
 
-        for self.phase, goal_pos, speed, steps, tol in (
-            ("transit", out, cfg.transit_speed, 120, 0.03),
-            ("enter", beside, cfg.entry_speed, 80, 0.012),
-            ("approach", grasp, cfg.entry_speed, 30, 0.012),
-        ):
-            yield from follow(goal_pos, speed, steps, tol, hand)
+        limits = {"transit": (cfg.transit_speed, 120, 0.03), "enter": (cfg.entry_speed, 80, 0.012),
+                  "approach": (cfg.entry_speed, 30, 0.012)}  # fmt: skip
+        for self.phase, goal_pos in plan.waypoints:
+            yield from follow(goal_pos, *limits[self.phase], hand)
 
         self.phase = "close"
         deformable = goal.category == "deformable"
@@ -161,7 +190,7 @@ class SideGrasp:
         for _ in range(cfg.hold_steps):
             obs = yield q.astype(np.float32)
 
-    def _reachable_front_point(self, env, beside: np.ndarray) -> np.ndarray:
+    def _reachable_front_point(self, env, beside: np.ndarray, rotation: np.ndarray) -> np.ndarray:
         """The farthest point in front of the shelf, at the grasp height, that the arm reaches
         with the hand level (none may exist near y = 0 on layers 2–3; then the nearest)."""
         cfg = self.cfg
@@ -171,7 +200,7 @@ class SideGrasp:
         point = beside
         for offset in np.arange(cfg.out_x, 0.035, -0.02):
             point = np.array([env.cfg.shelf_front_x - offset, beside[1], beside[2]])
-            if free.solve(seed, point, SIDE_ROTATION, iterations=200).position_error < 0.01:
+            if free.solve(seed, point, rotation, iterations=200).position_error < 0.01:
                 break
         return point
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from spacedex.config import Config, check, check_choice, check_range, register_preset
+from spacedex.sim.robot import ROBOT_BASE
 
 CAMERAS = ("left", "front", "right", "wrist")
 HEAD_CAMERAS = ("left", "front", "right")
@@ -42,6 +43,8 @@ class SimConfig(Config):
     max_distractors: int = 4
     max_deformables: int = 1  # per scene: each flex object makes a scene ~20-50x slower
     shelf_front_x: float = 0.38
+    # Where the robot's base flange stands (world frame); the arm's reach sets what is graspable.
+    robot_base: tuple[float, float, float] = ROBOT_BASE
 
     def validate(self) -> None:
         check_range("physics_dt", self.physics_dt, 1e-4, 0.002)
@@ -66,6 +69,12 @@ class SimConfig(Config):
         check_range("min_distractors", self.min_distractors, 0, 8)
         check_range("max_distractors", self.max_distractors, self.min_distractors, 8)
         check_range("max_deformables", self.max_deformables, 0, 8)
+        check(
+            len(self.robot_base) == 3 and self.robot_base[0] < self.shelf_front_x - 0.1,
+            f"robot_base={self.robot_base!r}: expected (x, y, z) with x at least 0.1 m in front "
+            f"of shelf_front_x={self.shelf_front_x}",
+        )
+        check_range("robot_base z", self.robot_base[2], 0.0, 1.2)
 
     @property
     def n_substeps(self) -> int:

@@ -28,7 +28,11 @@ JOINTS = ARM_JOINTS + HAND_JOINTS
 N_ARM, N_HAND = len(ARM_JOINTS), len(HAND_JOINTS)
 TAXELS_PER_FINGER = 4
 ROBOT_CONTYPE = 2
-ROBOT_BASE = (0.15, 0.0, 0.45)  # on a pedestal; all three layers reachable through the open front
+ROBOT_BASE = (
+    -0.05,
+    0.0,
+    0.38,
+)  # 0.43 m before the shelf, shoulder at layer-2 height (docs/world.md)
 
 ROBOT_RGBA = (0.82, 0.84, 0.88, 1.0)
 JOINT_RGBA = (0.25, 0.27, 0.32, 1.0)

@@ -44,10 +44,14 @@ GAP = 0.006  # minimum free gap between footprints (m)
 WALL_MARGIN = 0.01  # keep clear of side walls, divider and back panel
 FRONT_MARGIN = 0.03  # keep objects off the very front edge of the board
 HAND_ROOM = 0.03  # free height left above a stack, under the ceiling
-# The (right) hand grasps from the target's -y side with its palm facing +y and enters through
-# the front: the target leaves room for the hand beside it and stays within the arm's reach.
-TARGET_HAND_ROOM = 0.085  # m free between the target's -y side and a wall or the divider
-TARGET_MAX_DEPTH = 0.28  # m from the shelf's front edge to the target's centre
+# The (right) hand enters through the front and closes on one side of the target: the -y side
+# with the thumb up, or, for targets too short for the upright palm, the +y side with the thumb
+# down (``grasp_side``). The target keeps a free lane on that side, from the shelf front to its
+# far end, and stays within the arm's reach.
+TARGET_HAND_ROOM = 0.085  # m free between the target's grasp side and a wall or the divider
+HAND_LANE = 0.07  # m: width of the lane the hand travels in beside the target
+LOW_TARGET_HEIGHT = 0.068  # m: targets lower than this are grasped thumb-down from +y
+TARGET_MAX_DEPTH = 0.22  # m from the shelf front to the target centre: the arm's reach
 BESIDE_GAP = (0.008, 0.02)  # a "tight" side gap: no finger fits between
 FRONT_GAP = (0.008, 0.03)
 _GOLDEN = (math.sqrt(5) - 1) / 2
@@ -134,8 +138,23 @@ class _Foot:
         )
 
 
+def grasp_side(height: float) -> int:
+    """The side of the target the hand closes on: -1 (its -y side, thumb up) or +1 (+y, thumb
+    down, for targets too short for the upright palm)."""
+    return 1 if height < LOW_TARGET_HEIGHT else -1
+
+
+def _hand_lane(target: _Foot, front_x: float) -> _Foot:
+    """Where the hand travels to reach ``target``: beside it on its grasp side, from the front."""
+    side = grasp_side(target.z1 - target.z0)
+    y = target.y + side * (target.hy + HAND_LANE / 2)
+    x0, x1 = front_x, target.x + target.hx
+    return _Foot((x0 + x1) / 2, y, (x1 - x0) / 2, HAND_LANE / 2, target.z0, target.z1)
+
+
 def _relation(target: _Foot, other: _Foot) -> tuple[str, str] | None:
-    """How ``other`` blocks ``target`` (same layer), if it does."""
+    """How ``other`` blocks ``target`` (same layer), if it does. Beside counts only on the
+    target's grasp side, where it is in the hand's way."""
     y_overlap = min(target.y + target.hy, other.y + other.hy) - max(
         target.y - target.hy, other.y - other.hy
     )
@@ -149,9 +168,10 @@ def _relation(target: _Foot, other: _Foot) -> tuple[str, str] | None:
     front_gap = (target.x - target.hx) - (other.x + other.hx)
     if 0 <= front_gap <= FRONT_GAP[1] + 1e-6 and y_overlap > 0.25 * 2 * target.hy:
         return "in_front_of", "front"
-    if x_overlap > 0.5 * 2 * min(target.hx, other.hx):
+    side = grasp_side(target.z1 - target.z0)
+    if x_overlap > 0 and (other.y - target.y) * side > 0:
         side_gap = abs(other.y - target.y) - target.hy - other.hy
-        if 0 <= side_gap <= BESIDE_GAP[1] + 1e-6:
+        if 0 <= side_gap < HAND_LANE:
             return "beside", "left" if other.y > target.y else "right"
     return None
 
@@ -240,6 +260,7 @@ class _Placer:
         self.layout = layout
         self.rng = rng
         self.feet: dict[int, list[_Foot]] = {1: [], 2: [], 3: []}
+        self.keep_out: dict[int, list[_Foot]] = {1: [], 2: [], 3: []}  # the hand's lane
 
     @staticmethod
     def region(comp: Rect, hx: float, hy: float) -> tuple[float, float, float, float]:
@@ -251,7 +272,7 @@ class _Placer:
             comp.y_max - WALL_MARGIN - hy,
         )
 
-    def fits(self, layer: int, foot: _Foot) -> bool:
+    def fits(self, layer: int, foot: _Foot, *, in_lane: bool = False) -> bool:
         lay = self.layout.layer(layer)
         if foot.z1 > lay.ceiling_bottom_z - HAND_ROOM + 1e-9:
             return False
@@ -262,7 +283,8 @@ class _Placer:
             and foot.y + foot.hy <= c.y_max - WALL_MARGIN + 1e-9
             for c in lay.compartments
         )
-        return inside and not any(foot.overlaps(f) for f in self.feet[layer])
+        lanes = [] if in_lane else self.keep_out[layer]
+        return inside and not any(foot.overlaps(f) for f in (*self.feet[layer], *lanes))
 
     def random(
         self, layer: int, obj: ObjectSpec, yaw: float, tries: int = 60, *, target: bool = False
@@ -275,7 +297,10 @@ class _Placer:
             x0, x1, y0, y1 = self.region(comp, hx, hy)
             if target:
                 x1 = min(x1, self.layout.front_x + TARGET_MAX_DEPTH)
-                y0 = max(y0, comp.y_min + TARGET_HAND_ROOM + hy)
+                if grasp_side(obj.extents[2]) < 0:
+                    y0 = max(y0, comp.y_min + TARGET_HAND_ROOM + hy)
+                else:
+                    y1 = min(y1, comp.y_max - TARGET_HAND_ROOM - hy)
             if x0 > x1 or y0 > y1:
                 continue
             foot = _Foot(
@@ -309,7 +334,7 @@ def _blocker_foot(
         return _Foot(
             target.x - target.hx - gap - hx, target.y + dy, hx, hy, target.z0, target.z0 + h
         )
-    side = 1.0 if rng.random() < 0.5 else -1.0
+    side = float(grasp_side(target.z1 - target.z0))  # in the hand's way
     gap = float(rng.uniform(*BESIDE_GAP))
     dx = float(rng.uniform(-0.3, 0.3)) * min(hx, target.hx)
     return _Foot(
@@ -362,6 +387,7 @@ def sample_scene(
                 f"object {target_obj.key!r} does not fit on layer {layer} of shelf {variant!r}"
             )
         placer.feet[layer].append(t_foot)
+        placer.keep_out[layer].append(_hand_lane(t_foot, layout.front_x))
         placed: list[tuple[ObjectSpec, int, _Foot, float]] = [(target_obj, layer, t_foot, t_yaw)]
         pool = _Pool(list(order), int(target_obj.deformable), cfg.max_deformables)
         if block and not _place_blocker(rng, placer, layer, t_foot, target_obj, pool, placed):
@@ -439,7 +465,7 @@ def _place_blocker(
                 break
             yaw = placed[0][3] if relation == "on_top_of" else _yaw(rng)
             foot = _blocker_foot(relation, t_foot, blocker, yaw, rng)
-            if placer.fits(layer, foot):
+            if placer.fits(layer, foot, in_lane=True):  # a blocker may stand in the lane
                 pool.take(blocker)
                 placer.feet[layer].append(foot)
                 placed.append((blocker, layer, foot, yaw))

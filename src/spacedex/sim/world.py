@@ -67,7 +67,7 @@ def build_world(scene: SceneSpec, cfg: SimConfig) -> World:
     light.castshadow = False
     light.diffuse = (0.55, 0.55, 0.55)
 
-    add_robot(spec, ROBOT_BASE, wrist_fovy=cfg.fovy_deg)
+    add_robot(spec, cfg.robot_base, wrist_fovy=cfg.fovy_deg)
     shelf = build_scene(scene, spec, cfg)
     cams = add_external_cameras(spec, cfg.shelf_front_x, DEPTH, cfg.fovy_deg)
     model = spec.compile()
