@@ -1,0 +1,134 @@
+"""spacedex collect: resume gives the same dataset as a straight run, failures are flagged or
+left out, bad arguments and changed settings are refused, one JSON summary line."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from spacedex.data import DatasetReader, SequenceDataset
+from spacedex.errors import InputError
+from spacedex.expert import collect as C
+from spacedex.io import read_jsonl
+
+# Tiny settings: the expert rarely finishes in 15 steps, so failures are kept to get frames.
+TINY = {"resolution": 32, "max_steps": 15, "keep_failures": True, "recovery_fraction": 0.5}
+
+
+def _cfg(out: Path, episodes: int, **kw) -> C.CollectConfig:
+    return C.CollectConfig(out=out, episodes=episodes, **{**TINY, **kw})
+
+
+def _same_dataset(a: Path, b: Path) -> None:
+    ra, rb = DatasetReader(a), DatasetReader(b)
+    assert ra.n_episodes == rb.n_episodes and list(ra.episode_ends) == list(rb.episode_ends)
+    assert ra.episodes == rb.episodes
+    for k in ra.arrays:
+        assert np.array_equal(ra.arrays[k][:], rb.arrays[k][:]), k
+
+
+def test_resumed_collection_equals_a_straight_run(tmp_path) -> None:
+    first = C.collect(_cfg(tmp_path / "a", 2), progress=False)
+    assert first["episodes_written"] == 2 and first["attempts"] == 2
+    resumed = C.collect(_cfg(tmp_path / "a", 4), progress=False)
+    straight = C.collect(_cfg(tmp_path / "b", 4), progress=False)
+    assert resumed["attempts_this_run"] == 2 and resumed["attempts"] == 4
+    assert straight["episodes_written"] == resumed["episodes_written"] == 4
+    _same_dataset(tmp_path / "a", tmp_path / "b")
+    # Seeds in order, each once; a re-run with the same target does nothing.
+    assert [m["seed"] for m in DatasetReader(tmp_path / "a").episodes] == [0, 1, 2, 3]
+    again = C.collect(_cfg(tmp_path / "a", 4), progress=False)
+    assert again["attempts_this_run"] == 0 and again["episodes_written"] == 4
+    # Kept failures are flagged and left out of training by default.
+    r = DatasetReader(tmp_path / "a")
+    failed = [i for i, m in enumerate(r.episodes) if not m["success"]]
+    assert failed and all(r.episodes[i]["failure"] for i in failed)
+    if len(failed) == r.n_episodes:
+        with pytest.raises(InputError, match="no episode"):
+            SequenceDataset(r, horizon=4)
+    assert len(SequenceDataset(r, horizon=4, include_failures=True)) == r.n_frames
+    # Perturbed seeds carry the flag and step, or nothing when the phase was never reached.
+    for m in r.episodes:
+        assert (m["perturbation"] is None) == (m["perturbation_step"] is None)
+
+
+def test_failures_are_counted_but_not_stored(tmp_path, capsys) -> None:
+    rc = C.main([
+        "--out", str(tmp_path / "d"), "--episodes", "1", "--seeds", "0:2",
+        "--max-steps", "5", "--image-size", "32", "--no-progress",
+    ])  # fmt: skip
+    out = capsys.readouterr()
+    lines = out.out.strip().splitlines()
+    assert len(lines) == 1  # one JSON line
+    summary = json.loads(lines[0])
+    assert rc == 1 and not summary["complete"] and "widen --seeds" in out.err
+    assert summary["attempts"] == 2 and summary["successes"] == 0
+    assert summary["episodes_written"] == 0 and summary["success_rate"] == 0.0
+    assert sum(v["attempts"] for v in summary["by_category"].values()) == 2
+    assert sum(v["attempts"] for v in summary["by_layer"].values()) == 2
+    assert {"wall_s", "frames", "recovery_episodes"} <= set(summary)
+    log = read_jsonl(tmp_path / "d" / C.LOG_NAME)
+    assert [r["seed"] for r in log] == [0, 1] and not any(r["stored"] for r in log)
+    assert DatasetReader(tmp_path / "d").n_episodes == 0
+
+
+def test_bad_arguments_and_changed_settings_are_refused(tmp_path, capsys) -> None:
+    for argv, msg in [
+        (["--episodes", "0"], "--episodes 0"),
+        (["--episodes", "1", "--split", "test"], "--split 'test'"),
+        (["--episodes", "1", "--recovery-fraction", "2"], "--recovery-fraction"),
+        (["--episodes", "1", "--resolution", "8"], "--resolution 8"),
+        (["--episodes", "1", "--workers", "0"], "--workers 0"),
+        (["--episodes", "1", "--seeds", "5:2"], "--seeds"),
+    ]:
+        assert C.main(["--out", str(tmp_path / "x"), *argv]) == 2
+        err = capsys.readouterr().err
+        assert msg in err and "Traceback" not in err
+    C.collect(_cfg(tmp_path / "d", 1, max_steps=5), progress=False)
+    with pytest.raises(InputError, match="max_steps: 5 stored, 6 asked"):
+        C.collect(_cfg(tmp_path / "d", 2, max_steps=6), progress=False)
+    with pytest.raises(InputError, match="image_size=32"):
+        C.collect(_cfg(tmp_path / "d", 2, max_steps=5, resolution=48), progress=False)
+
+
+def _wait_for(path: Path, lines: int, proc: subprocess.Popen, timeout: float) -> None:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if path.exists() and len(path.read_text().splitlines()) >= lines:
+            return
+        if proc.poll() is not None:
+            raise AssertionError(f"collect exited early: {proc.returncode}")
+        time.sleep(0.2)
+    raise AssertionError("collect made no progress")
+
+
+@pytest.mark.slow
+def test_killed_collection_resumes_to_the_same_dataset(tmp_path) -> None:
+    """A real SIGKILL mid-run (two worker processes), then the same command again."""
+    argv = [
+        sys.executable, "-m", "spacedex.cli", "collect", "--out", str(tmp_path / "a"),
+        "--episodes", "4", "--max-steps", "15", "--resolution", "32", "--keep-failures",
+        "--recovery-fraction", "0.5", "--workers", "2", "--no-progress",
+    ]  # fmt: skip
+    with open(tmp_path / "first.err", "wb") as err:
+        proc = subprocess.Popen(argv, start_new_session=True, stderr=err)
+        try:
+            _wait_for(tmp_path / "a" / C.LOG_NAME, 1, proc, 300)
+        except AssertionError as e:
+            raise AssertionError(f"{e}\n{(tmp_path / 'first.err').read_text()}") from None
+        finally:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert DatasetReader(tmp_path / "a").n_episodes < 4
+    done = subprocess.run(argv, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    C.collect(_cfg(tmp_path / "b", 4), progress=False)
+    _same_dataset(tmp_path / "a", tmp_path / "b")
