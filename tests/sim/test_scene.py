@@ -12,7 +12,14 @@ import pytest
 from spacedex.errors import InputError
 from spacedex.sim.config import CATEGORIES, SimConfig
 from spacedex.sim.objects import get_object, objects_for
-from spacedex.sim.scene import RELATIONS, SceneSpec, build_scene, sample_scene
+from spacedex.sim.scene import (
+    HAND_LANE,
+    RELATIONS,
+    SceneSpec,
+    build_scene,
+    grasp_side,
+    sample_scene,
+)
 from spacedex.sim.shelf import SHELF_VARIANTS
 
 CFG = SimConfig()
@@ -138,3 +145,34 @@ def test_no_initial_interpenetration_and_objects_rest_on_boards() -> None:
             for o in scene.objects:
                 moved = np.linalg.norm(data.body(o.body).xpos - np.asarray(o.position))
                 assert moved < 5e-3, (seed, o.name, moved)
+
+
+def test_hand_lane_beside_the_target_holds_only_beside_blockers(
+    train_scenes: list[SceneSpec],
+) -> None:
+    """Every object on the target's layer that stands in the hand's lane (its grasp side, from
+    the shelf front to the target's far end) is recorded as a blocker "beside" it, and beside
+    blockers stand only on that side."""
+    for s in train_scenes:
+        t = s.target_object
+        side = grasp_side(t.category, t.extents[2])
+        hx, hy = _footprint(t)
+        blockers = {b[0]: b[1] for b in s.blockers}
+        for o in s.objects[1:]:
+            if o.layer != t.layer or blockers.get(o.body) in ("on_top_of", "in_front_of"):
+                continue
+            ox, oy = _footprint(o)
+            dy = (o.position[1] - t.position[1]) * side
+            gap = dy - hy - oy
+            in_lane = dy > 0 and gap < HAND_LANE and o.position[0] - ox < t.position[0] + hx
+            in_lane &= o.position[0] + ox > t.position[0] - hx  # beside, not in front
+            if in_lane:
+                assert blockers.get(o.body) == "beside", (s.seed, o.name)
+            if blockers.get(o.body) == "beside":
+                assert dy > 0, (s.seed, o.name, "beside on the side the hand does not use")
+
+
+def _footprint(o) -> tuple[float, float]:
+    from spacedex.sim.scene import _half_footprint
+
+    return _half_footprint(get_object(o.key), o.yaw)

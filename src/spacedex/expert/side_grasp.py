@@ -22,11 +22,14 @@ import numpy as np
 from spacedex.expert.ik import ArmIK
 from spacedex.sim.robot import FINGERS, JOINTS, N_ARM, home_qpos
 from spacedex.sim.scene import grasp_side
+from spacedex.sim.shelf import get_variant
 
 # Hand axes in the world (columns: palm normal, thumb side, fingers), fingers into the shelf.
 SIDE_ROTATION = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # palm +y
 LOW_ROTATION = np.column_stack([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])  # palm -y
 PALM_FACE_TO_SITE = 0.031  # m: grasp_site is 4.5 cm from the palm's mid-plane, 3.1 from its face
+WRIST_TO_SITE = 0.17  # m from the j6 axis to grasp_site along the fingers
+WRIST_HALF = 0.065  # m: how far the j6 housing reaches below its axis (axis near vertical)
 _FINGER_JOINTS = {f: [JOINTS.index(j) for j in JOINTS[N_ARM:] if j.startswith(f) and not j.endswith("rot")] for f in FINGERS}  # fmt: skip
 
 
@@ -39,6 +42,10 @@ class SideGraspConfig:
     # Thumb-down family (targets too short for the thumb-up palm, ``scene.grasp_side``).
     low_min_height: float = 0.05  # m: the palm's lower edge, now on the thumb side, stays clear
     low_thumb_drop: float = 0.012  # m: the thumb sits this far below grasp_site
+    # The wrist's pitch housing reaches ~5 cm below its axis: over the board (and a front lip)
+    # the fingers tilt down up to max_pitch so the wrist rides higher than grasp_site.
+    wrist_clearance: float = 0.012  # m kept between the wrist housing and the board or lip
+    max_pitch: float = 0.35  # rad
     out_x: float = 0.12  # m in front of the shelf for the first waypoint
     transit_speed: float = 0.35  # m/s
     entry_speed: float = 0.15
@@ -109,7 +116,7 @@ class SideGrasp:
         board = w.shelf.layer(goal.layer).board_top_z
         hand = home_qpos()[N_ARM:].copy()
         hand[0] = 0.0  # thumb_rot: thumb straight out of the palm
-        side = grasp_side(goal.extents[2])
+        side = grasp_side(goal.category, goal.extents[2])
         if side > 0:  # thumb down: the thumb and the index finger reach low on the target
             z = max(board + cfg.low_min_height, centre[2] + cfg.low_thumb_drop)
             family, rotation = "low", LOW_ROTATION
@@ -118,6 +125,10 @@ class SideGrasp:
             family, rotation = "side", SIDE_ROTATION
         y = centre[1] + side * (half_y + cfg.palm_gap - PALM_FACE_TO_SITE)
         grasp = np.array([centre[0] - cfg.along, y, z])
+        pitch = self._wrist_pitch(env, grasp, board)
+        if pitch:
+            c, s = np.cos(pitch), np.sin(pitch)
+            rotation = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ rotation
         beside = grasp + np.array([0.0, side * cfg.lateral, 0.0])
         out = self._reachable_front_point(env, beside, rotation)
         waypoints = (("transit", out), ("enter", beside), ("approach", grasp))
@@ -189,6 +200,17 @@ class SideGrasp:
         self.phase = "hold"
         for _ in range(cfg.hold_steps):
             obs = yield q.astype(np.float32)
+
+    def _wrist_pitch(self, env, grasp: np.ndarray, board: float) -> float:
+        """Fingers-down tilt (rad) that keeps the wrist housing over the board's (and lip's)
+        top when the wrist ends up above it; 0 when it stays in front of the shelf."""
+        if grasp[0] - WRIST_TO_SITE + WRIST_HALF < env.cfg.shelf_front_x:
+            return 0.0
+        lip = get_variant(env.world.scene.shelf_variant).lip_height
+        need = board + lip + WRIST_HALF + self.cfg.wrist_clearance - grasp[2]
+        if need <= 0:
+            return 0.0
+        return float(min(np.arcsin(min(need / WRIST_TO_SITE, 1.0)), self.cfg.max_pitch))
 
     def _reachable_front_point(self, env, beside: np.ndarray, rotation: np.ndarray) -> np.ndarray:
         """The farthest point in front of the shelf, at the grasp height, that the arm reaches

@@ -128,6 +128,7 @@ class _Foot:
     hy: float
     z0: float  # bottom
     z1: float  # top
+    side: int = -1  # a target's grasp side (``grasp_side``)
 
     def overlaps(self, other: _Foot, gap: float = GAP) -> bool:
         return (
@@ -138,15 +139,15 @@ class _Foot:
         )
 
 
-def grasp_side(height: float) -> int:
+def grasp_side(category: str, height: float) -> int:
     """The side of the target the hand closes on: -1 (its -y side, thumb up) or +1 (+y, thumb
-    down, for targets too short for the upright palm)."""
-    return 1 if height < LOW_TARGET_HEIGHT else -1
+    down, for fruit and for targets too short for the upright palm)."""
+    return 1 if category == "spherical" or height < LOW_TARGET_HEIGHT else -1
 
 
 def _hand_lane(target: _Foot, front_x: float) -> _Foot:
     """Where the hand travels to reach ``target``: beside it on its grasp side, from the front."""
-    side = grasp_side(target.z1 - target.z0)
+    side = target.side
     y = target.y + side * (target.hy + HAND_LANE / 2)
     x0, x1 = front_x, target.x + target.hx
     return _Foot((x0 + x1) / 2, y, (x1 - x0) / 2, HAND_LANE / 2, target.z0, target.z1)
@@ -168,7 +169,7 @@ def _relation(target: _Foot, other: _Foot) -> tuple[str, str] | None:
     front_gap = (target.x - target.hx) - (other.x + other.hx)
     if 0 <= front_gap <= FRONT_GAP[1] + 1e-6 and y_overlap > 0.25 * 2 * target.hy:
         return "in_front_of", "front"
-    side = grasp_side(target.z1 - target.z0)
+    side = target.side
     if x_overlap > 0 and (other.y - target.y) * side > 0:
         side_gap = abs(other.y - target.y) - target.hy - other.hy
         if 0 <= side_gap < HAND_LANE:
@@ -297,7 +298,7 @@ class _Placer:
             x0, x1, y0, y1 = self.region(comp, hx, hy)
             if target:
                 x1 = min(x1, self.layout.front_x + TARGET_MAX_DEPTH)
-                if grasp_side(obj.extents[2]) < 0:
+                if grasp_side(obj.category, obj.extents[2]) < 0:
                     y0 = max(y0, comp.y_min + TARGET_HAND_ROOM + hy)
                 else:
                     y1 = min(y1, comp.y_max - TARGET_HAND_ROOM - hy)
@@ -310,6 +311,7 @@ class _Placer:
                 hy,
                 z0,
                 z0 + obj.extents[2],
+                grasp_side(obj.category, obj.extents[2]),
             )
             if self.fits(layer, foot):
                 return foot
@@ -334,7 +336,7 @@ def _blocker_foot(
         return _Foot(
             target.x - target.hx - gap - hx, target.y + dy, hx, hy, target.z0, target.z0 + h
         )
-    side = float(grasp_side(target.z1 - target.z0))  # in the hand's way
+    side = float(target.side)  # in the hand's way
     gap = float(rng.uniform(*BESIDE_GAP))
     dx = float(rng.uniform(-0.3, 0.3)) * min(hx, target.hx)
     return _Foot(
