@@ -112,10 +112,12 @@ def _wait_for(path: Path, lines: int, proc: subprocess.Popen, timeout: float) ->
 
 @pytest.mark.slow
 def test_killed_collection_resumes_to_the_same_dataset(tmp_path) -> None:
-    """A real SIGKILL mid-run (two worker processes), then the same command again."""
+    """A real SIGKILL mid-run (two worker processes), then the same command again. Six
+    30-step episodes leave seconds between the first commit and the end, so the kill lands
+    mid-run even on a loaded machine."""
     argv = [
         sys.executable, "-m", "spacedex.cli", "collect", "--out", str(tmp_path / "a"),
-        "--episodes", "4", "--max-steps", "15", "--resolution", "32", "--keep-failures",
+        "--episodes", "6", "--max-steps", "30", "--resolution", "32", "--keep-failures",
         "--recovery-fraction", "0.5", "--workers", "2", "--no-progress",
     ]  # fmt: skip
     with open(tmp_path / "first.err", "wb") as err:
@@ -127,8 +129,8 @@ def test_killed_collection_resumes_to_the_same_dataset(tmp_path) -> None:
         finally:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert DatasetReader(tmp_path / "a").n_episodes < 4
+    assert DatasetReader(tmp_path / "a").n_episodes < 6
     done = subprocess.run(argv, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
-    C.collect(_cfg(tmp_path / "b", 4), progress=False)
+    C.collect(_cfg(tmp_path / "b", 6, max_steps=30), progress=False)
     _same_dataset(tmp_path / "a", tmp_path / "b")
