@@ -64,9 +64,48 @@ def _overfit(tmp_path: Path, steps: int) -> tuple[float, float, list[float], dic
     return before, after, logged, batch, tmp_path / "run"
 
 
+def _sampled_error(policy: SpaceDexPolicy, batch: dict, cache_kv: bool = True) -> float:
+    """Mean |sampled - demonstrated| chunk error in normalised action units (range [-1, 1])."""
+    policy.eval()
+    n = policy.normalizer
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        errs = [
+            (
+                n.normalize("action", policy.sample_actions(batch, g, cache_kv=cache_kv))
+                - n.normalize("action", batch["action"])
+            )
+            .abs()
+            .mean()
+            for _ in range(2)
+        ]
+    return float(torch.stack(errs).mean())
+
+
 def test_overfits_a_handful_of_windows(tmp_path) -> None:
-    before, after, logged, _, _ = _overfit(tmp_path, steps=300)
+    before, after, logged, batch, run = _overfit(tmp_path, steps=300)
     assert len(logged) == 300
-    # Measured: 2.12 -> 0.098 (22x) on CPU; 10x leaves margin for other CPUs' rounding.
+    # Measured (sample prediction): 1.83 -> 0.009 (200x); 10x leaves margin.
     assert after < before / 10, f"fixed-draw loss {before:.3f} -> {after:.3f}: less than 10x"
     assert np.mean(logged[-20:]) < np.mean(logged[:10]) / 5
+    # Sampled chunks must reproduce the memorised demonstrations, each from its own
+    # observation. Measured 0.035 here; epsilon prediction with "leading" spacing (the old
+    # defaults) stays at 0.69 with the same budget; an untrained policy is at ~0.9-1.0.
+    policy = load_policy(run)
+    err = _sampled_error(policy, batch)
+    assert err < 0.1, f"sampled chunks are {err:.3f} (normalised) from the training actions"
+    assert abs(_sampled_error(policy, batch, cache_kv=False) - err) < 1e-4
+
+
+def test_sampling_starts_from_pure_noise() -> None:
+    """DDIM's first step is at t = T-1 (pure noise, as sampled); 'leading' started at 45 / 36."""
+    from diffusers import DDIMScheduler
+
+    from spacedex.policy import cpu_config
+
+    for steps in (4, 16):
+        cfg = cpu_config(num_inference_steps=steps)
+        sched = DDIMScheduler.from_config(SpaceDexPolicy.make_scheduler(cfg).config)
+        sched.set_timesteps(steps)
+        assert int(sched.timesteps[0]) == cfg.num_train_timesteps - 1
+        assert len(sched.timesteps) == steps

@@ -79,8 +79,14 @@ class PolicyConfig(Config):
     num_train_timesteps: int = 50
     num_inference_steps: int = 16
     beta_schedule: str = "squaredcos_cap_v2"
-    prediction_type: str = "epsilon"
+    # "sample" (predict the clean chunk): a tiny overfit run samples its training chunks to
+    # 0.01-0.02 normalised error where "epsilon" stays at ~0.5 (docs/policy.md, Sampling).
+    prediction_type: str = "sample"
     clip_sample: bool = True
+    # "trailing" starts DDIM at t = T-1, where x_t is pure noise as sampled; diffusers'
+    # default "leading" starts at 45 of 50 (16 steps) or 36 (4 steps), where training never
+    # saw pure noise.
+    timestep_spacing: str = "trailing"
 
     # -- normalisation --------------------------------------------------------------------
     normalization: str = "minmax"  # "minmax" to [-1, 1] or "gaussian" (mean / std)
@@ -134,6 +140,7 @@ class PolicyConfig(Config):
             "beta_schedule", self.beta_schedule, ["linear", "scaled_linear", "squaredcos_cap_v2"]
         )
         check_choice("prediction_type", self.prediction_type, ["epsilon", "sample"])
+        check_choice("timestep_spacing", self.timestep_spacing, ["trailing", "leading", "linspace"])
         check_choice("normalization", self.normalization, ["minmax", "gaussian"])
         check_choice("train_view_rule", self.train_view_rule, ["largest_mask", "front"])
         check(

@@ -47,11 +47,17 @@ class SpaceDexPolicy(nn.Module):
             {"action": cfg.action_dim, "proprio": cfg.proprio_dim, "tactile": cfg.tactile_dim},
             cfg.normalization,
         )
-        self.scheduler = DDIMScheduler(
+        self.scheduler = self.make_scheduler(cfg)
+
+    @staticmethod
+    def make_scheduler(cfg: PolicyConfig) -> DDIMScheduler:
+        """The one noise schedule of training (add_noise) and sampling (step)."""
+        return DDIMScheduler(
             num_train_timesteps=cfg.num_train_timesteps,
             beta_schedule=cfg.beta_schedule,
             clip_sample=cfg.clip_sample,
             prediction_type=cfg.prediction_type,
+            timestep_spacing=cfg.timestep_spacing,
         )
 
     # -- statistics -----------------------------------------------------------------------
