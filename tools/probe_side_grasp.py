@@ -1,9 +1,10 @@
 """Diagnostic probe: run ``spacedex.expert.SideGrasp`` over scene seeds and count what happens.
 
-    python tools/probe_side_grasp.py FIRST LAST ['{"palm_gap": 0.006}'] ['{"layer": 2}']
+    python tools/probe_side_grasp.py FIRST LAST ['{"palm_gap": 0.006}'] ['{"layer": 2}'] [--first]
 
 The third argument overrides ``SideGraspConfig`` fields; the fourth holds env reset options
-(layer, category, split, ...). Prints one line per seed and a JSON summary by category and
+(layer, category, split, ...). ``--first`` grasps the scene's first sub-task (a blocker when the
+target is blocked), as a collected demonstration does. Prints one line per seed and a JSON summary by category and
 layer. docs/expert.md reports what it found.
 """
 
@@ -22,6 +23,8 @@ from spacedex.sim.env import TieredShelfGraspEnv
 
 
 def main(argv: list[str]) -> None:
+    subtask = "--first" in argv
+    argv = [a for a in argv if a != "--first"]
     first, last = int(argv[0]), int(argv[1])
     overrides = json.loads(argv[2]) if len(argv) > 2 else {}
     options = json.loads(argv[3]) if len(argv) > 3 else {}
@@ -32,6 +35,8 @@ def main(argv: list[str]) -> None:
     for seed in range(first, last):
         obs, info = env.reset(seed=seed, options=options)
         blockers = [b[1] for b in info.get("blockers", [])]
+        if subtask:
+            env.set_goal(env.world.scene.subtasks[0])
         policy = SideGrasp(cfg)
         policy.reset(env)
         t0 = time.perf_counter()
@@ -40,13 +45,14 @@ def main(argv: list[str]) -> None:
             if terminated or truncated:
                 break
         ok = bool(info["is_success"])
-        for key in (f"category:{info['category']}", f"layer:{info['layer']}", "all"):
+        goal = env.world.scene.objects[env.goal_index]
+        for key in (f"category:{goal.category}", f"layer:{goal.layer}", "all"):
             tally[key][0] += ok
             tally[key][1] += 1
         if not ok:
             failures[f"{info['failure']} during {policy.phase}"] += 1
         print(
-            f"seed {seed} {info['category']:<10} layer {info['layer']} {info['target']!r}: "
+            f"seed {seed} {goal.category:<10} layer {goal.layer} {goal.name!r}: "
             f"{'success' if ok else info['failure']} (phase {policy.phase}, {info['steps']} steps, "
             f"{policy.family}, blockers {blockers}, {time.perf_counter() - t0:.1f} s)",
             flush=True,

@@ -55,8 +55,11 @@ class SideGraspConfig:
     contact_n: float = 0.6  # reduced tactile per finger that counts as contact
     deformable_contact_n: float = 0.3
     squeeze_rad: float = 0.3  # extra flexion commanded past contact
-    deformable_squeeze_rad: float = 0.12
+    deformable_squeeze_rad: float = 0.05  # soft shells yield: a light, slow, early-stopped close
     close_rate: float = 0.1  # rad per control step
+    stall_rad: float = 0.15  # a joint this far behind its command is blocked
+    deformable_close_rate: float = 0.06
+    deformable_stall_rad: float = 0.08
     close_steps: int = 40
     hold_steps: int = 30
     # An arm pose that reaches into layer 2 well: seeds the search for a reachable first waypoint.
@@ -168,6 +171,8 @@ class SideGrasp:
         deformable = goal.category == "deformable"
         threshold = cfg.deformable_contact_n if deformable else cfg.contact_n
         squeeze = cfg.deformable_squeeze_rad if deformable else cfg.squeeze_rad
+        rate = cfg.deformable_close_rate if deformable else cfg.close_rate
+        stall = cfg.deformable_stall_rad if deformable else cfg.stall_rad
         high = env.action_space.high
         cmd = q.copy()
         done = dict.fromkeys(FINGERS, False)
@@ -181,11 +186,18 @@ class SideGrasp:
                     done[finger] = True
                     cmd[idx] = np.minimum(now[idx] + squeeze, high[idx])
                     continue
-                moving = [j for j in idx if cmd[j] - now[j] < squeeze and cmd[j] < high[j] - 1e-3]
-                if not moving:  # every joint stalled against the object or at its limit
+                if any(cmd[j] - now[j] > stall for j in idx):
+                    # A joint lags its command: the finger is pressing on something (often with
+                    # a phalanx the fingertip taxels do not cover). Hold a fixed squeeze there,
+                    # or a soft object keeps yielding and the finger never stops.
+                    done[finger] = True
+                    cmd[idx] = np.minimum(now[idx] + squeeze, high[idx])
+                    continue
+                moving = [j for j in idx if cmd[j] < high[j] - 1e-3]
+                if not moving:  # every joint at its limit
                     done[finger] = True
                 for j in moving:
-                    cmd[j] = min(cmd[j] + cfg.close_rate, high[j])
+                    cmd[j] = min(cmd[j] + rate, high[j])
             obs = yield cmd.astype(np.float32)
             if all(done.values()):
                 break

@@ -94,6 +94,14 @@ class SceneSpec:
         return self.objects[0].category
 
     @property
+    def subtasks(self) -> tuple[str, ...]:
+        """Bodies to grasp in dependency order, by ground truth: what sits on the target first,
+        then the other blockers, the target last."""
+        rank = {"on_top_of": 0, "in_front_of": 1, "beside": 2}
+        ordered = sorted(self.blockers, key=lambda b: rank[b[1]])
+        return (*dict.fromkeys(b[0] for b in ordered), self.objects[0].body)
+
+    @property
     def needs_discrete_integrator(self) -> bool:
         return any(get_object(o.key).deformable for o in self.objects)
 
