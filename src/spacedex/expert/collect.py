@@ -157,11 +157,18 @@ def run_episode(
     t0 = time.perf_counter()
     obs, info = env.reset(seed=seed, options={"split": split})
     scene = env.unwrapped.world.scene
+    # One demonstration is one grasp: the scene's first sub-task by ground truth, a blocker when
+    # the target is blocked, as the agent runs the controller once per sub-task.
+    env.unwrapped.set_goal(scene.subtasks[0])
+    obs = env.unwrapped.observe()
+    goal = scene.objects[env.unwrapped.goal_index]
     record: dict[str, Any] = {
         "instruction": obs["instruction"],
-        "object": scene.target,
-        "category": scene.category,
-        "layer": int(scene.layer),
+        "object": goal.name,
+        "category": goal.category,
+        "layer": int(goal.layer),
+        "scene_target": scene.target,
+        "subtask": "grasp" if goal.body == scene.objects[0].body else "remove",
         "shelf_variant": scene.shelf_variant,
         "seed": int(seed),
         "split": split,

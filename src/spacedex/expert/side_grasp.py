@@ -29,6 +29,8 @@ SIDE_ROTATION = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.
 LOW_ROTATION = np.column_stack([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])  # palm -y
 PALM_FACE_TO_SITE = 0.031  # m: grasp_site is 4.5 cm from the palm's mid-plane, 3.1 from its face
 WRIST_TO_SITE = 0.17  # m from the j6 axis to grasp_site along the fingers
+FINGERTIP_REACH = 0.1  # m: straight fingertips beyond grasp_site
+FINGERTIP_DROP = 0.046  # m: lowest fingertip surface below grasp_site, hand level (+6 mm gap)
 WRIST_HALF = 0.065  # m: how far the j6 housing reaches below its axis (axis near vertical)
 _FINGER_JOINTS = {f: [JOINTS.index(j) for j in JOINTS[N_ARM:] if j.startswith(f) and not j.endswith("rot")] for f in FINGERS}  # fmt: skip
 
@@ -117,18 +119,19 @@ class SideGrasp:
         centre = d.xipos[w.object_body_ids[env.goal_index]].copy()
         half_x, half_y = _half_extents(goal.category, goal.extents, goal.yaw)
         board = w.shelf.layer(goal.layer).board_top_z
+        floor = board + get_variant(w.scene.shelf_variant).lip_height  # what the hand passes over
         hand = home_qpos()[N_ARM:].copy()
         hand[0] = 0.0  # thumb_rot: thumb straight out of the palm
         side = grasp_side(goal.category, goal.extents[2])
         if side > 0:  # thumb down: the thumb and the index finger reach low on the target
-            z = max(board + cfg.low_min_height, centre[2] + cfg.low_thumb_drop)
+            z = max(floor + cfg.low_min_height, centre[2] + cfg.low_thumb_drop)
             family, rotation = "low", LOW_ROTATION
         else:
-            z = max(centre[2], board + cfg.min_height)
+            z = max(centre[2], floor + cfg.min_height)
             family, rotation = "side", SIDE_ROTATION
         y = centre[1] + side * (half_y + cfg.palm_gap - PALM_FACE_TO_SITE)
+        pitch, z = self._wrist_pitch(env, centre[0] - cfg.along, z, floor)
         grasp = np.array([centre[0] - cfg.along, y, z])
-        pitch = self._wrist_pitch(env, grasp, board)
         if pitch:
             c, s = np.cos(pitch), np.sin(pitch)
             rotation = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ rotation
@@ -213,16 +216,22 @@ class SideGrasp:
         for _ in range(cfg.hold_steps):
             obs = yield q.astype(np.float32)
 
-    def _wrist_pitch(self, env, grasp: np.ndarray, board: float) -> float:
-        """Fingers-down tilt (rad) that keeps the wrist housing over the board's (and lip's)
-        top when the wrist ends up above it; 0 when it stays in front of the shelf."""
-        if grasp[0] - WRIST_TO_SITE + WRIST_HALF < env.cfg.shelf_front_x:
-            return 0.0
-        lip = get_variant(env.world.scene.shelf_variant).lip_height
-        need = board + lip + WRIST_HALF + self.cfg.wrist_clearance - grasp[2]
-        if need <= 0:
-            return 0.0
-        return float(min(np.arcsin(min(need / WRIST_TO_SITE, 1.0)), self.cfg.max_pitch))
+    def _wrist_pitch(self, env, x: float, z: float, floor: float) -> tuple[float, float]:
+        """Fingers-down tilt (rad) and grasp height so that, for a deep grasp whose wrist ends
+        over the board, the wrist housing rides over the board (and lip) while the tilted
+        fingertips still pass over the lip. 0 tilt when the wrist stays in front."""
+        if x - WRIST_TO_SITE + WRIST_HALF < env.cfg.shelf_front_x:
+            return 0.0, z
+        wrist = WRIST_HALF + self.cfg.wrist_clearance  # wrist axis above the floor
+        sin_w = (floor + wrist - z) / WRIST_TO_SITE  # tilt the wrist needs at this height
+        if sin_w <= 0:
+            return 0.0, z
+        sin_f = (z - floor - FINGERTIP_DROP) / FINGERTIP_REACH  # tilt the fingertips allow
+        if sin_w > sin_f:  # both cannot hold here: the lowest height where both just do
+            sin_w = (wrist - FINGERTIP_DROP) / (WRIST_TO_SITE + FINGERTIP_REACH)
+            z = floor + FINGERTIP_DROP + FINGERTIP_REACH * sin_w
+        pitch = min(float(np.arcsin(sin_w)), self.cfg.max_pitch)
+        return pitch, max(z, floor + wrist - WRIST_TO_SITE * np.sin(pitch))
 
     def _reachable_front_point(self, env, beside: np.ndarray, rotation: np.ndarray) -> np.ndarray:
         """The farthest point in front of the shelf, at the grasp height, that the arm reaches

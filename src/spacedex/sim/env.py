@@ -218,6 +218,10 @@ class TieredShelfGraspEnv(gym.Env):
         self._terminate_on_success = terminate_on_success
         self._held_for, self._lifted, self._dropped, self._touched = 0.0, False, False, False
 
+    def observe(self) -> dict[str, Any]:
+        """The observation now, without stepping (after ``set_goal`` its mask is the new goal's)."""
+        return self._observe()
+
     @property
     def goal(self) -> str:
         return self.world.scene.objects[self._goal].name

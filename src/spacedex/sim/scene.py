@@ -49,6 +49,7 @@ HAND_ROOM = 0.03  # free height left above a stack, under the ceiling
 # down (``grasp_side``). The target keeps a free lane on that side, from the shelf front to its
 # far end, and stays within the arm's reach.
 TARGET_HAND_ROOM = 0.085  # m free between the target's grasp side and a wall or the divider
+THUMB_ROOM = 0.045  # m to a wall on the far side: the open thumb reaches past a slim target
 HAND_LANE = 0.07  # m: width of the lane the hand travels in beside the target
 LOW_TARGET_HEIGHT = 0.068  # m: targets lower than this are grasped thumb-down from +y
 TARGET_MAX_DEPTH = 0.22  # m from the shelf front to the target centre: the arm's reach
@@ -308,7 +309,9 @@ class _Placer:
                 x1 = min(x1, self.layout.front_x + TARGET_MAX_DEPTH)
                 if grasp_side(obj.category, obj.extents[2]) < 0:
                     y0 = max(y0, comp.y_min + TARGET_HAND_ROOM + hy)
+                    y1 = min(y1, comp.y_max - THUMB_ROOM - hy)
                 else:
+                    y0 = max(y0, comp.y_min + THUMB_ROOM + hy)
                     y1 = min(y1, comp.y_max - TARGET_HAND_ROOM - hy)
             if x0 > x1 or y0 > y1:
                 continue
