@@ -31,7 +31,7 @@ PALM_FACE_TO_SITE = 0.031  # m: grasp_site is 4.5 cm from the palm's mid-plane, 
 WRIST_TO_SITE = 0.17  # m from the j6 axis to grasp_site along the fingers
 FINGERTIP_REACH = 0.1  # m: straight fingertips beyond grasp_site
 FINGERTIP_DROP = 0.046  # m: lowest fingertip surface below grasp_site, hand level (+6 mm gap)
-WRIST_HALF = 0.065  # m: how far the j6 housing reaches below its axis (axis near vertical)
+WRIST_HALF = 0.068  # m: farthest reach of the j6 housing (r 0.046, half-length 0.05) from its axis
 _FINGER_JOINTS = {f: [JOINTS.index(j) for j in JOINTS[N_ARM:] if j.startswith(f) and not j.endswith("rot")] for f in FINGERS}  # fmt: skip
 
 
@@ -46,7 +46,8 @@ class SideGraspConfig:
     low_thumb_drop: float = 0.012  # m: the thumb sits this far below grasp_site
     # The wrist's pitch housing reaches ~5 cm below its axis: over the board (and a front lip)
     # the fingers tilt down up to max_pitch so the wrist rides higher than grasp_site.
-    wrist_clearance: float = 0.012  # m kept between the wrist housing and the board or lip
+    top_margin: float = 0.035  # m: grasp_site at least this far under a tall target's top
+    wrist_clearance: float = 0.02  # m kept between the wrist housing and the board or lip (tracking lag)
     max_pitch: float = 0.35  # rad
     out_x: float = 0.12  # m in front of the shelf for the first waypoint
     transit_speed: float = 0.35  # m/s
@@ -125,12 +126,14 @@ class SideGrasp:
         side = grasp_side(goal.category, goal.extents[2])
         if side > 0:  # thumb down: the thumb and the index finger reach low on the target
             z = max(floor + cfg.low_min_height, centre[2] + cfg.low_thumb_drop)
+            highest = centre[2] + cfg.low_thumb_drop + 0.01
             family, rotation = "low", LOW_ROTATION
         else:
             z = max(centre[2], floor + cfg.min_height)
+            highest = board + goal.extents[2] - cfg.top_margin
             family, rotation = "side", SIDE_ROTATION
         y = centre[1] + side * (half_y + cfg.palm_gap - PALM_FACE_TO_SITE)
-        pitch, z = self._wrist_pitch(env, centre[0] - cfg.along, z, floor)
+        pitch, z = self._wrist_pitch(env, centre[0] - cfg.along, z, max(z, highest), floor)
         grasp = np.array([centre[0] - cfg.along, y, z])
         if pitch:
             c, s = np.cos(pitch), np.sin(pitch)
@@ -216,13 +219,17 @@ class SideGrasp:
         for _ in range(cfg.hold_steps):
             obs = yield q.astype(np.float32)
 
-    def _wrist_pitch(self, env, x: float, z: float, floor: float) -> tuple[float, float]:
-        """Fingers-down tilt (rad) and grasp height so that, for a deep grasp whose wrist ends
-        over the board, the wrist housing rides over the board (and lip) while the tilted
-        fingertips still pass over the lip. 0 tilt when the wrist stays in front."""
+    def _wrist_pitch(
+        self, env, x: float, z: float, highest: float, floor: float
+    ) -> tuple[float, float]:
+        """Fingers-down tilt (rad) and grasp height for a deep grasp whose wrist ends over the
+        board: the wrist housing must ride over the board (and lip). First grasp higher on the
+        target (up to ``highest``), then tilt, keeping the tilted fingertips over the lip.
+        No tilt when the wrist stays in front of the shelf."""
         if x - WRIST_TO_SITE + WRIST_HALF < env.cfg.shelf_front_x:
             return 0.0, z
         wrist = WRIST_HALF + self.cfg.wrist_clearance  # wrist axis above the floor
+        z = min(max(z, floor + wrist), max(z, highest))
         sin_w = (floor + wrist - z) / WRIST_TO_SITE  # tilt the wrist needs at this height
         if sin_w <= 0:
             return 0.0, z

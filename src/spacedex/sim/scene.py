@@ -52,7 +52,11 @@ TARGET_HAND_ROOM = 0.085  # m free between the target's grasp side and a wall or
 THUMB_ROOM = 0.045  # m to a wall on the far side: the open thumb reaches past a slim target
 HAND_LANE = 0.07  # m: width of the lane the hand travels in beside the target
 LOW_TARGET_HEIGHT = 0.068  # m: targets lower than this are grasped thumb-down from +y
-TARGET_MAX_DEPTH = 0.22  # m from the shelf front to the target centre: the arm's reach
+TARGET_MAX_DEPTH = 0.22  # m from the shelf front to the target centre
+# The arm's wrist reaches 0.54 m from the shoulder: targets are kept where a grasp needs at most
+# TARGET_MAX_REACH, so corners of the outer layers hold distractors only.
+TARGET_MAX_REACH = 0.50
+WRIST_TO_SITE = 0.17  # m from the wrist (j6) to the grasp point along a level hand
 BESIDE_GAP = (0.008, 0.02)  # a "tight" side gap: no finger fits between
 FRONT_GAP = (0.008, 0.03)
 _GOLDEN = (math.sqrt(5) - 1) / 2
@@ -266,9 +270,12 @@ class _Pool:
 class _Placer:
     """Rejection sampling of footprints inside a layer's compartments."""
 
-    def __init__(self, layout: ShelfLayout, rng: np.random.Generator) -> None:
+    def __init__(
+        self, layout: ShelfLayout, rng: np.random.Generator, shoulder: np.ndarray
+    ) -> None:
         self.layout = layout
         self.rng = rng
+        self.shoulder = shoulder
         self.feet: dict[int, list[_Foot]] = {1: [], 2: [], 3: []}
         self.keep_out: dict[int, list[_Foot]] = {1: [], 2: [], 3: []}  # the hand's lane
 
@@ -324,9 +331,21 @@ class _Placer:
                 z0 + obj.extents[2],
                 grasp_side(obj.category, obj.extents[2]),
             )
-            if self.fits(layer, foot):
+            if self.fits(layer, foot) and (not target or self.reachable(foot)):
                 return foot
         return None
+
+    def reachable(self, target: _Foot) -> bool:
+        """Whether the arm's wrist can get to where a side grasp of ``target`` puts it."""
+        site_z = max(target.z0 + 0.06, (target.z0 + target.z1) / 2)
+        wrist = np.array([target.x + 0.015 - WRIST_TO_SITE, target.y, site_z])
+        return float(np.linalg.norm(wrist - self.shoulder)) <= TARGET_MAX_REACH
+
+
+def _shoulder(cfg: SimConfig) -> np.ndarray:
+    from spacedex.sim.robot import BASE_HEIGHT
+
+    return np.asarray(cfg.robot_base, float) + np.array([0.0, 0.0, BASE_HEIGHT])
 
 
 def _yaw(rng: np.random.Generator) -> float:
@@ -392,7 +411,7 @@ def sample_scene(
     for attempt in range(attempts):
         # A target spot can leave no room for a blocker: resample it, as a last resort unblocked.
         block = want_block and attempt < attempts - 1
-        placer = _Placer(layout, rng)
+        placer = _Placer(layout, rng, _shoulder(cfg))
         t_yaw = _yaw(rng)
         t_foot = placer.random(layer, target_obj, t_yaw, target=True)
         if t_foot is None:
