@@ -216,3 +216,22 @@ def test_shelf_hit_triggers_backoff_along_the_recent_path(policy):
 def test_bad_policies_are_refused(env):
     with pytest.raises(InputError, match="no predict_chunk"):
         SpaceDexAgent(object())
+
+
+def test_agent_with_the_expert_removes_the_blocker_then_grasps_the_target():
+    """Train scene 23: a bottle with a blocker in the hand's lane. The agent plans with the sim
+    back-end, runs the scripted expert on the blocker, places it aside, then grasps the target."""
+    env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False, max_steps=400))
+    try:
+        robot = SimRobot(env)
+        _, info = robot.reset(seed=23, options={"split": "train"})
+        assert [b[1] for b in info["blockers"]] == ["beside"]
+        expert = load_eval_policy("expert", {}, env)
+        result = SpaceDexAgent(expert, AgentConfig(planner="sim")).run(robot, seed=23).to_dict()
+    finally:
+        env.close()
+    assert [(s["kind"], s["outcome"]) for s in result["subtasks"]] == [
+        ("remove", "done"),
+        ("grasp", "success"),
+    ]
+    assert result["success"] is True
