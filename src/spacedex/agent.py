@@ -79,7 +79,8 @@ class AgentConfig(Config):
     # Place-aside motion for removed blockers.
     aside_pullout_x: float = 0.12  # m in front of the shelf's open face
     aside_release: tuple[float, float, float] = (0.25, -0.45, 0.55)  # release point, world m
-    aside_segment_steps: int = 20
+    aside_segment_steps: int = 20  # control steps of the joint moves (home, no IK)
+    aside_step_m: float = 0.01  # Cartesian step per control step while pulling out and aside
     aside_open_steps: int = 10
     # Seed of the policy's sampling noise (mixed with the episode seed and the chunk counter).
     policy_seed: int = 0
@@ -96,6 +97,7 @@ class AgentConfig(Config):
         for f in ("max_regrasps", "max_backoffs", "backoff_steps", "regrasp_open_steps"):
             check_range(f, getattr(self, f), 0)
         check_range("aside_segment_steps", self.aside_segment_steps, 1)
+        check_range("aside_step_m", self.aside_step_m, 1e-3, 0.05)
         check_range("aside_open_steps", self.aside_open_steps, 1)
         check(len(self.aside_release) == 3, f"aside_release={self.aside_release} must be (x, y, z)")
 
@@ -668,19 +670,24 @@ class SpaceDexAgent:
             pos, rot = _grasp_site_pose(ik, np.asarray(robot.observe()["proprio"], np.float64))
             front_x = float(getattr(robot, "shelf_front_x", 0.38))
             out = np.array([min(pos[0], front_x - cfg.aside_pullout_x), pos[1], pos[2] + 0.01])
-            q_seed = q_now
+            # Out of the shelf, then aside, along straight lines with IK seeded step by step: a
+            # joint-space blend between far-apart poses sweeps the hand and the held object
+            # into the boards.
+            q_seed, start = q_now, pos
             for point in (out, np.asarray(cfg.aside_release, float)):
-                sol = ik.solve(q_seed, point, rot, iterations=200)
-                q = sol.q.copy()
-                q[N_ARM:] = hand_closed
-                waypoints.append(q)
-                q_seed = q
+                n = max(1, int(np.ceil(np.linalg.norm(point - start) / cfg.aside_step_m)))
+                for k in range(1, n + 1):
+                    q_seed = ik.solve(q_seed, start + (point - start) * k / n, rot, iterations=8).q
+                    q = q_seed.copy()
+                    q[N_ARM:] = hand_closed
+                    waypoints.append(q)
+                start = point
         else:
             q = _home(len(q_now))
             q[N_ARM:] = hand_closed
             waypoints.append(q)
         for q in waypoints:
-            self._move(q, cfg.aside_segment_steps, res, record=False)
+            self._move(q, 1, res, record=False)
         opened = waypoints[-1].copy()
         opened[N_ARM:] = _open_hand(len(opened))
         self._move(opened, cfg.aside_open_steps, res, record=False)
