@@ -415,6 +415,8 @@ class SpaceDexAgent:
         self._lift: list[float] = []
         self._touched = False
         self._feedback = StepFeedback()
+        self._trackers: list[_MaskFeed | None] = []
+        self._current = 0
 
         plan, planner_s, error = self._plan(robot, instruction, obs)
         result = AgentResult(
@@ -436,6 +438,10 @@ class SpaceDexAgent:
         )
         subtasks = list(getattr(plan, "subtasks", ()))
         result.subtasks = [SubTaskResult(s.kind, s.object, s.view) for s in subtasks]
+        # Every sub-task's object is segmented from its box on the planning frame and tracked
+        # from then on, so a target nudged while its blocker is removed keeps its mask.
+        self._trackers = [self._start_tracker(t, HEAD_VIEWS.index(t.view)) for t in subtasks]
+        self._current = 0
         try:
             for i, (task, res) in enumerate(zip(subtasks, result.subtasks, strict=True)):
                 self._run_subtask(i, task, res, final=i == len(subtasks) - 1)
@@ -490,7 +496,8 @@ class SpaceDexAgent:
             finally:
                 self._policy_s += time.perf_counter() - t0  # a planning expert spends it here
         view_index = HEAD_VIEWS.index(task.view)
-        tracker = self._start_tracker(task, view_index)
+        self._current = i
+        tracker = self._trackers[i]
         if tracker is None:
             res.outcome = "mask_lost"
             return
@@ -536,7 +543,6 @@ class SpaceDexAgent:
                     )
                     hit.reset()
                     break
-                tracker.step()
                 if not final and self._steps - start >= cfg.remove_max_steps:
                     break
 
@@ -599,6 +605,9 @@ class SpaceDexAgent:
         action = np.asarray(action, np.float64)
         self._arm_history.append(np.asarray(self._robot.observe()["proprio"], np.float64)[:N_ARM])
         fb = self._robot.apply(action)
+        for tracker in self._trackers[self._current :]:  # the current and pending sub-tasks
+            if tracker is not None:
+                tracker.step()
         self._last_action = action.copy()
         self._steps += 1
         res.steps += 1
