@@ -173,6 +173,9 @@ class Reproduction:
         if args.keep_failures:
             # A dataset of failed demos trains on them, or there is nothing to train on.
             overrides.setdefault("policy.include_failures", True)
+        if args.train_steps is not None:
+            # The paper's 2,000 warm-up steps would outlast a short CPU run: cap them at 10 %.
+            overrides.setdefault("warmup_steps", min(2000, max(1, args.train_steps // 10)))
         self.runs = plan_runs(self.out, args.preset, METHODS, overrides, args.train_steps)
         self.base = base_eval_config(argparse.Namespace(**{**vars(args), "max_steps": args.eval_max_steps}))  # fmt: skip
         self.seed_set, self.specs = resolve_trials(
