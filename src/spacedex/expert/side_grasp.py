@@ -55,6 +55,7 @@ class SideGraspConfig:
     lift_m: float = 0.06
     lift_speed: float = 0.08
     ik_iterations: int = 6
+    max_joint_speed: float = 2.0  # rad/s per arm joint
     contact_n: float = 0.6  # reduced tactile per finger that counts as contact
     deformable_contact_n: float = 0.3
     squeeze_rad: float = 0.3  # extra flexion commanded past contact
@@ -154,6 +155,8 @@ class SideGrasp:
         q = np.asarray(obs["proprio"], dtype=float).copy()
         target = d.site_xpos[w.robot.grasp_site].copy()
 
+        max_step = cfg.max_joint_speed / env.cfg.control_hz
+
         def follow(goal_pos, speed, steps, tol, hand_cmd):
             nonlocal q, target, obs
             for _ in range(steps):
@@ -161,7 +164,10 @@ class SideGrasp:
                 delta = goal_pos - target
                 dist = np.linalg.norm(delta)
                 target = goal_pos.copy() if dist <= step else target + delta / dist * step
-                q = ik.solve(q, target, rotation, iterations=cfg.ik_iterations).q
+                q_ik = ik.solve(q, target, rotation, iterations=cfg.ik_iterations).q
+                # Rate-limit the arm: the first solves turn the hand from its home orientation
+                # to the grasp's, which would otherwise be a jump of up to 2.5 rad in one step.
+                q[:N_ARM] += np.clip(q_ik[:N_ARM] - q[:N_ARM], -max_step, max_step)
                 q[N_ARM:] = hand_cmd
                 obs = yield q.astype(np.float32)
                 site = env.data.site_xpos[w.robot.grasp_site]
