@@ -7,17 +7,17 @@ local recovery (paper Sec. III-A and III-D).
     result = agent.run(robot, seed=3)              # AgentResult: plan, sub-tasks, recoveries
 
 Flow. The tier-aware planner is asked once (all head views in parallel) and returns ordered
-sub-tasks: blockers first (``remove``), the target last (``grasp``). For each sub-task the
-agent segments the object from the plan's box in the sub-task's view and tracks the mask every
-frame; the policy sees that view's mask (the other views' masks are zero) and ``view`` = its
+sub-tasks: blockers first (``remove``), the target last (``grasp``). Every sub-task's object is
+segmented from the plan's box in its view on the planning frame and tracked every frame from
+then on (so a target nudged while its blocker is removed keeps its mask); the policy sees that view's mask (the other views' masks are zero) and ``view`` = its
 index. Receding horizon: predict a chunk of H_a actions, execute the first ``n_action_steps``,
 observe, predict again.
 
 A removal ends when the robot reports the blocker held (lifted clear of the board for
 ``success_hold_s``; the simulator's ``goal_held`` event). The agent then *places it aside* with
 a scripted motion, not the policy: pull the hand straight back out of the shelf at the same
-height (arm IK on the robot's kinematic model with the shelf), swing to a release point beside
-the shelf, open the hand (the object drops to the floor outside the shelf), and return to the
+height, then move it in a straight line to a release point beside the shelf (stepwise arm IK on
+the robot's kinematic model with the shelf), open the hand (the object drops to the floor outside the shelf), and return to the
 home arm posture. The target's grasp then starts from there.
 
 Local recovery, without re-planning, at most ``max_regrasps`` / ``max_backoffs`` times per
@@ -682,15 +682,18 @@ class SpaceDexAgent:
             # Out of the shelf, then aside, along straight lines with IK seeded step by step: a
             # joint-space blend between far-apart poses sweeps the hand and the held object
             # into the boards.
+            from spacedex.expert.ik import solve_path
+
             q_seed, start = q_now, pos
             for point in (out, np.asarray(cfg.aside_release, float)):
                 n = max(1, int(np.ceil(np.linalg.norm(point - start) / cfg.aside_step_m)))
-                for k in range(1, n + 1):
-                    q_seed = ik.solve(q_seed, start + (point - start) * k / n, rot, iterations=8).q
-                    q = q_seed.copy()
+                line = start + (point - start) * (np.arange(1, n + 1) / n)[:, None]
+                path, _ = solve_path(ik, q_seed, line, rot, iterations=8)
+                for q in path:
+                    q = q.copy()
                     q[N_ARM:] = hand_closed
                     waypoints.append(q)
-                start = point
+                q_seed, start = path[-1], point
         else:
             q = _home(len(q_now))
             q[N_ARM:] = hand_closed

@@ -1,15 +1,14 @@
-"""A scripted side grasp driven by online differential IK, step by step like a teleoperator.
+"""The scripted expert: a side grasp driven by online differential IK, step by step like a
+teleoperator.
 
 Each control step moves a Cartesian target for ``grasp_site`` at a capped speed and runs a few
-mink iterations of ``ArmIK`` from the previous command, so the arm never jumps between IK
-branches and the shelf-collision limit acts on every step. Phases: to a point in front of the
-target's layer, into the shelf beside the target, onto its side, per-joint closing until
-tactile contact or stall, lift. The hand comes from the target's -y side (palm +y, thumb up).
+mink iterations of ``ArmIK`` from the previous command (rate-limited per joint), so the arm never
+jumps between IK branches and the shelf-collision limit acts on every step. Phases: to a point in
+front of the target's layer, into the shelf beside the target, onto its side, per-finger closing
+until tactile contact or a stalled joint, lift, hold. Two families (``sim.scene.grasp_side``):
+thumb up from the target's -y side, or thumb down from its +y side for fruit and short targets.
 
-Measured with ``tools/probe_side_grasp.py`` (same logic): 13 of 36 train scenes over the three
-layers; it fails on fruit and small cubes and where the arm cannot level the hand in front of
-layers 2–3 (docs/expert.md). It is the demo's motion and a starting point for the expert, not
-the expert.
+Measured success and its failure causes: docs/expert.md.
 """
 
 from __future__ import annotations
@@ -20,7 +19,7 @@ from collections.abc import Generator
 import numpy as np
 
 from spacedex.expert.ik import ArmIK
-from spacedex.sim.robot import FINGERS, JOINTS, N_ARM, home_qpos
+from spacedex.sim.robot import FINGERS, JOINTS, N_ARM, WRIST_TO_SITE, home_qpos
 from spacedex.sim.scene import grasp_side
 from spacedex.sim.shelf import get_variant
 
@@ -28,7 +27,6 @@ from spacedex.sim.shelf import get_variant
 SIDE_ROTATION = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # palm +y
 LOW_ROTATION = np.column_stack([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])  # palm -y
 PALM_FACE_TO_SITE = 0.031  # m: grasp_site is 4.5 cm from the palm's mid-plane, 3.1 from its face
-WRIST_TO_SITE = 0.17  # m from the j6 axis to grasp_site along the fingers
 FINGERTIP_REACH = 0.1  # m: straight fingertips beyond grasp_site
 FINGERTIP_DROP = 0.046  # m: lowest fingertip surface below grasp_site, hand level (+6 mm gap)
 WRIST_HALF = 0.068  # m: farthest reach of the j6 housing (r 0.046, half-length 0.05) from its axis
@@ -44,10 +42,12 @@ class SideGraspConfig:
     # Thumb-down family (targets too short for the thumb-up palm, ``scene.grasp_side``).
     low_min_height: float = 0.05  # m: the palm's lower edge, now on the thumb side, stays clear
     low_thumb_drop: float = 0.012  # m: the thumb sits this far below grasp_site
-    # The wrist's pitch housing reaches ~5 cm below its axis: over the board (and a front lip)
-    # the fingers tilt down up to max_pitch so the wrist rides higher than grasp_site.
+    # Deep grasps: the wrist's pitch housing (WRIST_HALF) must ride over the board and a front
+    # lip, so the grasp goes higher on a tall target, then the fingers tilt down up to max_pitch.
     top_margin: float = 0.035  # m: grasp_site at least this far under a tall target's top
-    wrist_clearance: float = 0.02  # m kept between the wrist housing and the board or lip (tracking lag)
+    wrist_clearance: float = (
+        0.02  # m kept between the wrist housing and the board or lip (tracking lag)
+    )
     max_pitch: float = 0.35  # rad
     out_x: float = 0.12  # m in front of the shelf for the first waypoint
     transit_speed: float = 0.35  # m/s
@@ -133,9 +133,10 @@ class SideGrasp:
             z = max(centre[2], floor + cfg.min_height)
             highest = board + goal.extents[2] - cfg.top_margin
             family, rotation = "side", SIDE_ROTATION
+        x = centre[0] - cfg.along
         y = centre[1] + side * (half_y + cfg.palm_gap - PALM_FACE_TO_SITE)
-        pitch, z = self._wrist_pitch(env, centre[0] - cfg.along, z, max(z, highest), floor)
-        grasp = np.array([centre[0] - cfg.along, y, z])
+        pitch, z = self._wrist_pitch(env, x, z, max(z, highest), floor)
+        grasp = np.array([x, y, z])
         if pitch:
             c, s = np.cos(pitch), np.sin(pitch)
             rotation = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ rotation
@@ -194,14 +195,10 @@ class SideGrasp:
                 idx = _FINGER_JOINTS[finger]
                 if done[finger]:
                     continue
-                if obs["tactile"][i] > threshold:  # contact: hold a fixed squeeze past it
-                    done[finger] = True
-                    cmd[idx] = np.minimum(now[idx] + squeeze, high[idx])
-                    continue
-                if any(cmd[j] - now[j] > stall for j in idx):
-                    # A joint lags its command: the finger is pressing on something (often with
-                    # a phalanx the fingertip taxels do not cover). Hold a fixed squeeze there,
-                    # or a soft object keeps yielding and the finger never stops.
+                # Contact on the fingertip taxels, or a joint lagging its command (a phalanx the
+                # taxels do not cover is pressing): hold a fixed squeeze past where it stands,
+                # or a soft object keeps yielding and the finger never stops.
+                if obs["tactile"][i] > threshold or any(cmd[j] - now[j] > stall for j in idx):
                     done[finger] = True
                     cmd[idx] = np.minimum(now[idx] + squeeze, high[idx])
                     continue

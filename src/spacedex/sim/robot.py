@@ -61,6 +61,7 @@ ARM = (
     ArmJoint("arm_j7", (0, 0, 1), 360, 120, 10, 0.085),
 )
 BASE_HEIGHT = 0.24  # base flange to shoulder (j2) axis
+WRIST_TO_SITE = 0.17  # m from the wrist (j6) axis to grasp_site along a level hand
 ARM_RADIUS = 0.042
 
 # Finger layout on the palm (hand frame): base position, phalanx lengths, flexion limits (rad).

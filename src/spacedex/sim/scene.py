@@ -28,6 +28,7 @@ import numpy as np
 from spacedex.errors import InputError
 from spacedex.sim.config import CATEGORIES, SPLITS, SimConfig
 from spacedex.sim.objects import ObjectSpec, add_object, get_object, objects_for
+from spacedex.sim.robot import BASE_HEIGHT, WRIST_TO_SITE
 from spacedex.sim.shelf import (
     SHELF_VARIANTS,
     Rect,
@@ -56,7 +57,6 @@ TARGET_MAX_DEPTH = 0.22  # m from the shelf front to the target centre
 # The arm's wrist reaches 0.54 m from the shoulder: targets are kept where a grasp needs at most
 # TARGET_MAX_REACH, so corners of the outer layers hold distractors only.
 TARGET_MAX_REACH = 0.50
-WRIST_TO_SITE = 0.17  # m from the wrist (j6) to the grasp point along a level hand
 BESIDE_GAP = (0.008, 0.02)  # a "tight" side gap: no finger fits between
 FRONT_GAP = (0.008, 0.03)
 _GOLDEN = (math.sqrt(5) - 1) / 2
@@ -270,9 +270,7 @@ class _Pool:
 class _Placer:
     """Rejection sampling of footprints inside a layer's compartments."""
 
-    def __init__(
-        self, layout: ShelfLayout, rng: np.random.Generator, shoulder: np.ndarray
-    ) -> None:
+    def __init__(self, layout: ShelfLayout, rng: np.random.Generator, shoulder: np.ndarray) -> None:
         self.layout = layout
         self.rng = rng
         self.shoulder = shoulder
@@ -343,8 +341,6 @@ class _Placer:
 
 
 def _shoulder(cfg: SimConfig) -> np.ndarray:
-    from spacedex.sim.robot import BASE_HEIGHT
-
     return np.asarray(cfg.robot_base, float) + np.array([0.0, 0.0, BASE_HEIGHT])
 
 
