@@ -61,6 +61,7 @@ def main() -> None:
         ("action", cfg.action_dim),
         ("proprio", cfg.proprio_dim),
         ("tactile", cfg.tactile_dim),
+        ("action_delta", cfg.action_dim),
     ):
         stats[f"{key}.min"], stats[f"{key}.max"] = -torch.ones(dim), torch.ones(dim)
         stats[f"{key}.mean"], stats[f"{key}.std"] = torch.zeros(dim), torch.ones(dim)

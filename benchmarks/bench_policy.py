@@ -88,6 +88,7 @@ def _stats(cfg: PolicyConfig) -> dict[str, torch.Tensor]:
         ("action", cfg.action_dim),
         ("proprio", cfg.proprio_dim),
         ("tactile", cfg.tactile_dim),
+        ("action_delta", cfg.action_dim),
     ):
         out.update(
             {

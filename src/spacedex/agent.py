@@ -388,6 +388,7 @@ class SpaceDexAgent:
         self.n_obs_steps = int(getattr(pcfg, "n_obs_steps", 1))
         self._ik: Any | None = None
         self._ik_variant: str | None = None
+        self.last_plan: Any | None = None
 
     # -- public ---------------------------------------------------------------------------
     def run(
@@ -419,6 +420,7 @@ class SpaceDexAgent:
         self._current = 0
 
         plan, planner_s, error = self._plan(robot, instruction, obs)
+        self.last_plan = plan  # the Plan / TargetNotVisible object, for overlays; None on error
         result = AgentResult(
             instruction=instruction,
             plan=plan.to_dict() if hasattr(plan, "to_dict") else {"type": "error", "error": error},

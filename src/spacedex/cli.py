@@ -32,6 +32,7 @@ _DELEGATED = {
         "spacedex.evaluation.ablate",
         "train and evaluate the full model, the Table IV variants and the baseline",
     ),
+    "export": ("spacedex.policy.export", "a compact float16 inference checkpoint + model card"),
     "reproduce": (
         "spacedex.reproduce",
         "collect, train SpaceDex and the baseline, evaluate, report Table II (resumable)",
@@ -81,16 +82,24 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from spacedex.demo import run_demo
+    from spacedex import demo
 
-    summary = run_demo(
-        args.out,
-        seed=args.seed,
-        layer=args.layer,
-        cfg=_sim_config(args),
-        steps=args.steps,
-        scripted_reach_only=args.scripted_reach,
-    )
+    if args.scripted_reach:
+        summary = demo.run_scripted_reach(
+            args.out,
+            seed=3 if args.seed is None else args.seed,
+            layer=args.layer,
+            cfg=_sim_config(args),
+            steps=args.steps,
+        )
+    else:
+        summary = demo.run_agent_demo(
+            args.out,
+            policy=args.policy or demo.SHIPPED_CHECKPOINT,
+            seed=demo.DEMO_SEED if args.seed is None else args.seed,
+            split=args.split,
+            cfg=_sim_config(args),
+        )
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -115,12 +124,18 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sim_args(p)
     p.set_defaults(func=_cmd_render)
 
-    p = sub.add_parser("demo", help="run the demo on the simulator and write a video")
-    p.add_argument("--seed", type=int, default=3)
-    p.add_argument("--layer", type=int, default=1, help="shelf layer for the target (1-3)")
+    p = sub.add_parser(
+        "demo", help="the agent with the shipped checkpoint on one scene: mp4, overlay, summary"
+    )
+    p.add_argument(
+        "--policy", default=None, help="checkpoint dir or 'expert' (default: the shipped one)"
+    )
+    p.add_argument("--seed", type=int, default=None, help="scene seed (default: the demo scene)")
+    p.add_argument("--split", default="unseen", choices=["train", "unseen"])
     p.add_argument("--out", default="outputs/demo")
-    p.add_argument("--steps", type=int, default=None, help="control steps (default: whole motion)")
     p.add_argument("--scripted-reach", action="store_true", help="the open-loop IK reach only")
+    p.add_argument("--layer", type=int, default=1, help="--scripted-reach: target layer (1-3)")
+    p.add_argument("--steps", type=int, default=None, help="--scripted-reach: control steps")
     _add_sim_args(p)
     p.set_defaults(func=_cmd_demo)
 

@@ -1,11 +1,12 @@
-"""``make demo``: one simulated scene, a scripted grasp from the shelf, an mp4 and a summary.
+"""``make demo``: the full agent on one simulated scene, an mp4, the plan's overlay and a summary.
 
-The default scene (seed 3 on the bottom layer: a wide red bottle) is one where the scripted
-side grasp (``spacedex.expert.side_grasp``, online IK + tactile-stopped closing) succeeds; it
-succeeds on 13 of 36 probe scenes overall (docs/expert.md). Everything runs through the
-Gymnasium environment, so the video shows real physics, contacts and the four camera views.
-``--scripted-reach`` runs the older open-loop IK reach instead. The full agent (planner +
-trained controller) replaces this once a trained checkpoint ships.
+By default the hierarchical agent runs the shipped ``cpu`` SpaceDex checkpoint
+(``checkpoints/spacedex-cpu``, its model card says how it was trained and how it scores) with
+the ``sim`` planner back-end, on an unseen-object scene whose target is blocked: it plans,
+removes the blocker, then grasps the target. ``--policy expert`` runs the same agent with the
+scripted side grasp instead, and ``--scripted-reach`` the older open-loop IK reach alone.
+Everything runs through the Gymnasium environment, so the video shows real physics, contacts
+and the four camera views.
 """
 
 from __future__ import annotations
@@ -19,6 +20,10 @@ from tqdm import tqdm
 
 from spacedex.io import atomic_write_bytes, atomic_write_json
 from spacedex.sim.config import SimConfig
+
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "spacedex-cpu"
+# An unseen-split scene whose target (a cuboid, layer 2) is blocked by one object.
+DEMO_SEED, DEMO_SPLIT = 7, "unseen"
 
 # Hand pose for entering a shelf: fingers forward (+x), palm facing +y, thumb up.
 ENTRY_ROTATION = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
@@ -50,19 +55,18 @@ def scripted_reach(env, seconds_per_segment: float = 1.5) -> list[np.ndarray]:
     return plan
 
 
-def run_demo(
+def run_scripted_reach(
     out: str | Path,
     *,
     seed: int = 3,
     layer: int | None = 1,
     cfg: SimConfig | None = None,
     steps: int | None = None,
-    scripted_reach_only: bool = False,
 ) -> dict[str, Any]:
-    import imageio.v2 as imageio
+    """The open-loop IK reach to just in front of the target, with no agent or controller."""
     import imageio.v3 as iio
 
-    from spacedex.expert.side_grasp import SideGrasp
+    from spacedex.evaluation.video import write_video
     from spacedex.sim.env import TieredShelfGraspEnv
 
     out = Path(out)
@@ -71,53 +75,98 @@ def run_demo(
     env = TieredShelfGraspEnv(cfg, render_mode="rgb_array")
     t0 = time.perf_counter()
     obs, info = env.reset(seed=seed, options={"layer": layer} if layer else None)
-    if scripted_reach_only:
-        plan = scripted_reach(env)
-        n_steps = len(plan) if steps is None else min(steps, len(plan))
-        next_action = iter(plan).__next__
-    else:
-        policy = SideGrasp()
-        policy.reset(env)
-        n_steps = cfg.max_steps if steps is None else steps
+    plan = scripted_reach(env)
     frames = [env.render()]
     max_force = 0.0
-    tactile_peak = np.zeros(5)
-    for _ in tqdm(range(n_steps), desc="demo", unit="step"):
-        action = next_action() if scripted_reach_only else policy.act(obs)
+    for action in tqdm(plan[:steps], desc="demo", unit="step"):
         obs, _, terminated, truncated, info = env.step(np.asarray(action, dtype=np.float32))
         frames.append(env.render())
         max_force = max(max_force, info["shelf_contact_force"])
-        tactile_peak = np.maximum(tactile_peak, obs["tactile"])
         if terminated or truncated:
             break
-    video = out / "demo.mp4"
-    tmp = out / ".demo.tmp.mp4"
-    imageio.mimwrite(tmp, frames, fps=int(cfg.control_hz), macro_block_size=8)
-    tmp.replace(video)
+    video = write_video(frames, out / "demo.mp4", fps=int(cfg.control_hz))
     atomic_write_bytes(out / "last_frame.png", iio.imwrite("<bytes>", frames[-1], extension=".png"))
     summary = {
         "seed": seed,
         "instruction": obs["instruction"],
         "target": info["target"],
-        "category": info["category"],
         "layer": info["layer"],
-        "shelf_variant": info["shelf_variant"],
-        "motion": "scripted IK reach" if scripted_reach_only else "scripted side grasp",
-        "success": info["is_success"],
+        "motion": "scripted IK reach",
         "failure": info["failure"],
         "steps": info["steps"],
-        "goal_lift_m": round(info["goal_lift"], 4),
-        "peak_tactile_n": dict(
-            zip(
-                ("thumb", "index", "middle", "ring", "little"),
-                np.round(tactile_peak, 2).tolist(),
-                strict=True,
-            )
-        ),
         "max_shelf_contact_force_n": round(max_force, 3),
         "wall_time_s": round(time.perf_counter() - t0, 2),
         "video": str(video),
     }
     atomic_write_json(out / "summary.json", summary)
     env.close()
+    return summary
+
+
+def run_agent_demo(
+    out: str | Path,
+    *,
+    policy: str | Path = SHIPPED_CHECKPOINT,
+    seed: int = DEMO_SEED,
+    split: str = DEMO_SPLIT,
+    cfg: SimConfig | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Plan, remove blockers and grasp with ``policy`` (a checkpoint directory or "expert");
+    writes demo.mp4, plan_overlay.png and summary.json into ``out``."""
+    from spacedex.agent import AgentConfig, SimRobot, SpaceDexAgent
+    from spacedex.errors import InputError
+    from spacedex.evaluation.policies import check_loaded_policy, load_eval_policy
+    from spacedex.evaluation.video import write_video
+    from spacedex.perception.overlay import draw_overlay
+    from spacedex.sim.config import HEAD_CAMERAS
+    from spacedex.sim.env import TieredShelfGraspEnv
+
+    out = Path(out)
+    spec = str(policy)
+    if spec != "expert" and not Path(spec).is_dir():
+        raise InputError(
+            f"demo policy {spec!r} not found; expected the shipped checkpoint at "
+            f"{SHIPPED_CHECKPOINT}, another checkpoint directory, or 'expert'"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    env = TieredShelfGraspEnv(cfg or SimConfig(), render_mode="rgb_array", split=split)
+    try:
+        controller = load_eval_policy(spec, env=env)
+        check_loaded_policy(spec, controller, env)
+        agent = SpaceDexAgent(controller, AgentConfig(planner="sim"))
+        robot = SimRobot(env, record_frames=True)
+        obs, info = robot.reset(seed=seed)
+        images = {v: obs["head_rgb"][i] for i, v in enumerate(HEAD_CAMERAS)}
+        bar = tqdm(desc="demo", unit="step", disable=not progress)
+        result = agent.run(robot, obs["instruction"], seed=seed, on_step=lambda *_: bar.update())
+        bar.close()
+        if agent.last_plan is not None:
+            draw_overlay(images, agent.last_plan, out / "plan_overlay.png")
+        video = write_video(robot.frames, out / "demo.mp4", fps=int(env.cfg.control_hz))
+        scene = env.world.scene
+    finally:
+        env.close()
+    summary = {
+        "policy": spec,
+        "seed": seed,
+        "split": split,
+        "instruction": result.instruction,
+        "target": info["target"],
+        "category": info["category"],
+        "layer": info["layer"],
+        "blockers": [list(b) for b in scene.blockers],
+        "plan": [f"{s.kind} {s.object}" for s in result.subtasks],
+        "subtask_outcomes": [s.outcome for s in result.subtasks],
+        "success": result.success,
+        "failure": result.robot_failure,
+        "recoveries": [r.kind for r in result.recoveries],
+        "steps": result.steps,
+        "policy_s": round(result.policy_s, 2),
+        "wall_time_s": round(time.perf_counter() - t0, 2),
+        "video": str(video),
+        "overlay": str(out / "plan_overlay.png") if agent.last_plan is not None else None,
+    }
+    atomic_write_json(out / "summary.json", summary)
     return summary

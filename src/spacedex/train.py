@@ -149,7 +149,7 @@ def train(
         if main_proc:
             out.mkdir(parents=True, exist_ok=True)
             atomic_write_json(out / "config.json", resolved)
-        stats = load_stats(data_dir)
+        stats = load_stats(data_dir, horizon=cfg.policy.horizon)
     set_seed(cfg.seed)  # the same seed on every process: identical initial weights
     dataset = SequenceDataset.from_config(data_dir, cfg.policy)
     global_batch = cfg.batch_size * accelerator.num_processes

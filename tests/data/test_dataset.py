@@ -176,3 +176,19 @@ def test_stats_computed_once_and_refreshed(dataset_dir) -> None:
         ep["action"] = ep["action"] + 10.0
         w.add_episode(ep, episode_meta(0))
     assert load_stats(dataset_dir)["action.max"].min() > 9.0  # grown dataset: recomputed
+
+
+def test_relative_action_stats_match_the_windows(dataset_dir) -> None:
+    """action_delta covers exactly what SequenceDataset windows give a relative-frame policy."""
+    horizon = 8
+    stats = load_stats(dataset_dir, horizon=horizon)
+    ds = SequenceDataset(dataset_dir, horizon=horizon)
+    deltas = np.concatenate(
+        [(s["action"] - s["proprio"][-1:, :22]).numpy() for s in (ds[i] for i in range(len(ds)))]
+    )
+    assert torch.allclose(stats["action_delta.min"], torch.from_numpy(deltas.min(0)), atol=1e-5)
+    assert torch.allclose(stats["action_delta.max"], torch.from_numpy(deltas.max(0)), atol=1e-5)
+    assert torch.allclose(stats["action_delta.mean"], torch.from_numpy(deltas.mean(0)), atol=1e-4)
+    # Another horizon recomputes instead of reusing the cached file.
+    wider = load_stats(dataset_dir, horizon=2 * horizon)
+    assert (wider["action_delta.max"] >= stats["action_delta.max"]).all()

@@ -258,8 +258,36 @@ def test_unfitted_normalizer_is_an_error() -> None:
     p = SpaceDexPolicy(tiny_config())
     with pytest.raises(InputError, match="normalisation statistics"):
         p.predict_chunk(make_obs(p.cfg), seed=0)
-    with pytest.raises(InputError, match="action.max"):
+    with pytest.raises(InputError, match="action_delta"):  # the relative frame's chunk stats
         p.set_normalization({"action.min": torch.zeros(22)})
+    absolute = SpaceDexPolicy(tiny_config(action_frame="absolute"))
+    with pytest.raises(InputError, match="action.max"):
+        absolute.set_normalization({"action.min": torch.zeros(22)})
+
+
+def test_relative_chunks_are_the_absolute_model_plus_the_current_joints() -> None:
+    """Same weights: the relative policy decodes its chunk with the delta statistics and adds
+    the joints it stands at; nothing else differs."""
+    stats = fake_stats(tiny_config())
+    relative = make_tiny_policy(action_frame="relative")
+    absolute = SpaceDexPolicy(tiny_config(action_frame="absolute"))
+    absolute.load_state_dict(relative.state_dict())
+    delta = {k: v for k, v in stats.items() if k.startswith("action_delta.")}
+    absolute.set_normalization({**stats, **{k.replace("_delta", ""): v for k, v in delta.items()}})
+    obs = make_obs(relative.cfg)
+    a = relative.predict_chunk(obs, seed=5)
+    b = absolute.predict_chunk(obs, seed=5)
+    assert np.allclose(a, b + obs["proprio"][None, :22], atol=1e-5)
+
+
+def test_checkpoints_without_an_action_frame_load_as_absolute(tmp_path) -> None:
+    import json
+
+    make_tiny_policy(action_frame="absolute").save_pretrained(tmp_path / "old")
+    meta = json.loads((tmp_path / "old" / "config.json").read_text())
+    del meta["config"]["action_frame"]  # as written before the field existed
+    (tmp_path / "old" / "config.json").write_text(json.dumps(meta))
+    assert load_policy(tmp_path / "old").cfg.action_frame == "absolute"
 
 
 def test_bad_observations_raise_clear_errors(tiny_policy: SpaceDexPolicy) -> None:

@@ -1,4 +1,9 @@
-"""Normalisation statistics of a dataset, computed once and kept in DIR/stats.safetensors."""
+"""Normalisation statistics of a dataset, computed once and kept in DIR/stats.safetensors.
+
+Besides per-frame action, proprio and tactile ranges, ``action_delta`` covers what a policy
+with ``action_frame="relative"`` predicts: action[t + k] - proprio[t] for k < horizon, with
+the sequence sampler's clamping at episode ends.
+"""
 
 from __future__ import annotations
 
@@ -16,6 +21,8 @@ from spacedex.errors import InputError
 from spacedex.io import atomic_write_bytes
 
 STAT_KEYS = ("action", "proprio", "tactile")
+DELTA_KEY = "action_delta"
+DEFAULT_HORIZON = 32
 
 
 def stats_rows(reader: DatasetReader) -> np.ndarray:
@@ -27,34 +34,54 @@ def stats_rows(reader: DatasetReader) -> np.ndarray:
     return np.concatenate([np.arange(*reader.episode_range(i)) for i in keep])
 
 
-def compute_stats(reader: DatasetReader) -> dict[str, torch.Tensor]:
-    """Per-dimension min, max, mean and std over the frames of :func:`stats_rows`."""
+def _summary(key: str, x: np.ndarray) -> dict[str, torch.Tensor]:
+    x = x.astype(np.float64)
+    values = {"min": x.min(0), "max": x.max(0), "mean": x.mean(0), "std": x.std(0)}
+    return {f"{key}.{n}": torch.from_numpy(v.astype(np.float32)) for n, v in values.items()}
+
+
+def action_deltas(reader: DatasetReader, rows: np.ndarray, horizon: int) -> np.ndarray:
+    """(len(rows) * horizon, A): action[min(t + k, end - 1)] - proprio[t] within each episode."""
+    low = reader.low_dim
+    ends = reader.episode_ends[np.searchsorted(reader.episode_ends, rows, side="right")]
+    k = np.arange(horizon)
+    future = np.minimum(rows[:, None] + k[None], ends[:, None] - 1)  # (N, H)
+    n = low["action"].shape[1]
+    delta = low["action"][future] - low["proprio"][rows][:, None, :n]
+    return delta.reshape(-1, n)
+
+
+def compute_stats(reader: DatasetReader, horizon: int = DEFAULT_HORIZON) -> dict[str, torch.Tensor]:
+    """Per-dimension min, max, mean and std over the frames of :func:`stats_rows`, and of the
+    action chunks relative to the frame's proprio (``action_delta``) over ``horizon`` steps."""
     if reader.n_frames == 0:
         raise InputError(f"{reader.directory} has no complete episode to compute statistics from")
     rows = stats_rows(reader)
     out: dict[str, torch.Tensor] = {}
     for key in STAT_KEYS:
-        x = reader.low_dim[key][rows].astype(np.float64)
-        for name, v in (
-            ("min", x.min(0)),
-            ("max", x.max(0)),
-            ("mean", x.mean(0)),
-            ("std", x.std(0)),
-        ):
-            out[f"{key}.{name}"] = torch.from_numpy(v.astype(np.float32))
+        out.update(_summary(key, reader.low_dim[key][rows]))
+    out.update(_summary(DELTA_KEY, action_deltas(reader, rows, horizon)))
     return out
 
 
-def save_stats(directory: str | os.PathLike, stats: dict[str, torch.Tensor], n_frames: int) -> Path:
-    data = save({k: v.contiguous() for k, v in stats.items()}, metadata={"n_frames": str(n_frames)})
+def save_stats(
+    directory: str | os.PathLike,
+    stats: dict[str, torch.Tensor],
+    n_frames: int,
+    horizon: int = DEFAULT_HORIZON,
+) -> Path:
+    meta = {"n_frames": str(n_frames), "horizon": str(horizon)}
+    data = save({k: v.contiguous() for k, v in stats.items()}, metadata=meta)
     return atomic_write_bytes(Path(directory) / STATS_NAME, data)
 
 
-def load_stats(directory: str | os.PathLike, recompute: bool = False) -> dict[str, torch.Tensor]:
+def load_stats(
+    directory: str | os.PathLike, recompute: bool = False, horizon: int = DEFAULT_HORIZON
+) -> dict[str, torch.Tensor]:
     """Statistics of the dataset in ``directory``; computed and saved on first use.
 
-    They are recomputed when the dataset has grown since they were saved, so a resumed
-    collection never trains with stale ranges.
+    They are recomputed when the dataset has grown since they were saved (so a resumed
+    collection never trains with stale ranges), or were saved for another chunk ``horizon``.
     """
     directory = Path(directory)
     path = directory / STATS_NAME
@@ -62,8 +89,9 @@ def load_stats(directory: str | os.PathLike, recompute: bool = False) -> dict[st
     if path.is_file() and not recompute:
         with safe_open(str(path), framework="pt") as f:
             meta = f.metadata() or {}
-            if meta.get("n_frames") == str(reader.n_frames):
+            fresh = meta.get("n_frames") == str(reader.n_frames)
+            if fresh and meta.get("horizon") == str(horizon):
                 return {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
-    stats = compute_stats(reader)
-    save_stats(directory, stats, reader.n_frames)
+    stats = compute_stats(reader, horizon)
+    save_stats(directory, stats, reader.n_frames, horizon)
     return stats

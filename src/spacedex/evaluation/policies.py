@@ -116,7 +116,7 @@ def read_checkpoint_config(spec: str, overrides: dict[str, Any] | None = None) -
 
     from safetensors import safe_open
 
-    from spacedex.policy.config import PolicyConfig
+    from spacedex.policy.policy import saved_config
 
     path = checkpoint_dir(spec)
     cfg_path = path / "config.json"
@@ -130,7 +130,7 @@ def read_checkpoint_config(spec: str, overrides: dict[str, Any] | None = None) -
             "'config': {...}}, as save_pretrained writes)"
         )
     try:
-        cfg = PolicyConfig.from_dict(meta["config"])
+        cfg = saved_config(meta["config"])
         if overrides:
             cfg = cfg.override(**overrides)
     except Exception as e:
@@ -244,6 +244,7 @@ def joint_limit_stats(env: Any, cfg: Any) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key, a, b in (
         ("action", lo, hi),
+        ("action_delta", lo - hi, hi - lo),
         ("proprio", lo, hi),
         ("tactile", np.zeros_like(t_hi), t_hi),
     ):

@@ -90,6 +90,11 @@ class PolicyConfig(Config):
 
     # -- normalisation --------------------------------------------------------------------
     normalization: str = "minmax"  # "minmax" to [-1, 1] or "gaussian" (mean / std)
+    # "relative": the chunk is denoised as action[t + k] - proprio[t] (joint targets relative
+    # to the joints now), so "hold still" is the zero chunk; "absolute": raw joint targets.
+    # On 100 demos, an absolute model trained 2,000 steps predicted its first action 0.3-0.5 rad
+    # from the joints it stood at (docs/policy.md, Action frame).
+    action_frame: str = "relative"
 
     # -- data selection (applied by spacedex.data.SequenceDataset) ------------------------
     include_recovery: bool = True
@@ -142,6 +147,12 @@ class PolicyConfig(Config):
         check_choice("prediction_type", self.prediction_type, ["epsilon", "sample"])
         check_choice("timestep_spacing", self.timestep_spacing, ["trailing", "leading", "linspace"])
         check_choice("normalization", self.normalization, ["minmax", "gaussian"])
+        check_choice("action_frame", self.action_frame, ["relative", "absolute"])
+        check(
+            self.action_frame == "absolute" or self.proprio_dim >= self.action_dim,
+            f"action_frame='relative' needs proprio_dim={self.proprio_dim} >= "
+            f"action_dim={self.action_dim} (the first action_dim proprio entries are the joints)",
+        )
         check_choice("train_view_rule", self.train_view_rule, ["largest_mask", "front"])
         check(
             self.backbone is None or (isinstance(self.backbone, str) and self.backbone != ""),

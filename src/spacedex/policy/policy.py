@@ -36,6 +36,12 @@ CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
 
 
+def saved_config(fields: dict[str, Any]) -> PolicyConfig:
+    """The PolicyConfig of a checkpoint's config.json; those written before the action_frame
+    field existed were trained on absolute joint targets."""
+    return PolicyConfig.from_dict({"action_frame": "absolute", **fields})
+
+
 class SpaceDexPolicy(nn.Module):
     def __init__(self, cfg: PolicyConfig, load_pretrained: bool = True) -> None:
         super().__init__()
@@ -62,7 +68,23 @@ class SpaceDexPolicy(nn.Module):
 
     # -- statistics -----------------------------------------------------------------------
     def set_normalization(self, stats: dict[str, torch.Tensor]) -> None:
+        """Dataset statistics (``spacedex.data.load_stats``); a relative-frame policy normalises
+        its chunks with the ``action_delta`` entries."""
+        if self.cfg.action_frame == "relative":
+            names = [n for n in stats if n.startswith("action_delta.")]
+            if not names:
+                raise InputError(
+                    "action_frame='relative' needs 'action_delta.*' statistics (spacedex.data."
+                    f"load_stats computes them); have {sorted(stats)}"
+                )
+            stats = {**stats, **{"action." + n.split(".", 1)[1]: stats[n] for n in names}}
         self.normalizer.load_stats(stats)
+
+    def _anchor(self, batch: dict[str, torch.Tensor]) -> torch.Tensor | float:
+        """What the chunk is relative to: (B, 1, A) joints of the latest frame, or 0."""
+        if self.cfg.action_frame == "absolute":
+            return 0.0
+        return batch["proprio"][:, -1:, : self.cfg.action_dim].float()
 
     # -- encoding -------------------------------------------------------------------------
     def encode(
@@ -92,7 +114,7 @@ class SpaceDexPolicy(nn.Module):
     def compute_loss(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Diffusion loss (+ lambda_ah * (arm aux + hand aux) with separation)."""
         cfg = self.cfg
-        actions = self.normalizer.normalize("action", batch["action"].float())
+        actions = self.normalizer.normalize("action", batch["action"].float() - self._anchor(batch))
         b, device = actions.shape[0], actions.device
         cond = self.encode(batch, self._head_dropout(b, device))
         noise = torch.randn_like(actions)
@@ -141,7 +163,7 @@ class SpaceDexPolicy(nn.Module):
         for t in sched.timesteps:
             pred = self.head(self.dit(x, t.to(device), cond, kv), with_aux=False).pred
             x = sched.step(pred, t, x).prev_sample
-        return self.normalizer.unnormalize("action", x)
+        return self.normalizer.unnormalize("action", x) + self._anchor(batch)
 
     def predict_chunk(
         self,
@@ -217,7 +239,7 @@ class SpaceDexPolicy(nn.Module):
         meta = json.loads(cfg_path.read_text())
         if meta.get("type") != POLICY_TYPE:
             raise InputError(f"{cfg_path} has type {meta.get('type')!r}; expected {POLICY_TYPE!r}")
-        cfg = PolicyConfig.from_dict(meta["config"])
+        cfg = saved_config(meta["config"])
         if overrides:
             cfg = cfg.override(**overrides)
         policy = cls(cfg, load_pretrained=False)

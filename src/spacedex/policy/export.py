@@ -1,0 +1,90 @@
+"""``spacedex export``: a compact inference checkpoint from a training run or checkpoint.
+
+Weights are stored in float16 (half the size; the model is loaded back in float32, since
+``load_state_dict`` casts on copy), except the normaliser's statistics, which stay float32 so
+that joint targets decode exactly as in training. The training-only state (optimizer,
+schedulers, RNG) is not copied. Optionally writes a model card (``README.md``) next to it.
+
+    spacedex export outputs/repro/train/full --out checkpoints/spacedex-cpu --card card.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import torch
+
+from spacedex.errors import InputError, SpaceDexError
+
+DTYPES = {"float16": torch.float16, "bfloat16": torch.bfloat16, "float32": torch.float32}
+KEEP_FLOAT32 = ("normalizer.",)  # prefixes of tensors that are never down-cast
+
+
+def export_checkpoint(
+    src: str | Path, out: str | Path, dtype: str = "float16", card: str | None = None
+) -> dict:
+    """Write ``out`` (config.json + model.safetensors [+ README.md]); returns its summary."""
+    from safetensors.torch import save_file
+
+    from spacedex.evaluation.policies import checkpoint_dir
+    from spacedex.policy.policy import CONFIG_NAME, POLICY_TYPE, WEIGHTS_NAME, SpaceDexPolicy
+
+    if dtype not in DTYPES:
+        raise InputError(f"dtype={dtype!r}; expected one of {sorted(DTYPES)}")
+    path = checkpoint_dir(str(src))
+    policy = SpaceDexPolicy.from_pretrained(path)
+    state = {
+        k: v.to(DTYPES[dtype]) if v.is_floating_point() and not k.startswith(KEEP_FLOAT32) else v
+        for k, v in policy.state_dict().items()
+    }
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    try:
+        shutil.copy2(path / CONFIG_NAME, tmp / CONFIG_NAME)
+        meta = {"format": "pt", "type": POLICY_TYPE, "dtype": dtype}
+        save_file({k: v.contiguous() for k, v in state.items()}, tmp / WEIGHTS_NAME, meta)
+        if card is not None:
+            (tmp / "README.md").write_text(card)
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.replace(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    # Round trip: the exported file must load into the same config and keep every tensor.
+    SpaceDexPolicy.from_pretrained(out)
+    n_values = sum(v.numel() for v in state.values())
+    return {
+        "source": str(path),
+        "out": str(out),
+        "dtype": dtype,
+        "values": n_values,
+        "bytes": (out / WEIGHTS_NAME).stat().st_size,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    p = argparse.ArgumentParser(prog="spacedex export", description=__doc__.splitlines()[0])
+    p.add_argument("src", help="checkpoint directory or training run OUT (uses OUT/latest)")
+    p.add_argument("--out", required=True, help="directory to write")
+    p.add_argument("--dtype", default="float16", choices=sorted(DTYPES))
+    p.add_argument("--card", default=None, help="markdown file copied in as README.md")
+    a = p.parse_args(argv)
+    try:
+        card = Path(a.card).read_text() if a.card else None
+        print(json.dumps(export_checkpoint(a.src, a.out, a.dtype, card)))
+    except (SpaceDexError, OSError) as e:
+        print(f"spacedex export: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
