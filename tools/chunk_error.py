@@ -1,0 +1,76 @@
+"""Diagnostic: how far a checkpoint's sampled chunks are from the demonstrations it trained on.
+
+    python tools/chunk_error.py CHECKPOINT DATASET [--frames 0,30,80] [--episodes 12]
+
+For a spread of episodes and frames, it samples one chunk from the stored observation and
+prints the mean |sampled - demonstrated| arm-joint error (rad) over the executed prefix
+(``n_action_steps``), next to the error of simply holding the current joints. A policy that
+does not beat "hold" has not learned the demonstrations' motion. docs/policy.md reports it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+
+import spacedex  # noqa: F401  (headless GL before mujoco)
+from spacedex.data.sequence import SequenceDataset
+from spacedex.policy import load_policy
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("checkpoint")
+    p.add_argument("dataset")
+    p.add_argument("--frames", default="0,30,80")
+    p.add_argument("--episodes", type=int, default=12)
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    policy = load_policy(a.checkpoint).eval()
+    cfg = policy.cfg
+    ds = SequenceDataset.from_config(a.dataset, cfg)
+    n_arm, k = cfg.n_arm, cfg.n_action_steps
+    picked = np.linspace(0, len(ds.episode_ids) - 1, min(a.episodes, len(ds.episode_ids)))
+    rows: dict[int, dict[str, list[float]]] = {}
+    for ep in picked.astype(int):
+        first = int(np.flatnonzero(ds._ep_of_sample == ep)[0])
+        length = int(ds._ends[ep] - ds._starts[ep])
+        for f in (int(x) for x in a.frames.split(",")):
+            if f >= length:
+                continue
+            s = ds[first + f]
+            view = int(s["view"])
+            head = np.zeros((cfg.n_head_views, *s["head_rgb"].shape[1:]), np.uint8)
+            mask = np.zeros((cfg.n_head_views, *s["head_mask"].shape[1:]), np.uint8)
+            head[view], mask[view] = s["head_rgb"][0].numpy(), s["head_mask"][0].numpy()
+            obs = {
+                "head_rgb": head,
+                "head_mask": mask,
+                "wrist_rgb": s["wrist_rgb"][0].numpy(),
+                "proprio": s["proprio"][0].numpy(),
+                "tactile": s["tactile"][0].numpy(),
+                "view": view,
+            }
+            chunk = policy.predict_chunk(obs, seed=0)[:k, :n_arm]
+            demo = s["action"].numpy()[:k, :n_arm]
+            hold = obs["proprio"][None, :n_arm]
+            r = rows.setdefault(f, {"policy": [], "hold": []})
+            r["policy"].append(float(np.abs(chunk - demo).mean()))
+            r["hold"].append(float(np.abs(hold - demo).mean()))
+    out = {
+        f"frame {f}": {m: round(float(np.mean(v)), 3) for m, v in r.items()} | {"n": len(r["hold"])}
+        for f, r in sorted(rows.items())
+    }
+    every = [x for r in rows.values() for x in r["policy"]]
+    out["all"] = {
+        "policy": round(float(np.mean(every)), 3),
+        "hold": round(float(np.mean([x for r in rows.values() for x in r["hold"]])), 3),
+    }
+    print(json.dumps({"checkpoint": a.checkpoint, "arm_error_rad": out}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
