@@ -55,3 +55,35 @@ def test_holding_an_intermediate_goal_is_an_event_not_the_episode_end():
         assert truncated and not terminated and info["failure"] == "timeout"
     finally:
         env.close()
+
+
+def test_fruit_plan_comes_down_outside_the_shelf_and_swings_the_thumb():
+    from spacedex.expert.side_grasp import FINGERTIP_REACH
+
+    env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False))
+    try:
+        env.reset(seed=8, options={"category": "spherical"})
+        policy = SideGrasp()
+        plan = policy.plan(env)
+        assert plan.family == "low"
+        assert [p for p, _ in plan.waypoints] == ["transit", "transit", "enter", "approach"]
+        before, out, _, grasp = (w for _, w in plan.waypoints)
+        # The hand comes down with its fingertips outside the shelf, then moves in level.
+        assert before[0] + FINGERTIP_REACH < env.cfg.shelf_front_x
+        assert np.allclose(before, out - [policy.cfg.pre_back, 0.0, 0.0])
+        board = env.world.shelf.layer(env.world.scene.objects[env.goal_index].layer).board_top_z
+        assert grasp[2] >= board + policy.cfg.low_board_height - 1e-9
+        assert plan.hand[0] == policy.cfg.low_thumb_rot
+    finally:
+        env.close()
+
+
+def test_wrist_needs_less_height_the_further_it_stays_in_front_of_the_shelf():
+    env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False))
+    try:
+        front, policy = env.cfg.shelf_front_x, SideGrasp()
+        deep, edge, out = (policy._wrist_height(env, front + 0.17 + d) for d in (0.0, -0.04, -0.08))
+        assert deep is not None and edge is not None and out is None
+        assert edge < deep
+    finally:
+        env.close()

@@ -3,10 +3,11 @@ teleoperator.
 
 Each control step moves a Cartesian target for ``grasp_site`` at a capped speed and runs a few
 mink iterations of ``ArmIK`` from the previous command (rate-limited per joint), so the arm never
-jumps between IK branches and the shelf-collision limit acts on every step. Phases: to a point in
-front of the target's layer, into the shelf beside the target, onto its side, per-finger closing
-until tactile contact or a stalled joint, lift, hold. Two families (``sim.scene.grasp_side``):
-thumb up from the target's -y side, or thumb down from its +y side for fruit and short targets.
+jumps between IK branches and the shelf-collision limit acts on every step. Phases: down to a point
+well in front of the target's layer, on to the shelf front, into the shelf beside the target,
+onto its side, per-finger closing until tactile contact or a stalled joint, lift, hold. Two
+families (``sim.scene.grasp_side``): thumb up from the target's -y side, or thumb down from its
++y side for fruit and short targets.
 
 Measured success and its failure causes: docs/expert.md.
 """
@@ -21,7 +22,7 @@ import numpy as np
 from spacedex.expert.ik import ArmIK
 from spacedex.sim.robot import FINGERS, JOINTS, N_ARM, WRIST_TO_SITE, home_qpos
 from spacedex.sim.scene import grasp_side
-from spacedex.sim.shelf import get_variant
+from spacedex.sim.shelf import LIP_THICKNESS, get_variant
 
 # Hand axes in the world (columns: palm normal, thumb side, fingers), fingers into the shelf.
 SIDE_ROTATION = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # palm +y
@@ -29,6 +30,7 @@ LOW_ROTATION = np.column_stack([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0
 PALM_FACE_TO_SITE = 0.031  # m: grasp_site is 4.5 cm from the palm's mid-plane, 3.1 from its face
 FINGERTIP_REACH = 0.1  # m: straight fingertips beyond grasp_site
 FINGERTIP_DROP = 0.046  # m: lowest fingertip surface below grasp_site, hand level (+6 mm gap)
+PALM_BEHIND_SITE = 0.085  # m: the palm's wrist end lies this far behind grasp_site
 WRIST_HALF = 0.068  # m: farthest reach of the j6 housing (r 0.046, half-length 0.05) from its axis
 _FINGER_JOINTS = {f: [JOINTS.index(j) for j in JOINTS[N_ARM:] if j.startswith(f) and not j.endswith("rot")] for f in FINGERS}  # fmt: skip
 
@@ -42,6 +44,8 @@ class SideGraspConfig:
     # Thumb-down family (targets too short for the thumb-up palm, ``scene.grasp_side``).
     low_min_height: float = 0.05  # m: the palm's lower edge, now on the thumb side, stays clear
     low_thumb_drop: float = 0.012  # m: the thumb sits this far below grasp_site
+    low_thumb_rot: float = 0.3  # rad: the open thumb swung towards the board, behind the target
+    low_board_height: float = 0.048  # m: once the palm is past the lip, down to board + this
     # Deep grasps: the wrist's pitch housing (WRIST_HALF) must ride over the board and a front
     # lip, so the grasp goes higher on a tall target, then the fingers tilt down up to max_pitch.
     top_margin: float = 0.035  # m: grasp_site at least this far under a tall target's top
@@ -50,6 +54,9 @@ class SideGraspConfig:
     )
     max_pitch: float = 0.35  # rad
     out_x: float = 0.12  # m in front of the shelf for the first waypoint
+    # Transit first to a point this far before that one: descending straight to it, the lagging
+    # hand's fingertips cut the front edge of the board above (layer 1, seeds 1, 7, 10 of fruit).
+    pre_back: float = 0.08
     transit_speed: float = 0.35  # m/s
     entry_speed: float = 0.15
     lift_m: float = 0.06
@@ -129,6 +136,9 @@ class SideGrasp:
             z = max(floor + cfg.low_min_height, centre[2] + cfg.low_thumb_drop)
             highest = centre[2] + cfg.low_thumb_drop + 0.01
             family, rotation = "low", LOW_ROTATION
+            # Swung towards the board, the thumb stands behind the target's lower half; straight
+            # out, it pressed a small fruit's upper half and the fruit slipped out under it.
+            hand[0] = cfg.low_thumb_rot
         else:
             z = max(centre[2], floor + cfg.min_height)
             highest = board + goal.extents[2] - cfg.top_margin
@@ -142,7 +152,20 @@ class SideGrasp:
             rotation = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ rotation
         beside = grasp + np.array([0.0, side * cfg.lateral, 0.0])
         out = self._reachable_front_point(env, beside, rotation)
-        waypoints = (("transit", out), ("enter", beside), ("approach", grasp))
+        # Once the whole palm is past the lip, the thumb-down hand may go lower, to the board:
+        # its lower edge only had to clear the lip on the way in.
+        past_lip = x - PALM_BEHIND_SITE > env.cfg.shelf_front_x + LIP_THICKNESS + 0.01
+        if family == "low" and past_lip:
+            lowest = max(board + cfg.low_board_height, centre[2] + cfg.low_thumb_drop)
+            wrist = self._wrist_height(env, x)
+            if wrist is not None:  # the tilted wrist housing still rides over the floor
+                lowest = max(lowest, floor + wrist - WRIST_TO_SITE * np.sin(pitch))
+            grasp = grasp.copy()
+            grasp[2] = min(grasp[2], lowest)
+        before = out - np.array([cfg.pre_back, 0.0, 0.0])
+        waypoints = (
+            ("transit", before), ("transit", out), ("enter", beside), ("approach", grasp)
+        )  # fmt: skip
         return GraspPlan(family, rotation, waypoints, hand)
 
     def _run(self, env) -> Generator[np.ndarray, dict, None]:
@@ -229,9 +252,9 @@ class SideGrasp:
         board: the wrist housing must ride over the board (and lip). First grasp higher on the
         target (up to ``highest``), then tilt, keeping the tilted fingertips over the lip.
         No tilt when the wrist stays in front of the shelf."""
-        if x - WRIST_TO_SITE + WRIST_HALF < env.cfg.shelf_front_x:
+        wrist = self._wrist_height(env, x)
+        if wrist is None:
             return 0.0, z
-        wrist = WRIST_HALF + self.cfg.wrist_clearance  # wrist axis above the floor
         z = min(max(z, floor + wrist), max(z, highest))
         sin_w = (floor + wrist - z) / WRIST_TO_SITE  # tilt the wrist needs at this height
         if sin_w <= 0:
@@ -242,6 +265,16 @@ class SideGrasp:
             z = floor + FINGERTIP_DROP + FINGERTIP_REACH * sin_w
         pitch = min(float(np.arcsin(sin_w)), self.cfg.max_pitch)
         return pitch, max(z, floor + wrist - WRIST_TO_SITE * np.sin(pitch))
+
+    def _wrist_height(self, env, x: float) -> float | None:
+        """Height of the wrist axis above the floor that its housing needs, for a grasp at
+        ``x``; None when the housing stays in front of the shelf. The housing is bounded by a
+        circle of WRIST_HALF about the axis: while the axis is in front of the shelf, only the
+        part of that circle past the front edge must clear the floor."""
+        dx = max(0.0, env.cfg.shelf_front_x - (x - WRIST_TO_SITE))
+        if dx >= WRIST_HALF:
+            return None
+        return float(np.sqrt(WRIST_HALF**2 - dx**2)) + self.cfg.wrist_clearance
 
     def _reachable_front_point(self, env, beside: np.ndarray, rotation: np.ndarray) -> np.ndarray:
         """The farthest point in front of the shelf, at the grasp height, that the arm reaches
