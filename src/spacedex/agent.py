@@ -67,7 +67,8 @@ class AgentConfig(Config):
     contact_force_n: float = 0.05
     hold_min_fingers: int = 2
     hold_min_steps: int = 3
-    slip_drop_ratio: float = 0.3
+    # A lifted bottle settles from 6.6 N to 1.9 N (29 %) while still held (train scene 23).
+    slip_drop_ratio: float = 0.2
     # Collision detector (robot-shelf contact force, N).
     backoff_force_n: float = 10.0
     contact_persist_steps: int = 4

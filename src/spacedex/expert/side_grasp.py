@@ -162,7 +162,7 @@ class SideGrasp:
                 lowest = max(lowest, floor + wrist - WRIST_TO_SITE * np.sin(pitch))
             grasp = grasp.copy()
             grasp[2] = min(grasp[2], lowest)
-        before = out - np.array([cfg.pre_back, 0.0, 0.0])
+        before = self._reachable_descent_point(env, out, rotation)
         waypoints = (
             ("transit", before), ("transit", out), ("enter", beside), ("approach", grasp)
         )  # fmt: skip
@@ -279,13 +279,23 @@ class SideGrasp:
     def _reachable_front_point(self, env, beside: np.ndarray, rotation: np.ndarray) -> np.ndarray:
         """The farthest point in front of the shelf, at the grasp height, that the arm reaches
         with the hand level (none may exist near y = 0 on layers 2–3; then the nearest)."""
-        cfg = self.cfg
+        offsets = np.arange(self.cfg.out_x, 0.035, -0.02)
+        front = env.cfg.shelf_front_x
+        return self._first_reachable(env, [(front - o, *beside[1:]) for o in offsets], rotation)
+
+    def _reachable_descent_point(self, env, out: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+        """Where the hand comes down: up to ``pre_back`` before ``out``, as far as the arm
+        reaches with this hand orientation (close to the body it often does not; following an
+        unreachable point only runs out the transit's step budget)."""
+        backs = np.arange(self.cfg.pre_back, 0.0, -0.02)
+        return self._first_reachable(env, [(out[0] - b, *out[1:]) for b in backs] + [out], rotation)
+
+    def _first_reachable(self, env, points, rotation: np.ndarray) -> np.ndarray:
+        """The first of ``points`` the shelf-free IK reaches within 1 cm; else the last."""
         free = ArmIK(None, env.cfg)
         seed = home_qpos()
-        seed[:N_ARM] = cfg.nominal_arm
-        point = beside
-        for offset in np.arange(cfg.out_x, 0.035, -0.02):
-            point = np.array([env.cfg.shelf_front_x - offset, beside[1], beside[2]])
+        seed[:N_ARM] = self.cfg.nominal_arm
+        for point in map(np.asarray, points):
             if free.solve(seed, point, rotation, iterations=200).position_error < 0.01:
                 break
         return point
