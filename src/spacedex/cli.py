@@ -96,8 +96,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         summary = demo.run_agent_demo(
             args.out,
             policy=args.policy or demo.SHIPPED_CHECKPOINT,
-            seed=demo.DEMO_SEED if args.seed is None else args.seed,
-            split=args.split,
+            trial=demo.DEMO_TRIAL if args.trial is None else args.trial,
             cfg=_sim_config(args),
         )
     print(json.dumps(summary, indent=2))
@@ -130,8 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--policy", default=None, help="checkpoint dir or 'expert' (default: the shipped one)"
     )
-    p.add_argument("--seed", type=int, default=None, help="scene seed (default: the demo scene)")
-    p.add_argument("--split", default="unseen", choices=["train", "unseen"])
+    p.add_argument("--trial", type=int, default=None, help="unseen-100 trial (default: the demo's)")
+    p.add_argument("--seed", type=int, default=None, help="--scripted-reach: scene seed")
     p.add_argument("--out", default="outputs/demo")
     p.add_argument("--scripted-reach", action="store_true", help="the open-loop IK reach only")
     p.add_argument("--layer", type=int, default=1, help="--scripted-reach: target layer (1-3)")

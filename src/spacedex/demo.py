@@ -22,8 +22,8 @@ from spacedex.io import atomic_write_bytes, atomic_write_json
 from spacedex.sim.config import SimConfig
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "spacedex-cpu"
-# An unseen-split scene whose target (a cuboid, layer 2) is blocked by one object.
-DEMO_SEED, DEMO_SPLIT = 7, "unseen"
+# The demo scene: this trial of the unseen-100 set (spacedex.evaluation.seeds), blocked target.
+DEMO_TRIAL = 1
 
 # Hand pose for entering a shelf: fingers forward (+x), palm facing +y, thumb up.
 ENTRY_ROTATION = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
@@ -107,40 +107,46 @@ def run_agent_demo(
     out: str | Path,
     *,
     policy: str | Path = SHIPPED_CHECKPOINT,
-    seed: int = DEMO_SEED,
-    split: str = DEMO_SPLIT,
+    trial: int = DEMO_TRIAL,
     cfg: SimConfig | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Plan, remove blockers and grasp with ``policy`` (a checkpoint directory or "expert");
-    writes demo.mp4, plan_overlay.png and summary.json into ``out``."""
+    """Plan, remove blockers and grasp with ``policy`` (a checkpoint directory or "expert") on
+    trial ``trial`` of unseen-100; writes demo.mp4, plan_overlay.png and summary.json."""
     from spacedex.agent import AgentConfig, SimRobot, SpaceDexAgent
     from spacedex.errors import InputError
     from spacedex.evaluation.policies import check_loaded_policy, load_eval_policy
+    from spacedex.evaluation.seeds import SEED_SETS, trial_spec
     from spacedex.evaluation.video import write_video
     from spacedex.perception.overlay import draw_overlay
     from spacedex.sim.config import HEAD_CAMERAS
     from spacedex.sim.env import TieredShelfGraspEnv
 
     out = Path(out)
-    spec = str(policy)
-    if spec != "expert" and not Path(spec).is_dir():
+    name = str(policy)
+    if name != "expert" and not Path(name).is_dir():
         raise InputError(
-            f"demo policy {spec!r} not found; expected the shipped checkpoint at "
+            f"demo policy {name!r} not found; expected the shipped checkpoint at "
             f"{SHIPPED_CHECKPOINT}, another checkpoint directory, or 'expert'"
         )
+    unseen = SEED_SETS["unseen-100"]
+    if not 0 <= trial < unseen.n_trials:
+        raise InputError(f"--trial {trial} must be in [0, {unseen.n_trials}) (unseen-100)")
+    spec = trial_spec(unseen.split, unseen.base, trial)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    env = TieredShelfGraspEnv(cfg or SimConfig(), render_mode="rgb_array", split=split)
+    env = TieredShelfGraspEnv(cfg or SimConfig(), render_mode="rgb_array")
     try:
-        controller = load_eval_policy(spec, env=env)
-        check_loaded_policy(spec, controller, env)
+        controller = load_eval_policy(name, env=env)
+        check_loaded_policy(name, controller, env)
         agent = SpaceDexAgent(controller, AgentConfig(planner="sim"))
         robot = SimRobot(env, record_frames=True)
-        obs, info = robot.reset(seed=seed)
+        obs, info = robot.reset(seed=spec.scene_seed, options=spec.reset_options())
         images = {v: obs["head_rgb"][i] for i, v in enumerate(HEAD_CAMERAS)}
         bar = tqdm(desc="demo", unit="step", disable=not progress)
-        result = agent.run(robot, obs["instruction"], seed=seed, on_step=lambda *_: bar.update())
+        result = agent.run(
+            robot, obs["instruction"], seed=spec.scene_seed, on_step=lambda *_: bar.update()
+        )
         bar.close()
         if agent.last_plan is not None:
             draw_overlay(images, agent.last_plan, out / "plan_overlay.png")
@@ -149,9 +155,9 @@ def run_agent_demo(
     finally:
         env.close()
     summary = {
-        "policy": spec,
-        "seed": seed,
-        "split": split,
+        "policy": name,
+        "trial": trial,
+        "trial_id": spec.trial_id,
         "instruction": result.instruction,
         "target": info["target"],
         "category": info["category"],
