@@ -23,7 +23,7 @@ from spacedex.sim.config import SimConfig
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "spacedex-cpu"
 # The demo scene: this trial of the unseen-100 set (spacedex.evaluation.seeds), blocked target.
-DEMO_TRIAL = 1
+DEMO_TRIAL = 29
 
 # Hand pose for entering a shelf: fingers forward (+x), palm facing +y, thumb up.
 ENTRY_ROTATION = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])

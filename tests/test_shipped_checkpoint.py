@@ -1,0 +1,72 @@
+"""The checkpoint ``make demo`` runs: it loads, matches the cpu preset, and produces chunks; the
+slow test replays the demo scene and expects the outcome its model card records."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from spacedex.demo import DEMO_TRIAL, SHIPPED_CHECKPOINT, run_agent_demo
+from spacedex.evaluation.seeds import SEED_SETS, trial_spec
+from spacedex.policy import load_policy
+from spacedex.policy.config import cpu_config
+from spacedex.sim.robot import JOINTS
+
+RECORDED = SHIPPED_CHECKPOINT / "demo_outcome.json"
+# Shape fields: a checkpoint that differs here is not the cpu preset.
+SHAPE_FIELDS = (
+    "action_dim", "proprio_dim", "tactile_dim", "horizon", "image_size", "patch_size",
+    "vision_width", "vision_layers", "d_model", "dit_layers", "wrist_layers", "mask_channels",
+)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return load_policy(SHIPPED_CHECKPOINT)
+
+
+def test_shipped_checkpoint_is_the_cpu_preset_with_a_model_card(shipped) -> None:
+    preset = cpu_config()
+    for field in SHAPE_FIELDS:
+        assert getattr(shipped.cfg, field) == getattr(preset, field), field
+    assert shipped.cfg.action_frame == "relative"
+    assert bool(shipped.normalizer.fitted)
+    card = (SHIPPED_CHECKPOINT / "README.md").read_text()
+    for needed in ("spacedex reproduce", "## Evaluation", "Wall time", "demo_outcome.json"):
+        assert needed in card
+
+
+def test_shipped_checkpoint_produces_a_chunk_near_the_current_joints(shipped) -> None:
+    from spacedex.sim.config import SimConfig
+    from spacedex.sim.env import TieredShelfGraspEnv
+
+    unseen = SEED_SETS["unseen-100"]
+    spec = trial_spec(unseen.split, unseen.base, DEMO_TRIAL)
+    env = TieredShelfGraspEnv(SimConfig(image_size=64, render_depth=False))
+    try:
+        obs, _ = env.reset(seed=spec.scene_seed, options=spec.reset_options())
+        obs = {**obs, "view": 1}
+        chunk = shipped.predict_chunk(obs, seed=0)
+        again = shipped.predict_chunk(obs, seed=0)
+    finally:
+        env.close()
+    assert chunk.shape == (shipped.cfg.horizon, len(JOINTS)) and np.isfinite(chunk).all()
+    assert np.array_equal(chunk, again)
+    # Relative frame with sample clipping: every target lies within the demonstrated range of
+    # offsets from the joints the arm stands at.
+    stats = shipped.normalizer.stats()
+    delta = chunk - obs["proprio"][None, : len(JOINTS)]
+    assert (delta >= stats["action.min"].numpy() - 1e-4).all()
+    assert (delta <= stats["action.max"].numpy() + 1e-4).all()
+
+
+@pytest.mark.slow
+def test_demo_scene_gives_the_recorded_outcome(tmp_path) -> None:
+    recorded = json.loads(RECORDED.read_text())
+    summary = run_agent_demo(tmp_path, progress=False)
+    for key in ("plan", "subtask_outcomes", "success", "failure"):
+        assert summary[key] == recorded[key], key
+    assert (tmp_path / "demo.mp4").stat().st_size > 10_000
+    assert (tmp_path / "plan_overlay.png").is_file()
