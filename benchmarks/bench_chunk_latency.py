@@ -21,6 +21,7 @@ import torch
 
 from spacedex.config import get_preset
 from spacedex.policy import SpaceDexPolicy, prepare_observation
+from spacedex.policy.normalizer import unit_stats
 
 
 def _device_name(device: torch.device) -> str:
@@ -56,15 +57,7 @@ def main() -> None:
     batch, _ = prepare_observation(obs, cfg)
     batch = {k: v.to(device) for k, v in batch.items()}
     # Unit statistics: the values only rescale inputs and outputs, not the cost.
-    stats = {}
-    for key, dim in (
-        ("action", cfg.action_dim),
-        ("proprio", cfg.proprio_dim),
-        ("tactile", cfg.tactile_dim),
-        ("action_delta", cfg.action_dim),
-    ):
-        stats[f"{key}.min"], stats[f"{key}.max"] = -torch.ones(dim), torch.ones(dim)
-        stats[f"{key}.mean"], stats[f"{key}.std"] = torch.zeros(dim), torch.ones(dim)
+    stats = unit_stats(cfg)
     policy.set_normalization({k: v.to(device) for k, v in stats.items()})
 
     def run(cache: bool) -> float:

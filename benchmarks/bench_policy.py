@@ -26,6 +26,7 @@ from transformers import Dinov2Config, Dinov2Model
 
 from spacedex.config import get_preset
 from spacedex.policy import PolicyConfig, SpaceDexPolicy, prepare_observation
+from spacedex.policy.normalizer import unit_stats
 
 
 class StandIn(nn.Module):
@@ -80,25 +81,6 @@ class StandIn(nn.Module):
         for k in torch.linspace(self.cfg.num_train_timesteps - 1, 0, self.cfg.num_inference_steps):
             x = x - 0.1 * self.denoise(x, k.long().expand(x.shape[0]), mem)  # cost, not quality
         return x
-
-
-def _stats(cfg: PolicyConfig) -> dict[str, torch.Tensor]:
-    out = {}
-    for key, n in (
-        ("action", cfg.action_dim),
-        ("proprio", cfg.proprio_dim),
-        ("tactile", cfg.tactile_dim),
-        ("action_delta", cfg.action_dim),
-    ):
-        out.update(
-            {
-                f"{key}.min": -torch.ones(n),
-                f"{key}.max": torch.ones(n),
-                f"{key}.mean": torch.zeros(n),
-                f"{key}.std": torch.ones(n),
-            }
-        )
-    return out
 
 
 def _batch(cfg: PolicyConfig, b: int, src: int) -> dict[str, torch.Tensor]:
@@ -185,7 +167,7 @@ def main() -> None:
         allow_random_init=True, **parse_overrides(args.set)
     )
     policy = SpaceDexPolicy(cfg)
-    policy.set_normalization(_stats(cfg))
+    policy.set_normalization(unit_stats(cfg))
     standin = StandIn(cfg)
     batch = _batch(cfg, args.batch, args.src_size)
     from spacedex.policy.vision import resize_images

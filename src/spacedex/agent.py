@@ -444,7 +444,6 @@ class SpaceDexAgent:
         # Every sub-task's object is segmented from its box on the planning frame and tracked
         # from then on, so a target nudged while its blocker is removed keeps its mask.
         self._trackers = [self._start_tracker(t, HEAD_VIEWS.index(t.view)) for t in subtasks]
-        self._current = 0
         try:
             for i, (task, res) in enumerate(zip(subtasks, result.subtasks, strict=True)):
                 self._run_subtask(i, task, res, final=i == len(subtasks) - 1)

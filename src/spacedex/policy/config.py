@@ -92,8 +92,8 @@ class PolicyConfig(Config):
     normalization: str = "minmax"  # "minmax" to [-1, 1] or "gaussian" (mean / std)
     # "relative": the chunk is denoised as action[t + k] - proprio[t] (joint targets relative
     # to the joints now), so "hold still" is the zero chunk; "absolute": raw joint targets.
-    # On 100 demos, an absolute model trained 2,000 steps predicted its first action 0.3-0.5 rad
-    # from the joints it stood at (docs/policy.md, Action frame).
+    # On 100 demos, an absolute model trained 2,000 steps sampled chunks further from its own
+    # training demos than holding still (0.399 vs 0.356 rad; docs/policy.md, Action frame).
     action_frame: str = "relative"
 
     # -- data selection (applied by spacedex.data.SequenceDataset) ------------------------

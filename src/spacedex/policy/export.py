@@ -14,12 +14,12 @@ import argparse
 import json
 import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 import torch
 
 from spacedex.errors import InputError, SpaceDexError
+from spacedex.io import atomic_directory
 
 DTYPES = {"float16": torch.float16, "bfloat16": torch.bfloat16, "float32": torch.float32}
 KEEP_FLOAT32 = ("normalizer.",)  # prefixes of tensors that are never down-cast
@@ -43,20 +43,12 @@ def export_checkpoint(
         for k, v in policy.state_dict().items()
     }
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
-    try:
+    with atomic_directory(out) as tmp:
         shutil.copy2(path / CONFIG_NAME, tmp / CONFIG_NAME)
         meta = {"format": "pt", "type": POLICY_TYPE, "dtype": dtype}
         save_file({k: v.contiguous() for k, v in state.items()}, tmp / WEIGHTS_NAME, meta)
         if card is not None:
             (tmp / "README.md").write_text(card)
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.replace(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     # Round trip: the exported file must load into the same config and keep every tensor.
     SpaceDexPolicy.from_pretrained(out)
     n_values = sum(v.numel() for v in state.values())

@@ -73,3 +73,15 @@ class Normalizer(nn.Module):
         # A constant dimension (scale 0) decodes to its constant value.
         inv = torch.where(scale > 0, 1.0 / scale.clamp_min(_EPS), torch.zeros_like(scale))
         return x * inv + offset
+
+
+def unit_stats(cfg) -> dict[str, torch.Tensor]:
+    """Statistics mapping [-1, 1] to itself for every key a policy of ``cfg`` may normalise
+    (``action_delta`` included): for timing and smoke runs, where values only rescale."""
+    dims = {"action": cfg.action_dim, "action_delta": cfg.action_dim}
+    dims |= {"proprio": cfg.proprio_dim, "tactile": cfg.tactile_dim}
+    out: dict[str, torch.Tensor] = {}
+    for key, n in dims.items():
+        out[f"{key}.min"], out[f"{key}.max"] = -torch.ones(n), torch.ones(n)
+        out[f"{key}.mean"], out[f"{key}.std"] = torch.zeros(n), torch.ones(n)
+    return out

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +21,7 @@ from safetensors.torch import load_model, save_model
 from torch import nn
 
 from spacedex.errors import InputError
-from spacedex.io import atomic_write_json
+from spacedex.io import atomic_directory, atomic_write_json
 from spacedex.policy.conditioning import ObsEncoding, ObservationEncoder
 from spacedex.policy.config import PolicyConfig
 from spacedex.policy.dit import DiT
@@ -196,26 +194,14 @@ class SpaceDexPolicy(nn.Module):
     def save_pretrained(self, directory: str | os.PathLike) -> Path:
         """Write config.json + model.safetensors (normaliser included) atomically to ``directory``."""
         directory = Path(directory)
-        directory.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(dir=directory.parent, prefix=f".{directory.name}."))
-        try:
+        # An interrupted save leaves the old directory intact.
+        with atomic_directory(directory) as tmp:
             atomic_write_json(
                 tmp / CONFIG_NAME, {"type": POLICY_TYPE, "config": self.cfg.to_dict()}
             )
             save_model(
                 self, str(tmp / WEIGHTS_NAME), metadata={"format": "pt", "type": POLICY_TYPE}
             )
-            # Swap in the finished directory; an interrupted save leaves the old one intact.
-            old = directory.with_name(f".{directory.name}.old")
-            if old.exists():
-                shutil.rmtree(old)
-            if directory.exists():
-                os.replace(directory, old)
-            os.replace(tmp, directory)
-            shutil.rmtree(old, ignore_errors=True)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
         return directory
 
     @classmethod
