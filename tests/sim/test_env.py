@@ -104,6 +104,22 @@ def test_timeout_is_truncation(env):
     assert info["failure"] == "timeout" and not info["is_success"]
 
 
+def test_each_blocker_adds_its_own_step_budget():
+    env = TieredShelfGraspEnv(SimConfig(image_size=16, render_depth=False, max_steps=4,
+                                        steps_per_blocker=3))  # fmt: skip
+    try:
+        for seed, n_blockers in ((0, 1), (1, 0)):  # train scene 0 is blocked, 1 is not
+            obs, info = env.reset(seed=seed)
+            assert len(info["blockers"]) == n_blockers
+            budget = 4 + 3 * n_blockers
+            for step in range(1, budget + 1):
+                obs, _, terminated, truncated, info = env.step(obs["proprio"])
+                assert info["max_steps"] == budget
+                assert truncated == (step == budget) and not terminated
+    finally:
+        env.close()
+
+
 def test_objects_rest_on_their_boards_after_reset(env):
     env.reset(seed=8)
     d, w = env.data, env.world

@@ -15,12 +15,13 @@ from spacedex.sim.objects import get_object, objects_for
 from spacedex.sim.scene import (
     HAND_LANE,
     RELATIONS,
+    TARGET_HAND_ROOM,
     SceneSpec,
     build_scene,
     grasp_side,
     sample_scene,
 )
-from spacedex.sim.shelf import SHELF_VARIANTS
+from spacedex.sim.shelf import SHELF_VARIANTS, get_variant, shelf_layout
 
 CFG = SimConfig()
 
@@ -170,6 +171,34 @@ def test_hand_lane_beside_the_target_holds_only_beside_blockers(
                 assert blockers.get(o.body) == "beside", (s.seed, o.name)
             if blockers.get(o.body) == "beside":
                 assert dy > 0, (s.seed, o.name, "beside on the side the hand does not use")
+
+
+def test_blockers_beside_or_in_front_can_themselves_be_grasped(
+    train_scenes: list[SceneSpec],
+) -> None:
+    """A blocker the hand takes from the side keeps the room a target has on its own grasp side
+    (to the wall or divider), and a beside blocker is taken on its side away from the target:
+    otherwise removing it needs a hand where none fits."""
+    checked = 0
+    for s in train_scenes:
+        t = s.target_object
+        t_side = grasp_side(t.category, t.extents[2])
+        layout = shelf_layout(get_variant(s.shelf_variant), CFG.shelf_front_x)
+        bodies = {o.body: o for o in s.objects}
+        for body, relation, _where in s.blockers:
+            if relation == "on_top_of":
+                continue
+            o = bodies[body]
+            side = grasp_side(o.category, o.extents[2])
+            if relation == "beside":
+                assert side == t_side, (s.seed, o.name, "grasped on the side facing the target")
+            _, oy = _footprint(o)
+            y = o.position[1]
+            comp = next(c for c in layout.layer(o.layer).compartments if c.y_min <= y <= c.y_max)
+            room = comp.y_max - (y + oy) if side > 0 else y - oy - comp.y_min
+            assert room >= TARGET_HAND_ROOM - 1e-6, (s.seed, o.name, relation, room)
+            checked += 1
+    assert checked > 50
 
 
 def _footprint(o) -> tuple[float, float]:

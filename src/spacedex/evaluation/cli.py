@@ -35,7 +35,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--torch-threads", type=int, default=0, help="per worker; 0 = cores / workers")
     p.add_argument("--videos", type=int, default=0, help="mp4 of the first N trials")
     p.add_argument("--image-size", type=int, default=128, help="camera resolution (px)")
-    p.add_argument("--max-steps", type=int, default=300, help="control steps per trial")
+    p.add_argument(
+        "--max-steps",
+        type=int,
+        default=300,
+        help="control steps for the target; each blocker adds the agent's remove budget (150)",
+    )
     for flag, what in (
         ("--policy-set", "PolicyConfig"),
         ("--agent-set", "AgentConfig"),

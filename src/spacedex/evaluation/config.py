@@ -24,7 +24,7 @@ class EvalConfig(Config):
     split: str | None = None  # split for --seeds (default unseen); checked against a named set
     trials: int | None = None  # keep only the first N trials of the set
     image_size: int = 128
-    max_steps: int = 300  # control steps per trial (all sub-tasks together)
+    max_steps: int = 300  # control steps for the target; each blocker adds agent.remove_max_steps
     sim_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
     agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
     workers: int = 1
@@ -43,9 +43,8 @@ class EvalConfig(Config):
     def sim_config(self):
         from spacedex.sim.config import SimConfig
 
-        return SimConfig(
-            **{"image_size": self.image_size, "max_steps": self.max_steps, **self.sim_overrides}
-        )
+        budget = {"max_steps": self.max_steps, "steps_per_blocker": self.agent.remove_max_steps}
+        return SimConfig(**{"image_size": self.image_size, **budget, **self.sim_overrides})
 
     def identity(self) -> dict[str, Any]:
         """Fields a resumed run must share with the one that started the directory."""

@@ -178,7 +178,8 @@ def render_report(
     status = "complete" if s["complete"] else f"PARTIAL: {s['n_trials']} of {s['n_planned']} trials"
     L += [
         f"- trials: {s['n_trials']} ({status}); policy `{cfg['policy']}`, planner `{cfg['planner']}`, "
-        f"image {cfg['image_size']} px, max {cfg['max_steps']} steps per trial",
+        f"image {cfg['image_size']} px, max {cfg['max_steps']} steps per trial "
+        f"(+{cfg['agent']['remove_max_steps']} per blocker)",
         f"- overall success: **{_fmt(s['overall'])}** (% [95% Wilson interval])",
         *(
             [

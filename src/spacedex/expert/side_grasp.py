@@ -162,7 +162,9 @@ class SideGrasp:
                 lowest = max(lowest, floor + wrist - WRIST_TO_SITE * np.sin(pitch))
             grasp = grasp.copy()
             grasp[2] = min(grasp[2], lowest)
-        before = self._reachable_descent_point(env, out, rotation)
+        # Come down well before the shelf, as near as the arm gets (``follow(closest=True)``):
+        # descending straight onto ``out``, the fingertips lead and sweep the front edges.
+        before = out - np.array([cfg.pre_back, 0.0, 0.0])
         waypoints = (
             ("transit", before), ("transit", out), ("enter", beside), ("approach", grasp)
         )  # fmt: skip
@@ -181,8 +183,11 @@ class SideGrasp:
 
         max_step = cfg.max_joint_speed / env.cfg.control_hz
 
-        def follow(goal_pos, speed, steps, tol, hand_cmd):
+        def follow(goal_pos, speed, steps, tol, hand_cmd, *, closest=False):
+            """Track ``goal_pos``; with ``closest``, stop once the hand stops getting nearer
+            (a point the arm cannot reach with this hand orientation)."""
             nonlocal q, target, obs
+            last = None
             for _ in range(steps):
                 step = speed / env.cfg.control_hz
                 delta = goal_pos - target
@@ -194,14 +199,18 @@ class SideGrasp:
                 q[:N_ARM] += np.clip(q_ik[:N_ARM] - q[:N_ARM], -max_step, max_step)
                 q[N_ARM:] = hand_cmd
                 obs = yield q.astype(np.float32)
-                site = env.data.site_xpos[w.robot.grasp_site]
+                site = env.data.site_xpos[w.robot.grasp_site].copy()
                 if dist <= step and np.linalg.norm(site - goal_pos) < tol:
                     return
+                stalled = last is not None and np.linalg.norm(site - last) < 1e-3
+                if closest and dist <= step and stalled:
+                    return
+                last = site
 
         limits = {"transit": (cfg.transit_speed, 120, 0.03), "enter": (cfg.entry_speed, 80, 0.012),
                   "approach": (cfg.entry_speed, 30, 0.012)}  # fmt: skip
-        for self.phase, goal_pos in plan.waypoints:
-            yield from follow(goal_pos, *limits[self.phase], hand)
+        for i, (self.phase, goal_pos) in enumerate(plan.waypoints):
+            yield from follow(goal_pos, *limits[self.phase], hand, closest=i == 0)
 
         self.phase = "close"
         deformable = goal.category == "deformable"
@@ -282,13 +291,6 @@ class SideGrasp:
         offsets = np.arange(self.cfg.out_x, 0.035, -0.02)
         front = env.cfg.shelf_front_x
         return self._first_reachable(env, [(front - o, *beside[1:]) for o in offsets], rotation)
-
-    def _reachable_descent_point(self, env, out: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-        """Where the hand comes down: up to ``pre_back`` before ``out``, as far as the arm
-        reaches with this hand orientation (close to the body it often does not; following an
-        unreachable point only runs out the transit's step budget)."""
-        backs = np.arange(self.cfg.pre_back, 0.0, -0.02)
-        return self._first_reachable(env, [(out[0] - b, *out[1:]) for b in backs] + [out], rotation)
 
     def _first_reachable(self, env, points, rotation: np.ndarray) -> np.ndarray:
         """The first of ``points`` the shelf-free IK reaches within 1 cm; else the last."""

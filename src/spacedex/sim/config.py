@@ -33,6 +33,9 @@ class SimConfig(Config):
     tactile_noise_n: float = 0.0
     # Episode rules.
     max_steps: int = 300
+    # Extra control steps an episode gets per blocker in its scene: removing one is a sub-task of
+    # its own (evaluation gives it the agent's removal budget).
+    steps_per_blocker: int = 0
     success_lift_m: float = 0.04
     success_hold_s: float = 1.0
     collision_force_n: float = 25.0
@@ -63,6 +66,7 @@ class SimConfig(Config):
         check_range("tactile_saturation_n", self.tactile_saturation_n, 1e-3)
         check_range("tactile_noise_n", self.tactile_noise_n, 0.0)
         check_range("max_steps", self.max_steps, 1)
+        check_range("steps_per_blocker", self.steps_per_blocker, 0)
         check_range("success_lift_m", self.success_lift_m, 0.0, 0.2)
         check_range("success_hold_s", self.success_hold_s, 0.0)
         check_range("occluded_fraction", self.occluded_fraction, 0.0, 1.0)

@@ -185,7 +185,7 @@ class TieredShelfGraspEnv(gym.Env):
         # success: only the final goal ends the episode.
         success = held and self._terminate_on_success
         terminated = success or failure is not None
-        truncated = not terminated and self._steps >= self.cfg.max_steps
+        truncated = not terminated and self._steps >= self.max_steps
         if truncated:
             failure = "slip_or_drop" if self._dropped else "timeout"
         self._failure = failure
@@ -279,6 +279,7 @@ class TieredShelfGraspEnv(gym.Env):
         self._terminate_on_success = True
         self._held_for, self._lifted, self._dropped, self._touched = 0.0, False, False, False
         self._steps = 0
+        self.max_steps = self.cfg.max_steps + self.cfg.steps_per_blocker * len(scene.blockers)
         self._failure: str | None = None
         self._success = False
         self._visibility: dict[str, float] | None = None
@@ -463,5 +464,6 @@ class TieredShelfGraspEnv(gym.Env):
             "goal_touched": bool(self._touched),
             "tactile_saturated": self._last_saturated.astype(bool).tolist(),
             "steps": self._steps,
+            "max_steps": self.max_steps,
             "time": float(self.data.time),
         }

@@ -44,7 +44,10 @@ SCENE_SEED = 7_2025
 GAP = 0.006  # minimum free gap between footprints (m)
 WALL_MARGIN = 0.01  # keep clear of side walls, divider and back panel
 FRONT_MARGIN = 0.03  # keep objects off the very front edge of the board
-HAND_ROOM = 0.03  # free height left above a stack, under the ceiling
+HAND_ROOM = 0.03  # free height left above any object, under the ceiling
+# Free height above a stacked blocker: the hand reaches ~3 cm above its grasp point and the
+# success lift is 4 cm (with 5-6 cm the expert lifted stacks only 2 cm: train seeds 31, 60, 80).
+STACK_ROOM = 0.08
 # The (right) hand enters through the front and closes on one side of the target: the -y side
 # with the thumb up, or, for targets too short for the upright palm, the +y side with the thumb
 # down (``grasp_side``). The target keeps a free lane on that side, from the shelf front to its
@@ -333,6 +336,20 @@ class _Placer:
                 return foot
         return None
 
+    def has_hand_room(self, layer: int, foot: _Foot) -> bool:
+        """Whether the hand can grasp ``foot`` as a target: ``TARGET_HAND_ROOM`` to the wall or
+        divider on its grasp side, and its lane free of every placed object but itself."""
+        comp = next(
+            (c for c in self.layout.layer(layer).compartments if c.y_min <= foot.y <= c.y_max),
+            None,
+        )
+        if comp is None:
+            return False
+        room = comp.y_max - (foot.y + foot.hy) if foot.side > 0 else foot.y - foot.hy - comp.y_min
+        lane = _hand_lane(foot, self.layout.front_x)
+        others = (f for f in self.feet[layer] if f is not foot)
+        return room >= TARGET_HAND_ROOM - 1e-9 and not any(lane.overlaps(f) for f in others)
+
     def reachable(self, target: _Foot) -> bool:
         """Whether the arm's wrist can get to where a side grasp of ``target`` puts it."""
         site_z = max(target.z0 + 0.06, (target.z0 + target.z1) / 2)
@@ -354,20 +371,18 @@ def _blocker_foot(
 ) -> _Foot:
     hx, hy = _half_footprint(blocker, yaw)
     h = blocker.extents[2]
+    side = grasp_side(blocker.category, h)
     if relation == "on_top_of":
-        return _Foot(target.x, target.y, hx, hy, target.z1, target.z1 + h)
+        return _Foot(target.x, target.y, hx, hy, target.z1, target.z1 + h, side)
     if relation == "in_front_of":
         gap = float(rng.uniform(*FRONT_GAP))
         dy = float(rng.uniform(-0.4, 0.4)) * min(hy, target.hy)
-        return _Foot(
-            target.x - target.hx - gap - hx, target.y + dy, hx, hy, target.z0, target.z0 + h
-        )
-    side = float(target.side)  # in the hand's way
+        x = target.x - target.hx - gap - hx
+        return _Foot(x, target.y + dy, hx, hy, target.z0, target.z0 + h, side)
     gap = float(rng.uniform(*BESIDE_GAP))
     dx = float(rng.uniform(-0.3, 0.3)) * min(hx, target.hx)
-    return _Foot(
-        target.x + dx, target.y + side * (target.hy + gap + hy), hx, hy, target.z0, target.z0 + h
-    )
+    y = target.y + target.side * (target.hy + gap + hy)  # in the hand's way
+    return _Foot(target.x + dx, y, hx, hy, target.z0, target.z0 + h, side)
 
 
 def sample_scene(
@@ -466,7 +481,7 @@ def _place_blocker(
     placed: list[tuple[ObjectSpec, int, _Foot, float]],
 ) -> bool:
     relations = ["in_front_of", "beside"]
-    room = placer.layout.layer(layer).ceiling_bottom_z - HAND_ROOM - t_foot.z1
+    room = placer.layout.layer(layer).ceiling_bottom_z - STACK_ROOM - t_foot.z1
     if target.stackable and room > 0.04:
         relations.append("on_top_of")
     order = [relations[i] for i in rng.permutation(len(relations))]
@@ -477,6 +492,9 @@ def _place_blocker(
     for relation in order:
 
         def ok(o: ObjectSpec, relation: str = relation) -> bool:
+            if relation == "beside":
+                # Grasped on its side away from the target: the side facing it has no lane.
+                return grasp_side(o.category, o.extents[2]) == t_foot.side
             if relation != "on_top_of":
                 return True
             # A flat-bottomed cuboid no larger than the target's top face: a stable stack.
@@ -493,10 +511,17 @@ def _place_blocker(
                 break
             yaw = placed[0][3] if relation == "on_top_of" else _yaw(rng)
             foot = _blocker_foot(relation, t_foot, blocker, yaw, rng)
-            if placer.fits(layer, foot, in_lane=True):  # a blocker may stand in the lane
+            # A blocker may stand in the target's lane, but must itself be removable: within
+            # reach, with its own hand room and lane (on top, the hand comes in above the target).
+            removable = relation == "on_top_of" or (
+                placer.has_hand_room(layer, foot) and placer.reachable(foot)
+            )
+            if removable and placer.fits(layer, foot, in_lane=True):
                 pool.take(blocker)
                 placer.feet[layer].append(foot)
                 placed.append((blocker, layer, foot, yaw))
+                if relation != "on_top_of":
+                    placer.keep_out[layer].append(_hand_lane(foot, placer.layout.front_x))
                 return True
     return False
 
