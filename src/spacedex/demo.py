@@ -135,11 +135,14 @@ def run_agent_demo(
     spec = trial_spec(unseen.split, unseen.base, trial)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    env = TieredShelfGraspEnv(cfg or SimConfig(), render_mode="rgb_array")
+    agent_cfg = AgentConfig(planner="sim")
+    # The evaluation's budget: each blocker's removal gets its own steps.
+    cfg = (cfg or SimConfig()).override(steps_per_blocker=agent_cfg.remove_max_steps)
+    env = TieredShelfGraspEnv(cfg, render_mode="rgb_array")
     try:
         controller = load_eval_policy(name, env=env)
         check_loaded_policy(name, controller, env)
-        agent = SpaceDexAgent(controller, AgentConfig(planner="sim"))
+        agent = SpaceDexAgent(controller, agent_cfg)
         robot = SimRobot(env, record_frames=True)
         obs, info = robot.reset(seed=spec.scene_seed, options=spec.reset_options())
         images = {v: obs["head_rgb"][i] for i, v in enumerate(HEAD_CAMERAS)}
