@@ -79,9 +79,10 @@ class AgentConfig(Config):
     regrasp_open_steps: int = 6
     # Place-aside motion for removed blockers.
     aside_pullout_x: float = 0.12  # m in front of the shelf's open face
-    aside_release: tuple[float, float, float] = (0.25, -0.45, 0.55)  # release point, world m
+    # Release point, world m; its y is mirrored to the side of the shelf the blocker is on.
+    aside_release: tuple[float, float, float] = (0.2, -0.45, 0.55)
     aside_segment_steps: int = 20  # control steps of the joint moves (home, no IK)
-    aside_step_m: float = 0.01  # Cartesian step per control step while pulling out and aside
+    aside_step_m: float = 0.02  # Cartesian step per control step while pulling out and aside
     aside_open_steps: int = 10
     # Seed of the policy's sampling noise (mixed with the episode seed and the chunk counter).
     policy_seed: int = 0
@@ -672,6 +673,8 @@ class SpaceDexAgent:
     # -- place aside ----------------------------------------------------------------------
     def _place_aside(self, res: SubTaskResult) -> None:
         """Pull the held blocker straight out, swing beside the shelf, release, go home."""
+        from spacedex.expert.ik import solve_path
+
         cfg, robot = self.cfg, self._robot
         q_now = self._last_action.copy()
         hand_closed = q_now[N_ARM:].copy()
@@ -684,10 +687,14 @@ class SpaceDexAgent:
             # Out of the shelf, then aside, along straight lines with IK seeded step by step: a
             # joint-space blend between far-apart poses sweeps the hand and the held object
             # into the boards.
-            from spacedex.expert.ik import solve_path
 
+            # Sideways at the held height first, then up or down to the release point outside the
+            # shelf: rising or dropping in front of it, the fingertips (10 cm ahead of the grasp
+            # site, which the arm cannot pull further back) caught the board above's front edge.
+            release = _release_point(cfg.aside_release, pos)
+            beside = np.array([release[0], release[1], out[2]])
             q_seed, start = q_now, pos
-            for point in (out, np.asarray(cfg.aside_release, float)):
+            for point in (out, beside, release):
                 n = max(1, int(np.ceil(np.linalg.norm(point - start) / cfg.aside_step_m)))
                 line = start + (point - start) * (np.arange(1, n + 1) / n)[:, None]
                 path, _ = solve_path(ik, q_seed, line, rot, iterations=8)
@@ -705,7 +712,20 @@ class SpaceDexAgent:
         opened = waypoints[-1].copy()
         opened[N_ARM:] = _open_hand(len(opened))
         self._move(opened, cfg.aside_open_steps, res, record=False)
-        self._move(_home(len(opened)), cfg.aside_segment_steps, res, record=False)
+        home = _home(len(opened))
+        if ik is not None:
+            # Back home along a line too: a joint blend from the release point swept the
+            # fingertips into the front edges of the boards (unseen trials 3, 11, 13 and 24).
+            home_pos, home_rot = _grasp_site_pose(ik, home)
+            start = release
+            n = max(1, int(np.ceil(np.linalg.norm(home_pos - start) / cfg.aside_step_m)))
+            line = start + (home_pos - start) * (np.arange(1, n + 1) / n)[:, None]
+            path, _ = solve_path(ik, opened, line, home_rot, iterations=8)
+            for q in path:
+                q = q.copy()
+                q[N_ARM:] = opened[N_ARM:]
+                self._move(q, 1, res, record=False)
+        self._move(home, cfg.aside_segment_steps, res, record=False)
 
     def _arm_ik(self, robot: Any) -> Any | None:
         variant = getattr(robot, "shelf_variant", None)
@@ -742,6 +762,15 @@ class _MaskFeed:
 
     def step(self) -> None:
         self.mask = np.asarray(self.stream.tracker.track(self._image())).astype(np.uint8)
+
+
+def _release_point(release: Sequence[float], held: np.ndarray) -> np.ndarray:
+    """``release`` on the side of the shelf the held object is on: carried across the shelf's
+    front from the far half, the arm's IK path stalled mid-way in front of the boards (unseen
+    trials 3 and 13: 11 of 24 blocked trials failed while placing aside)."""
+    point = np.asarray(release, float).copy()
+    point[1] = abs(point[1]) * (1.0 if held[1] > 0 else -1.0)
+    return point
 
 
 def _home(n: int) -> np.ndarray:
