@@ -85,6 +85,7 @@ class GraspPlan:
     rotation: np.ndarray  # hand axes in the world (palm normal, thumb side, fingers)
     waypoints: tuple[tuple[str, np.ndarray], ...]  # (phase, grasp_site position); last = grasp
     hand: np.ndarray  # (15,) pre-shape while entering
+    lift: float  # m the grasp rises: less than ``lift_m`` where the wrist is under the ceiling
 
 
 class SideGrasp:
@@ -168,7 +169,9 @@ class SideGrasp:
         waypoints = (
             ("transit", before), ("transit", out), ("enter", beside), ("approach", grasp)
         )  # fmt: skip
-        return GraspPlan(family, rotation, waypoints, hand)
+        return GraspPlan(
+            family, rotation, waypoints, hand, self._lift(env, goal.layer, grasp, pitch)
+        )
 
     def _run(self, env) -> Generator[np.ndarray, dict, None]:
         cfg, w, d = self.cfg, env.world, env.data
@@ -248,11 +251,21 @@ class SideGrasp:
         self.phase = "lift"
         q = cmd.copy()
         yield from follow(
-            grasp + np.array([0.0, 0.0, cfg.lift_m]), cfg.lift_speed, 40, 0.01, cmd[N_ARM:]
+            grasp + np.array([0.0, 0.0, plan.lift]), cfg.lift_speed, 40, 0.01, cmd[N_ARM:]
         )
         self.phase = "hold"
         for _ in range(cfg.hold_steps):
             obs = yield q.astype(np.float32)
+
+    def _lift(self, env, layer: int, grasp: np.ndarray, pitch: float) -> float:
+        """How far to lift: ``lift_m``, less where the wrist housing is inside the shelf and
+        would reach the ceiling board (train seeds 67, 89, 93 hit it lifting a deep grasp), but
+        never under the success lift."""
+        if self._wrist_height(env, grasp[0]) is None:
+            return self.cfg.lift_m
+        top = grasp[2] + WRIST_TO_SITE * np.sin(pitch) + WRIST_HALF
+        room = env.world.shelf.layer(layer).ceiling_bottom_z - top - self.cfg.wrist_clearance / 2
+        return float(np.clip(room, env.cfg.success_lift_m + 0.005, self.cfg.lift_m))
 
     def _wrist_pitch(
         self, env, x: float, z: float, highest: float, floor: float
