@@ -87,3 +87,20 @@ def test_wrist_needs_less_height_the_further_it_stays_in_front_of_the_shelf():
         assert edge < deep
     finally:
         env.close()
+
+
+def test_a_deep_grasp_lifts_only_as_far_as_the_ceiling_allows():
+    """Train seed 93: a bottle deep on layer 1, the wrist housing under the board above. The
+    full 6 cm lift put the housing into that board; the planned lift stays under it, but not
+    under the success lift."""
+    env = TieredShelfGraspEnv(SimConfig(image_size=16, render_depth=False))
+    try:
+        env.reset(seed=93)
+        env.set_goal(env.world.scene.subtasks[0])
+        policy = SideGrasp()
+        plan = policy.plan(env)
+        assert env.cfg.success_lift_m < plan.lift < policy.cfg.lift_m
+        env.reset(seed=3, options={"layer": 1})  # a shallow grasp: the full lift
+        assert policy.plan(env).lift == policy.cfg.lift_m
+    finally:
+        env.close()
