@@ -686,17 +686,14 @@ class SpaceDexAgent:
             out = np.array([min(pos[0], front_x - cfg.aside_pullout_x), pos[1], pos[2] + 0.01])
             # Out of the shelf, then aside, along straight lines with IK seeded step by step: a
             # joint-space blend between far-apart poses sweeps the hand and the held object
-            # into the boards.
-
-            # Sideways at the held height first, then up or down to the release point outside the
+            # into the boards. Sideways at the held height first, then up or down outside the
             # shelf: rising or dropping in front of it, the fingertips (10 cm ahead of the grasp
             # site, which the arm cannot pull further back) caught the board above's front edge.
             release = _release_point(cfg.aside_release, pos)
             beside = np.array([release[0], release[1], out[2]])
             q_seed, start = q_now, pos
             for point in (out, beside, release):
-                n = max(1, int(np.ceil(np.linalg.norm(point - start) / cfg.aside_step_m)))
-                line = start + (point - start) * (np.arange(1, n + 1) / n)[:, None]
+                line = _line(start, point, cfg.aside_step_m)
                 path, _ = solve_path(ik, q_seed, line, rot, iterations=8)
                 for q in path:
                     q = q.copy()
@@ -717,9 +714,7 @@ class SpaceDexAgent:
             # Back home along a line too: a joint blend from the release point swept the
             # fingertips into the front edges of the boards (unseen trials 3, 11, 13 and 24).
             home_pos, home_rot = _grasp_site_pose(ik, home)
-            start = release
-            n = max(1, int(np.ceil(np.linalg.norm(home_pos - start) / cfg.aside_step_m)))
-            line = start + (home_pos - start) * (np.arange(1, n + 1) / n)[:, None]
+            line = _line(release, home_pos, cfg.aside_step_m)
             path, _ = solve_path(ik, opened, line, home_rot, iterations=8)
             for q in path:
                 q = q.copy()
@@ -762,6 +757,12 @@ class _MaskFeed:
 
     def step(self) -> None:
         self.mask = np.asarray(self.stream.tracker.track(self._image())).astype(np.uint8)
+
+
+def _line(start: np.ndarray, end: np.ndarray, step_m: float) -> np.ndarray:
+    """Points from ``start`` (excluded) to ``end`` (included), at most ``step_m`` apart."""
+    n = max(1, int(np.ceil(np.linalg.norm(end - start) / step_m)))
+    return start + (end - start) * (np.arange(1, n + 1) / n)[:, None]
 
 
 def _release_point(release: Sequence[float], held: np.ndarray) -> np.ndarray:
