@@ -38,7 +38,11 @@ _FINGER_JOINTS = {f: [JOINTS.index(j) for j in JOINTS[N_ARM:] if j.startswith(f)
 @dataclasses.dataclass(frozen=True)
 class SideGraspConfig:
     min_height: float = 0.056  # m above the board: keeps the upright palm's lower edge clear
-    palm_gap: float = 0.006  # m between palm face and the target's side before closing
+    # m between palm face and the target's side before closing; negative: the palm is driven
+    # 8 mm into the side and presses it against the closing fingers. With +6 mm the curling
+    # fingers dragged large cubes off towards the robot, and the hand, further out, met walls
+    # and the divider (120-seed probe: 105/120 with +0.006, 112/120 with -0.008).
+    palm_gap: float = -0.008
     along: float = -0.015  # m: target centre this far behind grasp_site along the fingers
     lateral: float = 0.04  # m: enter this far off the target's side, then close in
     # Thumb-down family (targets too short for the thumb-up palm, ``scene.grasp_side``).
