@@ -695,19 +695,13 @@ class SpaceDexAgent:
             for point in (out, beside, release):
                 line = _line(start, point, cfg.aside_step_m)
                 path, _ = solve_path(ik, q_seed, line, rot, iterations=8)
-                for q in path:
-                    q = q.copy()
-                    q[N_ARM:] = hand_closed
-                    waypoints.append(q)
+                waypoints += [_with_hand(q, hand_closed) for q in path]
                 q_seed, start = path[-1], point
         else:
-            q = _home(len(q_now))
-            q[N_ARM:] = hand_closed
-            waypoints.append(q)
+            waypoints.append(_with_hand(_home(len(q_now)), hand_closed))
         for q in waypoints:
             self._move(q, 1, res, record=False)
-        opened = waypoints[-1].copy()
-        opened[N_ARM:] = _open_hand(len(opened))
+        opened = _with_hand(waypoints[-1], _open_hand(len(q_now)))
         self._move(opened, cfg.aside_open_steps, res, record=False)
         home = _home(len(opened))
         if ik is not None:
@@ -717,9 +711,7 @@ class SpaceDexAgent:
             line = _line(release, home_pos, cfg.aside_step_m)
             path, _ = solve_path(ik, opened, line, home_rot, iterations=8)
             for q in path:
-                q = q.copy()
-                q[N_ARM:] = opened[N_ARM:]
-                self._move(q, 1, res, record=False)
+                self._move(_with_hand(q, opened[N_ARM:]), 1, res, record=False)
         self._move(home, cfg.aside_segment_steps, res, record=False)
 
     def _arm_ik(self, robot: Any) -> Any | None:
@@ -757,6 +749,13 @@ class _MaskFeed:
 
     def step(self) -> None:
         self.mask = np.asarray(self.stream.tracker.track(self._image())).astype(np.uint8)
+
+
+def _with_hand(q: np.ndarray, hand: np.ndarray) -> np.ndarray:
+    """A copy of joint vector ``q`` with its hand joints set to ``hand``."""
+    q = q.copy()
+    q[N_ARM:] = hand
+    return q
 
 
 def _line(start: np.ndarray, end: np.ndarray, step_m: float) -> np.ndarray:

@@ -305,16 +305,11 @@ class SideGrasp:
     def _reachable_front_point(self, env, beside: np.ndarray, rotation: np.ndarray) -> np.ndarray:
         """The farthest point in front of the shelf, at the grasp height, that the arm reaches
         with the hand level (none may exist near y = 0 on layers 2–3; then the nearest)."""
-        offsets = np.arange(self.cfg.out_x, 0.035, -0.02)
-        front = env.cfg.shelf_front_x
-        return self._first_reachable(env, [(front - o, *beside[1:]) for o in offsets], rotation)
-
-    def _first_reachable(self, env, points, rotation: np.ndarray) -> np.ndarray:
-        """The first of ``points`` the shelf-free IK reaches within 1 cm; else the last."""
         free = ArmIK(None, env.cfg)
         seed = home_qpos()
         seed[:N_ARM] = self.cfg.nominal_arm
-        for point in map(np.asarray, points):
+        for offset in np.arange(self.cfg.out_x, 0.035, -0.02):
+            point = np.array([env.cfg.shelf_front_x - offset, beside[1], beside[2]])
             if free.solve(seed, point, rotation, iterations=200).position_error < 0.01:
                 break
         return point

@@ -337,8 +337,8 @@ class _Placer:
         return None
 
     def has_hand_room(self, layer: int, foot: _Foot) -> bool:
-        """Whether the hand can grasp ``foot`` as a target: ``TARGET_HAND_ROOM`` to the wall or
-        divider on its grasp side, and its lane free of every placed object but itself."""
+        """Whether the hand can grasp ``foot`` (not yet placed) as a target: ``TARGET_HAND_ROOM``
+        to the wall or divider on its grasp side, and its lane free of every placed object."""
         comp = next(
             (c for c in self.layout.layer(layer).compartments if c.y_min <= foot.y <= c.y_max),
             None,
@@ -347,8 +347,8 @@ class _Placer:
             return False
         room = comp.y_max - (foot.y + foot.hy) if foot.side > 0 else foot.y - foot.hy - comp.y_min
         lane = _hand_lane(foot, self.layout.front_x)
-        others = (f for f in self.feet[layer] if f is not foot)
-        return room >= TARGET_HAND_ROOM - 1e-9 and not any(lane.overlaps(f) for f in others)
+        free = not any(lane.overlaps(f) for f in self.feet[layer])
+        return room >= TARGET_HAND_ROOM - 1e-9 and free
 
     def reachable(self, target: _Foot) -> bool:
         """Whether the arm's wrist can get to where a side grasp of ``target`` puts it."""
