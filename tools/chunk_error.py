@@ -4,17 +4,22 @@
 
 For a spread of episodes and frames, it samples one chunk from the stored observation and
 prints the mean |sampled - demonstrated| arm-joint error (rad) over the executed prefix
-(``n_action_steps``), next to the error of simply holding the current joints. A policy that
-does not beat "hold" has not learned the demonstrations' motion. docs/policy.md reports it.
+(``n_action_steps``), next to two references: holding the current joints ("hold"), and
+"knn", the mean relative chunk of the 5 frames of *other* episodes whose 22 joint positions
+are nearest (no images at all). A policy that does not beat "hold" has not learned the
+demonstrations' motion; one that does not beat "knn" uses its images for nothing yet.
+docs/policy.md reports it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import numpy as np
 import torch
+import zarr
 
 import spacedex  # noqa: F401  (headless GL before mujoco)
 from spacedex.data.sequence import SequenceDataset
@@ -33,6 +38,22 @@ def main() -> None:
     cfg = policy.cfg
     ds = SequenceDataset.from_config(a.dataset, cfg)
     n_arm, k = cfg.n_arm, cfg.n_action_steps
+    z = zarr.open(str(Path(a.dataset) / "dataset.zarr"), mode="r")
+    proprio, action = np.asarray(z["data/proprio"]), np.asarray(z["data/action"])
+    ends = np.asarray(z["meta/episode_ends"])
+    row_episode = np.searchsorted(ends, np.arange(len(proprio)), side="right")
+
+    def knn_chunk(row: int) -> np.ndarray:
+        """Mean relative arm chunk of the 5 nearest frames (joint space) of other episodes."""
+        other = np.flatnonzero(row_episode != row_episode[row])
+        dist = np.linalg.norm(proprio[other] - proprio[row], axis=1)
+        rel = []
+        for j in other[np.argsort(dist)[:5]]:
+            last = ends[row_episode[j]] - 1
+            rows = np.minimum(np.arange(j, j + k), last)
+            rel.append(action[rows, :n_arm] - proprio[j, :n_arm])
+        return proprio[row, :n_arm] + np.mean(rel, axis=0)
+
     picked = np.linspace(0, len(ds.episode_ids) - 1, min(a.episodes, len(ds.episode_ids)))
     rows: dict[int, dict[str, list[float]]] = {}
     for ep in picked.astype(int):
@@ -57,17 +78,17 @@ def main() -> None:
             chunk = policy.predict_chunk(obs, seed=0)[:k, :n_arm]
             demo = s["action"].numpy()[:k, :n_arm]
             hold = obs["proprio"][None, :n_arm]
-            r = rows.setdefault(f, {"policy": [], "hold": []})
+            r = rows.setdefault(f, {"policy": [], "hold": [], "knn": []})
             r["policy"].append(float(np.abs(chunk - demo).mean()))
             r["hold"].append(float(np.abs(hold - demo).mean()))
+            r["knn"].append(float(np.abs(knn_chunk(int(ds._starts[ep]) + f) - demo).mean()))
     out = {
         f"frame {f}": {m: round(float(np.mean(v)), 3) for m, v in r.items()} | {"n": len(r["hold"])}
         for f, r in sorted(rows.items())
     }
-    every = [x for r in rows.values() for x in r["policy"]]
     out["all"] = {
-        "policy": round(float(np.mean(every)), 3),
-        "hold": round(float(np.mean([x for r in rows.values() for x in r["hold"]])), 3),
+        m: round(float(np.mean([x for r in rows.values() for x in r[m]])), 3)
+        for m in ("policy", "hold", "knn")
     }
     print(json.dumps({"checkpoint": a.checkpoint, "arm_error_rad": out}, indent=2))
 

@@ -125,6 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="store failed demos too and train on them (smoke runs only)")  # fmt: skip
     p.add_argument("--image-size", type=int, default=128, help="camera px, collection and eval")
     p.add_argument("--train-steps", type=int, default=None, help="training steps per model")
+    p.add_argument("--train-workers", type=int, default=1,
+                   help="models trained at once, in parallel processes (2 on 2 cores: 1.6x samples/s)")  # fmt: skip
     p.add_argument("--train-set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                    help="TrainConfig overrides for both models, e.g. lr=3e-4 policy.d_model=128")  # fmt: skip
     g = p.add_mutually_exclusive_group()
@@ -154,6 +156,8 @@ def _check_args(a: argparse.Namespace) -> None:
         raise InputError(f"--recovery-fraction {a.recovery_fraction}: expected a number in [0, 1]")
     if a.collect_max_steps < 1 or a.eval_max_steps < 1:
         raise InputError("--collect-max-steps and --eval-max-steps must be positive integers")
+    if a.train_workers < 1:
+        raise InputError(f"--train-workers {a.train_workers}: expected a positive integer")
 
 
 class Reproduction:
@@ -254,13 +258,17 @@ class Reproduction:
         todo = [r for r in self.runs if not r.is_trained(self.data)]
         if not todo:
             return None
-        samples = 0
+        starts = {}
         for r in todo:
             pointer = r.train_dir / "state" / "latest.json"
-            start = json.loads(pointer.read_text())["step"] if pointer.is_file() else 0
-            _log(f"train: {r.name} ({r.preset}) from step {start} into {r.train_dir}")
-            summary = train_variants([r], self.data, progress=self.progress)[r.key]
-            samples += (summary["step"] - start) * r.train_cfg.batch_size
+            starts[r.key] = json.loads(pointer.read_text())["step"] if pointer.is_file() else 0
+            _log(f"train: {r.name} ({r.preset}) from step {starts[r.key]} into {r.train_dir}")
+        summaries = train_variants(
+            todo, self.data, progress=self.progress, workers=self.args.train_workers
+        )
+        samples = sum(
+            (summaries[r.key]["step"] - starts[r.key]) * r.train_cfg.batch_size for r in todo
+        )
         return {"samples": samples, "models": len(todo)}
 
     # -- eval -------------------------------------------------------------------------------

@@ -138,6 +138,23 @@ def test_bad_seed_set_or_data_is_refused_before_any_training(tmp_path, data_dir,
     assert fake_train == []
 
 
+def test_variants_train_in_parallel_processes(tmp_path, data_dir):
+    """workers=2: both variants really train, each in its own spawned process, and a rerun
+    finds both finished."""
+    from spacedex.config import parse_overrides
+
+    runs = plan_runs(tmp_path, "cpu", ["full", "no_separation"], parse_overrides(TINY_TRAIN), 2)
+    out = train_variants(runs, data_dir, progress=False, workers=2)
+    assert {k: (v["step"], v["skipped"]) for k, v in out.items()} == {
+        "full": (2, False),
+        "no_separation": (2, False),
+    }
+    assert [r.status(data_dir) for r in runs] == ["trained", "trained"]
+    assert all((r.train_dir / "latest" / "model.safetensors").is_file() for r in runs)
+    again = train_variants(runs, data_dir, progress=False, workers=2)
+    assert all(v["skipped"] for v in again.values())
+
+
 def test_ablate_end_to_end_and_resume(tmp_path, data_dir, monkeypatch):
     """Real training (2 steps per variant) and real trials; the rerun does neither again."""
     trained: list[str] = []

@@ -3,7 +3,7 @@ baseline from one config, evaluate them all on the same paired trials, write one
 
     spacedex ablate --data DIR --out DIR [--preset-family cpu|paper] [--max-steps N]
                     [--variants full,no_separation,...] [--seed-set NAME | --seeds A:B]
-                    [--trials N] [--workers K] [--train-set KEY=VALUE ...] [--plan]
+                    [--trials N] [--workers K] [--train-workers K] [--train-set KEY=VALUE ...] [--plan]
 
 Variants (``VARIANTS``; policy preset ``cpu``/``paper`` for the full model, ``cpu_<key>`` /
 ``<key>`` for the others, see ``spacedex.policy.config.ABLATIONS``):
@@ -40,7 +40,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import multiprocessing
+import os
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -197,27 +200,50 @@ def _check_data(data_dir: Path, runs: Sequence[VariantRun]) -> dict[str, int]:
     return counts
 
 
-def train_variants(
-    runs: Sequence[VariantRun], data_dir: str | Path, progress: bool = True
-) -> dict[str, dict[str, Any]]:
-    """Train each variant not yet finished (resuming partial runs); summaries by key."""
+def _train_run(r: VariantRun, data_dir: Path, progress: bool, threads: int) -> dict[str, Any]:
+    """Train one variant and write its done marker (module level: a spawned worker runs it)."""
+    import torch
+
     from spacedex.io import atomic_write_json
     from spacedex.train import train
 
+    if threads:
+        torch.set_num_threads(threads)
+    if progress:
+        print(f"spacedex ablate: training {r.key} ({r.preset}) into {r.train_dir}", flush=True)
+    summary = train(r.train_cfg, data_dir, r.train_dir, progress=progress)
+    atomic_write_json(r.train_dir / DONE_FILE, {**r.done_marker(data_dir), "summary": summary})
+    return summary
+
+
+def train_variants(
+    runs: Sequence[VariantRun], data_dir: str | Path, progress: bool = True, workers: int = 1
+) -> dict[str, dict[str, Any]]:
+    """Train each variant not yet finished (resuming partial runs); summaries by key.
+
+    ``workers`` > 1 trains that many variants at once, in spawned processes that share the
+    cores: on 2 cores, two 1-thread cpu-preset runs made 2 x 24.5 samples/s against 31 for one
+    2-thread run (docs/reproduce.md; the small models do not scale across threads)."""
     data_dir = Path(data_dir)
     out: dict[str, dict[str, Any]] = {}
+    todo = []
     for r in runs:
         if r.is_trained(data_dir):
-            out[r.key] = {
-                **json.loads((r.train_dir / DONE_FILE).read_text())["summary"],
-                "skipped": True,
-            }
-            continue
-        if progress:
-            print(f"spacedex ablate: training {r.key} ({r.preset}) into {r.train_dir}", flush=True)
-        summary = train(r.train_cfg, data_dir, r.train_dir, progress=progress)
-        atomic_write_json(r.train_dir / DONE_FILE, {**r.done_marker(data_dir), "summary": summary})
-        out[r.key] = {**summary, "skipped": False}
+            done = json.loads((r.train_dir / DONE_FILE).read_text())["summary"]
+            out[r.key] = {**done, "skipped": True}
+        else:
+            todo.append(r)
+    if workers <= 1 or len(todo) <= 1:
+        for r in todo:
+            out[r.key] = {**_train_run(r, data_dir, progress, 0), "skipped": False}
+        return out
+    threads = max(1, (os.cpu_count() or 1) // min(workers, len(todo)))
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        # One progress bar per process would interleave: workers print log lines only.
+        jobs = {r.key: pool.submit(_train_run, r, data_dir, False, threads) for r in todo}
+        for key, job in jobs.items():
+            out[key] = {**job.result(), "skipped": False}
     return out
 
 
@@ -314,8 +340,10 @@ def run_ablate(
     overrides: dict[str, Any] | None = None,
     max_steps: int | None = None,
     progress: bool = True,
+    train_workers: int = 1,
 ) -> dict[str, Any]:
-    """Train (or resume) every variant, evaluate each on ``base``'s trials, write the report.
+    """Train (or resume) every variant, ``train_workers`` at a time, evaluate each on ``base``'s
+    trials, write the report.
 
     ``base`` is an EvalConfig; its ``policy`` and ``method`` are replaced per variant.
     """
@@ -342,7 +370,7 @@ def run_ablate(
                              "train_dir": str(r.train_dir), "eval_dir": str(r.eval_dir)} for r in runs},
     })  # fmt: skip
 
-    training = train_variants(runs, data_dir, progress=progress)
+    training = train_variants(runs, data_dir, progress=progress, workers=train_workers)
     result = run_ablation(
         {r.name: str(r.train_dir) for r in runs}, base, out / "eval", progress=progress
     )
@@ -374,6 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset-family", default="cpu", choices=FAMILIES, help="policy size")
     p.add_argument("--variants", default=None, help=f"comma list of {','.join(VARIANTS)} (default all; must include full)")  # fmt: skip
     p.add_argument("--max-steps", type=int, default=None, help="training steps per variant")
+    p.add_argument("--train-workers", type=int, default=1, help="variants trained at once, in parallel processes")  # fmt: skip
     p.add_argument("--train-set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                    help="TrainConfig overrides for every variant, e.g. lr=3e-4 policy.d_model=128")  # fmt: skip
     g = p.add_mutually_exclusive_group()
@@ -407,6 +436,8 @@ def ablate_main(argv: Sequence[str]) -> int:
     from spacedex.config import parse_overrides
 
     args = build_parser().parse_args(list(argv))
+    if args.train_workers < 1:
+        raise InputError(f"--train-workers {args.train_workers}: expected a positive integer")
     base = base_eval_config(args)
     overrides = parse_overrides(args.train_set)
     keys = parse_variants(args.variants)
@@ -425,7 +456,7 @@ def ablate_main(argv: Sequence[str]) -> int:
         return 0
     result = run_ablate(
         args.data, args.out, base, args.preset_family, keys, overrides, args.max_steps,
-        progress=not args.no_progress,
+        progress=not args.no_progress, train_workers=args.train_workers,
     )  # fmt: skip
     print(result["report"])
     print(f"report: {Path(args.out) / 'ablation.md'}")
