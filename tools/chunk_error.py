@@ -15,11 +15,9 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 import numpy as np
 import torch
-import zarr
 
 import spacedex  # noqa: F401  (headless GL before mujoco)
 from spacedex.data.sequence import SequenceDataset
@@ -38,9 +36,8 @@ def main() -> None:
     cfg = policy.cfg
     ds = SequenceDataset.from_config(a.dataset, cfg)
     n_arm, k = cfg.n_arm, cfg.n_action_steps
-    z = zarr.open(str(Path(a.dataset) / "dataset.zarr"), mode="r")
-    proprio, action = np.asarray(z["data/proprio"]), np.asarray(z["data/action"])
-    ends = np.asarray(z["meta/episode_ends"])
+    low, ends = ds.reader.low_dim, ds.reader.episode_ends
+    proprio, action = low["proprio"], low["action"]
     row_episode = np.searchsorted(ends, np.arange(len(proprio)), side="right")
 
     def knn_chunk(row: int) -> np.ndarray:

@@ -209,8 +209,6 @@ def _train_run(r: VariantRun, data_dir: Path, progress: bool, threads: int) -> d
 
     if threads:
         torch.set_num_threads(threads)
-    if progress:
-        print(f"spacedex ablate: training {r.key} ({r.preset}) into {r.train_dir}", flush=True)
     summary = train(r.train_cfg, data_dir, r.train_dir, progress=progress)
     atomic_write_json(r.train_dir / DONE_FILE, {**r.done_marker(data_dir), "summary": summary})
     return summary
@@ -233,6 +231,8 @@ def train_variants(
             out[r.key] = {**done, "skipped": True}
         else:
             todo.append(r)
+            if progress:
+                print(f"spacedex ablate: training {r.key} ({r.preset}) into {r.train_dir}", flush=True)  # fmt: skip
     if workers <= 1 or len(todo) <= 1:
         for r in todo:
             out[r.key] = {**_train_run(r, data_dir, progress, 0), "skipped": False}
