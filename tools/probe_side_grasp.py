@@ -54,7 +54,7 @@ def main(argv: list[str]) -> None:
         print(
             f"seed {seed} {goal.category:<10} layer {goal.layer} {goal.name!r}: "
             f"{'success' if ok else info['failure']} (phase {policy.phase}, {info['steps']} steps, "
-            f"{policy.family}, blockers {blockers}, {time.perf_counter() - t0:.1f} s)",
+            f"{policy.family}, {policy.transit}, blockers {blockers}, {time.perf_counter() - t0:.1f} s)",
             flush=True,
         )
     env.close()

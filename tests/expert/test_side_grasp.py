@@ -104,3 +104,33 @@ def test_a_deep_grasp_lifts_only_as_far_as_the_ceiling_allows():
         assert policy.plan(env).lift == policy.cfg.lift_m
     finally:
         env.close()
+
+
+def test_the_arm_leaves_home_by_a_smooth_glide_on_one_ik_branch():
+    """The first transit is a minimum-jerk joint glide, clear of the shelf and within the joint
+    speed limit; nearby first waypoints give nearby end poses (one IK branch, not a jump)."""
+    from spacedex.expert.ik import ArmIK
+
+    env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False))
+    try:
+        obs, _ = env.reset(seed=1)
+        policy = SideGrasp()
+        plan = policy.plan(env)
+        ik = ArmIK(env.world.scene.shelf_variant, env.cfg)
+        home = np.asarray(obs["proprio"], float)
+        first = plan.waypoints[0][1]
+        glides = [
+            policy._glide(env, ik, home, first + [0.0, dy, 0.0], plan.rotation)
+            for dy in (0.0, 0.03)
+        ]
+        assert all(g is not None for g in glides)
+        (path, end), (other, _) = glides
+        assert np.linalg.norm(end - first) < 0.01
+        steps = np.abs(np.diff(np.vstack([home, *path]), axis=0)).max(axis=1)
+        max_step = policy.cfg.max_joint_speed / env.cfg.control_hz
+        assert steps.max() <= max_step * 1.01
+        assert steps[0] < 0.1 * max_step and steps[-1] < 0.1 * max_step  # starts and ends slow
+        assert min(ik.shelf_distance_at(q) for q in path) >= policy.cfg.glide_clearance
+        assert np.abs(path[-1] - other[-1]).max() < 0.3
+    finally:
+        env.close()

@@ -79,6 +79,19 @@ class SideGraspConfig:
     hold_steps: int = 30
     # An arm pose that reaches into layer 2 well: seeds the search for a reachable first waypoint.
     nominal_arm: tuple[float, ...] = (-0.7, 0.97, 0.51, 2.31, -0.36, -1.48, 1.15)
+    # Leave home by a smooth joint-space glide to an IK solution at the first waypoint, solved
+    # from ``nominal_arm``: every demo then takes the same IK branch, a function of where the
+    # target is. Tracked step by step from home, the branch depended on the first few solves
+    # (joint std over demos up to 2.3 rad at closure), which a learned policy cannot predict.
+    joint_transit: bool = True
+    glide_clearance: float = 0.01  # m: the glide's poses keep this far from the shelf
+    # m behind the first waypoint, tried in turn. Further back (12, 18 cm) the glide ended on an
+    # elbow branch that then hit the shelf entering layer 1 (probe seeds 13, 28, 31).
+    glide_back: tuple[float, ...] = (0.0, 0.06)
+    # m: glide to the nearest pose when the point is at most this far out of reach (transit then
+    # carries on as near as the arm gets). Requiring 1 cm sent a third of the probe's seeds
+    # down the Cartesian transit; gliding to a pose 14 cm off hit the shelf (seed 12).
+    glide_reach: float = 0.07
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +114,7 @@ class SideGrasp:
         self._last: np.ndarray | None = None
         self.phase = "idle"
         self.family: str | None = None
+        self.transit: str | None = None  # "glide" (joint space) or "cartesian", once planned
 
     def reset(self, env) -> None:
         self._script = self._run(env.unwrapped)
@@ -216,6 +230,16 @@ class SideGrasp:
 
         limits = {"transit": (cfg.transit_speed, 120, 0.03), "enter": (cfg.entry_speed, 80, 0.012),
                   "approach": (cfg.entry_speed, 30, 0.012)}  # fmt: skip
+        glide = (
+            self._glide(env, ik, q, plan.waypoints[0][1], rotation) if cfg.joint_transit else None
+        )
+        self.transit = "cartesian" if glide is None else "glide"
+        if glide is not None:
+            path, target = glide  # go on from where the glide commanded the hand, not where it lags
+            for q_cmd in path:
+                q = q_cmd.copy()
+                q[N_ARM:] = hand
+                obs = yield q.astype(np.float32)
         for i, (self.phase, goal_pos) in enumerate(plan.waypoints):
             yield from follow(goal_pos, *limits[self.phase], hand, closest=i == 0)
 
@@ -260,6 +284,37 @@ class SideGrasp:
         self.phase = "hold"
         for _ in range(cfg.hold_steps):
             obs = yield q.astype(np.float32)
+
+    def _glide(
+        self, env, ik: ArmIK, q0: np.ndarray, position: np.ndarray, rotation: np.ndarray
+    ) -> tuple[list[np.ndarray], np.ndarray] | None:
+        """Joint commands, and the hand position they end at, from ``q0`` to an IK pose at ``position`` (or, where the way there
+        sweeps the fingers through a board's front edge, at a point further back), on a
+        minimum-jerk profile whose peak speed is ``max_joint_speed``. None when no such point is
+        in reach or every way there comes within ``glide_clearance`` of the shelf: then the
+        Cartesian transit runs alone."""
+        seed = np.asarray(q0, float).copy()
+        seed[:N_ARM] = self.cfg.nominal_arm
+        free = ArmIK(None, env.cfg)
+        max_step = self.cfg.max_joint_speed / env.cfg.control_hz
+        for back in self.cfg.glide_back:
+            point = position - np.array([back, 0.0, 0.0])
+            solved = free.solve(seed, point, rotation, iterations=200)
+            if solved.position_error > self.cfg.glide_reach:  # out of reach, this orientation
+                continue
+            goal = solved.q
+            delta = goal[:N_ARM] - q0[:N_ARM]
+            steps = max(2, int(np.ceil(1.875 * np.abs(delta).max() / max_step)))  # min-jerk peak
+            path = []
+            for t in np.linspace(0.0, 1.0, steps + 1)[1:]:
+                q = np.asarray(q0, float).copy()
+                q[:N_ARM] += delta * (10 * t**3 - 15 * t**4 + 6 * t**5)
+                if ik.shelf_distance_at(q) < self.cfg.glide_clearance:
+                    break
+                path.append(q)
+            else:
+                return path, free.configuration.data.site_xpos[free.robot.grasp_site].copy()
+        return None
 
     def _lift(self, env, layer: int, grasp: np.ndarray, pitch: float) -> float:
         """How far to lift: ``lift_m``, less where the wrist housing is inside the shelf and
