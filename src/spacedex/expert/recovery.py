@@ -10,7 +10,7 @@ that re-planned motion is the correction the recovery demo teaches.
   the object falls back and the expert re-grasps it from where it lies.
 * ``misalign``: a few steps into "enter"/"approach" the grasp site is pushed sideways (2-4 cm,
   either side) and up (0-2 cm) over ``misalign_steps``; the expert re-plans from the offset.
-* ``shelf_hit``: in "transit", as the hand comes down past the height of the target layer's
+* ``shelf_hit``: in "glide" or "transit", as the hand comes down past the height of the target layer's
   ceiling board, it is driven forward towards that board's front edge, held there, and backed
   off along the same path.
 
@@ -33,7 +33,11 @@ from spacedex.errors import InputError
 from spacedex.sim.robot import N_ARM, home_qpos
 
 PERTURBATIONS = ("drop", "misalign", "shelf_hit")
-TRIGGER_PHASES = {"drop": ("lift",), "misalign": ("enter", "approach"), "shelf_hit": ("transit",)}
+TRIGGER_PHASES = {
+    "drop": ("lift",),
+    "misalign": ("enter", "approach"),
+    "shelf_hit": ("glide", "transit"),
+}
 
 
 def choose_perturbation(seed: int, fraction: float) -> str | None:

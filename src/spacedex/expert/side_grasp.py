@@ -3,11 +3,12 @@ teleoperator.
 
 Each control step moves a Cartesian target for ``grasp_site`` at a capped speed and runs a few
 mink iterations of ``ArmIK`` from the previous command (rate-limited per joint), so the arm never
-jumps between IK branches and the shelf-collision limit acts on every step. Phases: down to a point
-well in front of the target's layer, on to the shelf front, into the shelf beside the target,
-onto its side, per-finger closing until tactile contact or a stalled joint, lift, hold. Two
-families (``sim.scene.grasp_side``): thumb up from the target's -y side, or thumb down from its
-+y side for fruit and short targets.
+jumps between IK branches and the shelf-collision limit acts on every step. Phases: a
+joint-space glide out of home onto one IK branch (``_glide``), down to a point well in front of
+the target's layer, on to the shelf front, into the shelf beside the target, onto its side,
+per-finger closing until tactile contact or a stalled joint, lift, hold. Two families
+(``sim.scene.grasp_side``): thumb up from the target's -y side, or thumb down from its +y side
+for fruit and short targets.
 
 Measured success and its failure causes: docs/expert.md.
 """
@@ -235,6 +236,7 @@ class SideGrasp:
         )
         self.transit = "cartesian" if glide is None else "glide"
         if glide is not None:
+            self.phase = "glide"  # the hand comes down here: recovery's shelf_hit fires in it too
             path, target = glide  # go on from where the glide commanded the hand, not where it lags
             for q_cmd in path:
                 q = q_cmd.copy()
@@ -288,11 +290,11 @@ class SideGrasp:
     def _glide(
         self, env, ik: ArmIK, q0: np.ndarray, position: np.ndarray, rotation: np.ndarray
     ) -> tuple[list[np.ndarray], np.ndarray] | None:
-        """Joint commands, and the hand position they end at, from ``q0`` to an IK pose at ``position`` (or, where the way there
-        sweeps the fingers through a board's front edge, at a point further back), on a
-        minimum-jerk profile whose peak speed is ``max_joint_speed``. None when no such point is
-        in reach or every way there comes within ``glide_clearance`` of the shelf: then the
-        Cartesian transit runs alone."""
+        """Joint commands, and the hand position they end at, from ``q0`` to an IK pose at
+        ``position`` (or, where the way there sweeps the fingers through a board's front edge,
+        at a point further back), on a minimum-jerk profile whose peak speed is
+        ``max_joint_speed``. None when no such point is in reach or every way there comes within
+        ``glide_clearance`` of the shelf: then the Cartesian transit runs alone."""
         seed = np.asarray(q0, float).copy()
         seed[:N_ARM] = self.cfg.nominal_arm
         free = ArmIK(None, env.cfg)
