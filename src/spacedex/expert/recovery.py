@@ -10,9 +10,9 @@ that re-planned motion is the correction the recovery demo teaches.
   the object falls back and the expert re-grasps it from where it lies.
 * ``misalign``: a few steps into "enter"/"approach" the grasp site is pushed sideways (2-4 cm,
   either side) and up (0-2 cm) over ``misalign_steps``; the expert re-plans from the offset.
-* ``shelf_hit``: in "glide" or "transit", as the hand comes down past the height of the target layer's
-  ceiling board, it is driven forward towards that board's front edge, held there, and backed
-  off along the same path.
+* ``shelf_hit``: in "glide" or "transit", as the hand comes down past the height of the target
+  layer's ceiling board, it is driven forward towards that board's front edge, held there, and
+  backed off along the same path.
 
 Arm offsets are Cartesian moves of the grasp site mapped to joint targets through the site
 Jacobian (damped least squares, hand orientation held), added to the expert's last command.
