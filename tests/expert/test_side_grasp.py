@@ -134,3 +134,16 @@ def test_the_arm_leaves_home_by_a_smooth_glide_on_one_ik_branch():
         assert np.abs(path[-1] - other[-1]).max() < 0.3
     finally:
         env.close()
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [("glide_clearance", -0.01, "glide_clearance"), ("glide_reach", -1.0, "glide_reach"),
+     ("glide_back", (), "glide_back"), ("glide_back", (0.0, -0.06), "glide_back")],
+)  # fmt: skip
+def test_bad_glide_settings_are_refused_by_name(field, value, match):
+    from spacedex.errors import ConfigError
+    from spacedex.expert.side_grasp import SideGraspConfig
+
+    with pytest.raises(ConfigError, match=match):
+        SideGraspConfig(**{field: value})

@@ -20,6 +20,7 @@ from collections.abc import Generator
 
 import numpy as np
 
+from spacedex.config import check, check_range
 from spacedex.expert.ik import ArmIK
 from spacedex.sim.robot import FINGERS, JOINTS, N_ARM, WRIST_TO_SITE, home_qpos
 from spacedex.sim.scene import grasp_side
@@ -93,6 +94,14 @@ class SideGraspConfig:
     # carries on as near as the arm gets). Requiring 1 cm sent a third of the probe's seeds
     # down the Cartesian transit; gliding to a pose 14 cm off hit the shelf (seed 12).
     glide_reach: float = 0.07
+
+    def __post_init__(self) -> None:
+        check_range("glide_clearance", self.glide_clearance, 0.0)
+        check_range("glide_reach", self.glide_reach, 0.0)
+        check(
+            len(self.glide_back) > 0 and all(b >= 0 for b in self.glide_back),
+            f"glide_back={self.glide_back!r}: expected one or more distances >= 0 (m)",
+        )
 
 
 @dataclasses.dataclass(frozen=True)
