@@ -34,7 +34,8 @@ from spacedex.errors import ConfigError, SpaceDexError
 from spacedex.io import append_jsonl, atomic_write_json, atomic_write_text, read_jsonl
 from spacedex.policy.config import PolicyConfig
 
-RESUMABLE_CHANGES = ("max_steps", "epochs")
+# Fields that change how long or how fast a run goes, never what it computes.
+RESUMABLE_CHANGES = ("max_steps", "epochs", "cache_images_gb", "num_workers", "num_threads")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,6 +57,9 @@ class TrainConfig(Config):
     num_workers: int = 0
     mixed_precision: str = "no"  # "bf16" uses autocast (AMX on recent x86 CPUs, any GPU)
     num_threads: int = 0  # torch intra-op threads; 0 leaves torch's default
+    # Decode the training images into RAM once when they take at most this many GB (one
+    # process's copy); 0 reads them from zarr every step.
+    cache_images_gb: float = 4.0
 
     def validate(self) -> None:
         check_range("lr", self.lr, 0.0)
@@ -65,6 +69,7 @@ class TrainConfig(Config):
         for f in ("max_steps", "warmup_steps", "keep_checkpoints", "num_workers", "num_threads"):
             check_range(f, getattr(self, f), 0)
         check_range("grad_clip", self.grad_clip, 0.0)
+        check_range("cache_images_gb", self.cache_images_gb, 0.0)
         check_range("ema_decay", self.ema_decay, 0.0, 1.0)
         check_choice("mixed_precision", self.mixed_precision, ["no", "bf16", "fp16"])
 
@@ -152,6 +157,8 @@ def train(
         stats = load_stats(data_dir, horizon=cfg.policy.horizon)
     set_seed(cfg.seed)  # the same seed on every process: identical initial weights
     dataset = SequenceDataset.from_config(data_dir, cfg.policy)
+    if 0 < dataset.image_nbytes <= cfg.cache_images_gb * 1e9:
+        dataset.cache_images()
     global_batch = cfg.batch_size * accelerator.num_processes
     drop_last = len(dataset) >= global_batch
     steps_per_epoch = len(dataset) // global_batch if drop_last else 1

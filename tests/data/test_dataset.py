@@ -145,6 +145,18 @@ def test_sequence_dataset_windows(dataset_dir) -> None:
     assert set(front.views) == {1}
 
 
+def test_cached_images_give_the_same_samples(dataset_dir) -> None:
+    """A filter that drops an episode shifts the cache rows; every sample must still match."""
+    kw = dict(horizon=8, n_obs_steps=2, include_recovery=False, include_failures=True)
+    plain, cached = SequenceDataset(dataset_dir, **kw), SequenceDataset(dataset_dir, **kw)
+    cached.cache_images()
+    assert list(cached.episode_ids) == [0, 1, 3]
+    assert cached.image_nbytes == len(cached) * 32 * 32 * 7
+    for i in range(len(plain)):
+        a, b = plain[i], cached[i]
+        assert all(torch.equal(a[k], b[k]) for k in a), i
+
+
 def test_recovery_and_failure_filters(dataset_dir) -> None:
     assert len(SequenceDataset(dataset_dir, horizon=4)) == 12 + 13 + 14  # failure 3 dropped
     no_rec = SequenceDataset(dataset_dir, horizon=4, include_recovery=False)

@@ -77,6 +77,28 @@ class SequenceDataset(Dataset):
         self._rows = np.concatenate([np.arange(s, e) for s, e in zip(starts, ends, strict=True)])
         self._starts, self._ends = starts, ends
         self._low = r.low_dim  # actions / proprio / tactile in memory
+        self._images: dict[str, np.ndarray] | None = None
+
+    @property
+    def image_nbytes(self) -> int:
+        """Bytes the images this dataset reads take decoded: one head view, its mask, the wrist."""
+        s = self.reader.image_size
+        return len(self._rows) * s * s * 7
+
+    def cache_images(self) -> None:
+        """Decode every kept episode's images of its training view into memory, once.
+
+        Decoding zarr chunks costs about as much as a small model's training step on CPU; with
+        the images in RAM (``image_nbytes``) the loader stops being the bottleneck.
+        Cache row j holds dataset row ``self._rows[j]`` (sample j's frame).
+        """
+        read, out = self.reader.read, {"head_rgb": [], "head_mask": [], "wrist_rgb": []}
+        for k, (s, e) in enumerate(zip(self._starts, self._ends, strict=True)):
+            ep, v = int(self.episode_ids[k]), int(self.views[k])
+            out["head_rgb"].append(read("head_rgb", (slice(s, e), v), ep))
+            out["head_mask"].append(read("head_mask", (slice(s, e), v), ep))
+            out["wrist_rgb"].append(read("wrist_rgb", slice(s, e), ep))
+        self._images = {key: np.concatenate(parts) for key, parts in out.items()}
 
     @classmethod
     def from_config(
@@ -121,11 +143,20 @@ class SequenceDataset(Dataset):
         lo, hi = int(obs_rows[0]), int(obs_rows[-1]) + 1
         sel = obs_rows - lo  # contiguous read, then repeat clamped rows
         ep = int(self.episode_ids[k])
-        read = self.reader.read
+        if self._images is not None:
+            base = i - (t - s)  # cache row of the episode's first frame
+            images = {
+                key: a[base + lo - s : base + hi - s][sel] for key, a in self._images.items()
+            }
+        else:
+            read = self.reader.read
+            images = {
+                "head_rgb": read("head_rgb", (slice(lo, hi), view), ep)[sel],
+                "head_mask": read("head_mask", (slice(lo, hi), view), ep)[sel],
+                "wrist_rgb": read("wrist_rgb", slice(lo, hi), ep)[sel],
+            }
         return {
-            "head_rgb": torch.from_numpy(read("head_rgb", (slice(lo, hi), view), ep)[sel]),
-            "head_mask": torch.from_numpy(read("head_mask", (slice(lo, hi), view), ep)[sel]),
-            "wrist_rgb": torch.from_numpy(read("wrist_rgb", slice(lo, hi), ep)[sel]),
+            **{key: torch.from_numpy(np.ascontiguousarray(a)) for key, a in images.items()},
             "proprio": torch.from_numpy(self._low["proprio"][obs_rows]),
             "tactile": torch.from_numpy(self._low["tactile"][obs_rows]),
             "view": torch.tensor(view, dtype=torch.long),
