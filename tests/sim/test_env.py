@@ -175,6 +175,13 @@ def test_driving_the_hand_into_a_board_is_a_shelf_collision(env):
             break
     assert terminated and info["failure"] == "shelf_collision"
     assert info["shelf_contact_force"] > env.cfg.collision_force_n
+    # The strongest contact names what hit what: a robot body and a shelf part. (The jump to
+    # the far target swings the fingers up into the shelf's top before the palm nears board 2.)
+    body, part = info["shelf_contact"]
+    m = env.model
+    robot_bodies = {m.body(int(m.geom_bodyid[g])).name for g in env.world.robot.geoms}
+    assert body in robot_bodies
+    assert "shelf/" + part in {m.geom(int(g)).name for g in env.world.shelf_geoms}
 
 
 def test_an_object_falling_off_its_board_is_knocked_off(env):

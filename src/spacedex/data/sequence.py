@@ -145,9 +145,7 @@ class SequenceDataset(Dataset):
         ep = int(self.episode_ids[k])
         if self._images is not None:
             base = i - (t - s)  # cache row of the episode's first frame
-            images = {
-                key: a[base + lo - s : base + hi - s][sel] for key, a in self._images.items()
-            }
+            images = {key: a[base + lo - s : base + hi - s][sel] for key, a in self._images.items()}
         else:
             read = self.reader.read
             images = {

@@ -32,6 +32,23 @@ def _rates(d: dict[Any, Rate]) -> dict[str, dict]:
     return {str(k): v.to_dict() for k, v in d.items()}
 
 
+def robot_part(body: str) -> str:
+    """The arm, the palm or the fingers, from a robot body name (``spacedex.sim.robot``)."""
+    if body == "hand":
+        return "palm"
+    return "arm" if body.startswith("arm_") or body == "world" else "fingers"
+
+
+def collision_contacts(records: Sequence[dict]) -> dict[str, int]:
+    """ "robot part / shelf part" -> shelf-collision trials it ended, most frequent first."""
+    pairs = Counter(
+        f"{robot_part(c[0])} / {c[1]}"
+        for r in records
+        if (c := r.get("collision_contact")) is not None
+    )
+    return dict(pairs.most_common())
+
+
 def build_summary(
     records: Sequence[dict], method: str, seed_set: str, planned: Sequence[str]
 ) -> dict[str, Any]:
@@ -57,6 +74,7 @@ def build_summary(
             "unoccluded": rate(r["success"] for r in recs if r["occluded"] is False).to_dict(),
         },
         "failures": {c: failures.get(c, 0) for c in FAILURE_CLASSES},
+        "collision_contacts": collision_contacts(recs),
         "failures_by_category": {
             c: dict(Counter(r["failure"] for r in recs if r["category"] == c and not r["success"]))
             for c in CATEGORY_ORDER
@@ -206,6 +224,15 @@ def render_report(
         "Failures by category:",
         "",
         *failure_by_category_table(s),
+        *(
+            [
+                "",
+                "What touched in the shelf collisions (robot part / shelf part: trials): "
+                + "; ".join(f"{k}: {v}" for k, v in s["collision_contacts"].items()),
+            ]
+            if s.get("collision_contacts")
+            else []
+        ),
         "",
         "## Occlusion and shelf variants",
         "",

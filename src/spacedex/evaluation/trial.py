@@ -67,6 +67,10 @@ def run_trial(
         "planner_s": r["planner_s"],
         "policy_s": r["policy_s"],
         "max_shelf_force": max((s["max_shelf_force"] for s in r["subtasks"]), default=0.0),
+        # [robot body, shelf part] of the contact that ended a shelf_collision trial.
+        "collision_contact": final.get("shelf_contact")
+        if r["robot_failure"] == "shelf_collision"
+        else None,
         "goal_touched": bool(r["touched"]),
         "control_hz": float(u.cfg.control_hz),
         "tactile_trace": r["tactile_trace"],

@@ -34,6 +34,7 @@ from spacedex.sim.cameras import CameraRig
 from spacedex.sim.config import HEAD_CAMERAS, SPLITS, SimConfig
 from spacedex.sim.robot import JOINTS, home_qpos
 from spacedex.sim.scene import SceneSpec, sample_scene
+from spacedex.sim.shelf import GEOM_PREFIX
 from spacedex.sim.tactile import RAW_DIM, REDUCED_DIM, TactileSensor
 from spacedex.sim.world import World, build_world
 
@@ -159,7 +160,7 @@ class TieredShelfGraspEnv(gym.Env):
         d.ctrl[robot.actuators] = np.clip(a, robot.ctrl_low, robot.ctrl_high)
         events: list[str] = []
         failure: str | None = None
-        shelf_force = 0.0
+        shelf_force, shelf_contact = 0.0, None
         saved = (d.time, d.qpos.copy(), d.qvel.copy(), d.act.copy())
         warn0 = sum(d.warning[w].number for w in _WARNINGS)
         per_check = self.cfg.n_substeps // _CHECKS_PER_CONTROL_STEP
@@ -176,7 +177,9 @@ class TieredShelfGraspEnv(gym.Env):
                 mujoco.mj_forward(m, d)
                 failure = "instability"
                 break
-            shelf_force = max(shelf_force, self._robot_shelf_force())
+            force, pair = self._robot_shelf_contact()
+            if force > shelf_force:
+                shelf_force, shelf_contact = force, pair
         self._steps += 1
         if failure is None:
             failure = self._update_outcome(shelf_force, events)
@@ -191,7 +194,8 @@ class TieredShelfGraspEnv(gym.Env):
         self._failure = failure
         self._success = success
         reward = 1.0 if success else 0.0
-        return self._observe(), reward, terminated, truncated, self._info(events, shelf_force)
+        info = self._info(events, shelf_force, shelf_contact)
+        return self._observe(), reward, terminated, truncated, info
 
     def render(self):
         """2×2 tile of the left, front, right and wrist views (rgb_array)."""
@@ -305,11 +309,12 @@ class TieredShelfGraspEnv(gym.Env):
         robot = np.where(geom >= 0, self._is_robot[np.maximum(geom, 0)], False)
         return obj, robot
 
-    def _robot_shelf_force(self) -> float:
-        """Largest normal force of any robot–shelf contact right now, N."""
+    def _robot_shelf_contact(self) -> tuple[float, list[str] | None]:
+        """Largest normal force of any robot–shelf contact right now (N), with what touches:
+        [robot body, shelf part] (the shelf geom's name without its prefix), or None."""
         n = self.data.ncon
         if n == 0:
-            return 0.0
+            return 0.0, None
         geom = self.data.contact.geom[:n]
         g = np.maximum(geom, 0)
         rows = np.flatnonzero(
@@ -320,11 +325,20 @@ class TieredShelfGraspEnv(gym.Env):
             )
         )
         f6 = np.zeros(6)
-        best = 0.0
+        best, pair = 0.0, None
         for i in rows:
             mujoco.mj_contactForce(self.model, self.data, int(i), f6)
-            best = max(best, abs(f6[0]))
-        return best
+            if abs(f6[0]) > best:
+                best, pair = abs(f6[0]), geom[i]
+        if pair is None:
+            return 0.0, None
+        robot_geom, shelf_geom = (
+            (pair[0], pair[1]) if self._is_robot[pair[0]] else (pair[1], pair[0])
+        )
+        m = self.model
+        body = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[robot_geom]))
+        part = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(shelf_geom)) or ""
+        return best, [body, part.removeprefix(GEOM_PREFIX)]
 
     def _update_outcome(self, shelf_force: float, events: list[str]) -> str | None:
         cfg, d, w = self.cfg, self.data, self.world
@@ -443,7 +457,9 @@ class TieredShelfGraspEnv(gym.Env):
             out[view] = (visible, rig.count_alone(d, view, index))
         return out
 
-    def _info(self, events: list[str], shelf_force: float = 0.0) -> dict[str, Any]:
+    def _info(
+        self, events: list[str], shelf_force: float = 0.0, shelf_contact: list[str] | None = None
+    ) -> dict[str, Any]:
         s = self.world.scene
         goal = self._goal
         return {
@@ -457,6 +473,7 @@ class TieredShelfGraspEnv(gym.Env):
             "failure": self._failure,
             "events": list(events),
             "shelf_contact_force": float(shelf_force),
+            "shelf_contact": shelf_contact,
             "goal_lift": float(
                 self.data.xipos[self.world.object_body_ids[goal]][2] - self._goal_rest_z
             ),
