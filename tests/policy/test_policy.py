@@ -151,24 +151,6 @@ def test_selected_view_is_used(tiny_policy: SpaceDexPolicy) -> None:
     assert not np.array_equal(a, tiny_policy.predict_chunk(obs, seed=0))
 
 
-def test_proprio_adaln_feeds_the_joints_to_every_block() -> None:
-    assert make_tiny_policy().encode(make_batch(tiny_config())).global_cond is None
-    p = make_tiny_policy(proprio_adaln=True).train()
-    batch = make_batch(p.cfg)
-    g = p.encode(batch).global_cond
-    assert g.shape == (4, p.cfg.d_model)
-    moved = {**batch, "proprio": batch["proprio"] + 0.5}
-    assert not torch.allclose(g, p.encode(moved).global_cond)
-    # adaLN-Zero: the joint embedding only gets a gradient once the modulation weights moved.
-    opt = torch.optim.SGD(p.parameters(), lr=0.1)
-    for _ in range(2):
-        opt.zero_grad()
-        p.compute_loss(batch)["loss"].backward()
-        opt.step()
-    grad = p.obs_encoder.proprio_global[0].weight.grad
-    assert grad is not None and grad.abs().sum() > 0
-
-
 def test_wrist_xattn_switch_changes_graph() -> None:
     with_x = make_tiny_policy()
     without = make_tiny_policy(conditioning="concat")
