@@ -33,8 +33,6 @@ TOKEN_WRIST, TOKEN_HEAD, TOKEN_PROPRIO, TOKEN_TACTILE = range(4)
 class ObsEncoding(NamedTuple):
     tokens: torch.Tensor  # (B, S, D)
     bias: torch.Tensor  # (B, S) additive attention-logit bias
-    # (B, D) joint-state embedding the DiT adds to its timestep embedding (proprio_adaln), or None
-    global_cond: torch.Tensor | None = None
 
 
 def _mlp(d_in: int, d: int) -> nn.Sequential:
@@ -63,7 +61,6 @@ class ObservationEncoder(nn.Module):
         d = cfg.d_model
         self.vision = VisionEncoder(cfg, load_pretrained)
         self.proprio_proj = _mlp(cfg.proprio_dim, d)
-        self.proprio_global = _mlp(cfg.proprio_dim, d) if cfg.proprio_adaln else None
         self.tactile_proj = _mlp(cfg.tactile_dim, d) if cfg.use_tactile else None
         self.type_embed = nn.Embedding(4, d)
         self.view_embed = nn.Embedding(cfg.n_head_views, d) if cfg.view_embedding else None
@@ -117,5 +114,4 @@ class ObservationEncoder(nn.Module):
             ctx_bias = torch.where(bias[:, ~is_wrist].isinf(), bias[:, ~is_wrist], 0.0)
             x = x.clone()
             x[:, is_wrist] = self.wrist_xattn(wrist, ctx, ctx_bias)
-        g = self.proprio_global(obs["proprio"][:, -1]) if self.proprio_global is not None else None
-        return ObsEncoding(self.out_norm(x), bias, g)
+        return ObsEncoding(self.out_norm(x), bias)

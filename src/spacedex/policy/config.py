@@ -62,9 +62,6 @@ class PolicyConfig(Config):
     w_wrist: float = 2.0  # camera importance, applied as log(w) attention-logit bias
     w_head: float = 1.0
     camera_dropout: float = 0.5  # P(drop all head tokens of a sample) during training
-    # Also add an embedding of the latest joints to the DiT's timestep embedding, so every
-    # block's adaLN sees the joint state directly (not in the paper; see docs/policy.md).
-    proprio_adaln: bool = False
 
     # -- denoiser (DiT) -------------------------------------------------------------------
     dit_layers: int = 12

@@ -4,9 +4,7 @@ Each block: self-attention over the H_a action tokens and an MLP, both modulated
 diffusion timestep (shift, scale, gate from adaLN, zero-initialised so each block starts as the
 identity, as in DiT), with a plain pre-norm cross-attention to the observation tokens between
 them (as in PixArt-alpha). The cross-attention K/V depend only on the observation, so
-:meth:`DiT.project_condition` computes them once per chunk. With ``proprio_adaln`` the
-modulation vector is the timestep embedding plus an embedding of the latest joints, the way DiT
-adds its class-label embedding.
+:meth:`DiT.project_condition` computes them once per chunk.
 """
 
 from __future__ import annotations
@@ -83,8 +81,6 @@ class DiT(nn.Module):
             kv_cache = self.project_condition(cond)
         timestep = timestep.expand(sample.shape[0]) if timestep.ndim == 0 else timestep
         c = self.time_embed(self.time_proj(timestep).to(sample.dtype))
-        if cond.global_cond is not None:
-            c = c + cond.global_cond
         x = self.in_proj(sample) + self.pos_embed
         for blk, kv in zip(self.blocks, kv_cache, strict=True):
             x = blk(x, c, kv, cond.bias)
