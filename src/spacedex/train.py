@@ -286,8 +286,15 @@ def train(
     return {"step": step, "total_steps": total, **last}
 
 
+# Training defaults of a preset family, under the TrainConfig ones (the paper's). The small
+# `cpu` models learn fastest per CPU-second at a larger batch and a higher learning rate
+# (docs/policy.md, "The cpu preset's sizes").
+FAMILY_DEFAULTS: dict[str, dict[str, Any]] = {"cpu": {"lr": 1e-3, "batch_size": 64}}
+
+
 def build_config(preset: str, overrides: dict[str, Any], max_steps: int | None) -> TrainConfig:
-    cfg = TrainConfig(policy=get_preset("policy", preset))
+    family = "cpu" if preset == "cpu" or preset.startswith("cpu_") else preset
+    cfg = TrainConfig(policy=get_preset("policy", preset), **FAMILY_DEFAULTS.get(family, {}))
     if overrides:
         cfg = cfg.override(**overrides)
     if max_steps is not None:

@@ -205,15 +205,18 @@ def paper_config(**kw) -> PolicyConfig:
 
 def cpu_config(**kw) -> PolicyConfig:
     """Small enough to train on 2 CPU threads (see docs/policy.md for measured numbers)."""
+    # 56 px and widths 96 / 128: 2.4 M values that train 3.6x faster per sample than the
+    # 9.4 M-value 112 px / 192 / 256 sizing of the first runs, for about the same chunk error
+    # per sample seen (docs/policy.md, "The cpu preset's sizes").
     base = dict(
         name="cpu",
-        image_size=112,
+        image_size=56,
         patch_size=14,
-        vision_width=192,
+        vision_width=96,
         vision_layers=4,
-        vision_heads=3,
-        mask_channels=32,
-        d_model=256,
+        vision_heads=2,
+        mask_channels=16,
+        d_model=128,
         xattn_heads=4,
         dit_layers=4,
         dit_heads=4,
