@@ -51,6 +51,7 @@ def _launch(data_dir: Path, out: Path, max_steps: int) -> subprocess.CompletedPr
         "batch_size=4",
         "num_threads=1",
         "checkpoint_every=4",
+        "lr=1e-4",  # the warm-up check below expects this peak after its 2 steps
     ]
     env = {**os.environ, "ACCELERATE_USE_CPU": "true", "OMP_NUM_THREADS": "1"}
     env.pop("CUDA_VISIBLE_DEVICES", None)
