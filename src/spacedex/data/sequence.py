@@ -22,7 +22,7 @@ import torch
 from torch.utils.data import Dataset
 
 from spacedex.data.reader import DatasetReader
-from spacedex.data.schema import FRONT_VIEW, is_recovery
+from spacedex.data.schema import FRONT_VIEW, IMAGE_KEYS, is_recovery
 from spacedex.errors import InputError
 
 if TYPE_CHECKING:  # the data stage does not import the policy at run time
@@ -83,7 +83,7 @@ class SequenceDataset(Dataset):
     def image_nbytes(self) -> int:
         """Bytes the images this dataset reads take decoded: one head view, its mask, the wrist."""
         s = self.reader.image_size
-        return len(self._rows) * s * s * 7
+        return len(self._rows) * s * s * (3 + 1 + 3)
 
     def cache_images(self) -> None:
         """Decode every kept episode's images of its training view into memory, once.
@@ -92,13 +92,20 @@ class SequenceDataset(Dataset):
         the images in RAM (``image_nbytes``) the loader stops being the bottleneck.
         Cache row j holds dataset row ``self._rows[j]`` (sample j's frame).
         """
-        read, out = self.reader.read, {"head_rgb": [], "head_mask": [], "wrist_rgb": []}
-        for k, (s, e) in enumerate(zip(self._starts, self._ends, strict=True)):
-            ep, v = int(self.episode_ids[k]), int(self.views[k])
-            out["head_rgb"].append(read("head_rgb", (slice(s, e), v), ep))
-            out["head_mask"].append(read("head_mask", (slice(s, e), v), ep))
-            out["wrist_rgb"].append(read("wrist_rgb", slice(s, e), ep))
-        self._images = {key: np.concatenate(parts) for key, parts in out.items()}
+        parts = [
+            self._read_images(int(self.episode_ids[k]), int(self.views[k]), slice(s, e))
+            for k, (s, e) in enumerate(zip(self._starts, self._ends, strict=True))
+        ]
+        self._images = {key: np.concatenate([p[key] for p in parts]) for key in IMAGE_KEYS}
+
+    def _read_images(self, episode: int, view: int, rows: slice) -> dict[str, np.ndarray]:
+        """``rows`` of the head view ``view``, its mask and the wrist image, from zarr."""
+        read = self.reader.read
+        return {
+            "head_rgb": read("head_rgb", (rows, view), episode),
+            "head_mask": read("head_mask", (rows, view), episode),
+            "wrist_rgb": read("wrist_rgb", rows, episode),
+        }
 
     @classmethod
     def from_config(
@@ -145,16 +152,11 @@ class SequenceDataset(Dataset):
         ep = int(self.episode_ids[k])
         if self._images is not None:
             base = i - (t - s)  # cache row of the episode's first frame
-            images = {key: a[base + lo - s : base + hi - s][sel] for key, a in self._images.items()}
+            images = {key: a[base + lo - s : base + hi - s] for key, a in self._images.items()}
         else:
-            read = self.reader.read
-            images = {
-                "head_rgb": read("head_rgb", (slice(lo, hi), view), ep)[sel],
-                "head_mask": read("head_mask", (slice(lo, hi), view), ep)[sel],
-                "wrist_rgb": read("wrist_rgb", slice(lo, hi), ep)[sel],
-            }
+            images = self._read_images(ep, view, slice(lo, hi))
         return {
-            **{key: torch.from_numpy(np.ascontiguousarray(a)) for key, a in images.items()},
+            **{key: torch.from_numpy(a[sel]) for key, a in images.items()},
             "proprio": torch.from_numpy(self._low["proprio"][obs_rows]),
             "tactile": torch.from_numpy(self._low["tactile"][obs_rows]),
             "view": torch.tensor(view, dtype=torch.long),
