@@ -160,7 +160,7 @@ class TieredShelfGraspEnv(gym.Env):
         d.ctrl[robot.actuators] = np.clip(a, robot.ctrl_low, robot.ctrl_high)
         events: list[str] = []
         failure: str | None = None
-        shelf_force, shelf_contact = 0.0, None
+        shelf_force, strongest = 0.0, None  # strongest: (robot geom, shelf geom) ids
         saved = (d.time, d.qpos.copy(), d.qvel.copy(), d.act.copy())
         warn0 = sum(d.warning[w].number for w in _WARNINGS)
         per_check = self.cfg.n_substeps // _CHECKS_PER_CONTROL_STEP
@@ -179,7 +179,8 @@ class TieredShelfGraspEnv(gym.Env):
                 break
             force, pair = self._robot_shelf_contact()
             if force > shelf_force:
-                shelf_force, shelf_contact = force, pair
+                shelf_force, strongest = force, pair
+        shelf_contact = self._contact_names(strongest) if strongest is not None else None
         self._steps += 1
         if failure is None:
             failure = self._update_outcome(shelf_force, events)
@@ -309,9 +310,9 @@ class TieredShelfGraspEnv(gym.Env):
         robot = np.where(geom >= 0, self._is_robot[np.maximum(geom, 0)], False)
         return obj, robot
 
-    def _robot_shelf_contact(self) -> tuple[float, list[str] | None]:
-        """Largest normal force of any robot–shelf contact right now (N), with what touches:
-        [robot body, shelf part] (the shelf geom's name without its prefix), or None."""
+    def _robot_shelf_contact(self) -> tuple[float, tuple[int, int] | None]:
+        """Largest normal force of any robot–shelf contact right now (N), with its (robot geom,
+        shelf geom) ids, or None."""
         n = self.data.ncon
         if n == 0:
             return 0.0, None
@@ -332,13 +333,16 @@ class TieredShelfGraspEnv(gym.Env):
                 best, pair = abs(f6[0]), geom[i]
         if pair is None:
             return 0.0, None
-        robot_geom, shelf_geom = (
-            (pair[0], pair[1]) if self._is_robot[pair[0]] else (pair[1], pair[0])
-        )
+        a, b = int(pair[0]), int(pair[1])
+        return best, ((a, b) if self._is_robot[a] else (b, a))
+
+    def _contact_names(self, pair: tuple[int, int]) -> list[str]:
+        """[robot body, shelf part] of a (robot geom, shelf geom) pair; the shelf part is its
+        geom's name without the shelf prefix."""
         m = self.model
-        body = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[robot_geom]))
-        part = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(shelf_geom)) or ""
-        return best, [body, part.removeprefix(GEOM_PREFIX)]
+        body = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[pair[0]]))
+        part = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, pair[1]) or ""
+        return [body, part.removeprefix(GEOM_PREFIX)]
 
     def _update_outcome(self, shelf_force: float, events: list[str]) -> str | None:
         cfg, d, w = self.cfg, self.data, self.world
