@@ -20,6 +20,10 @@ _DELEGATED = {
         "train a controller: spacedex train --preset cpu --data DIR --out DIR",
     ),
     "collect": ("spacedex.expert.collect", "collect expert demonstrations into a dataset"),
+    "dagger": (
+        "spacedex.expert.dagger",
+        "the expert takes over from a trained policy's failing states: more training data",
+    ),
     "replay": ("spacedex.data.replay", "write one stored episode as an mp4 (views + tactile)"),
     "dataset-info": ("spacedex.data.info", "what a dataset holds: counts, flags, shapes"),
     "plan": ("spacedex.perception.cli", "run the tier-aware planner on a simulated scene"),

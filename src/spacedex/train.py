@@ -30,7 +30,7 @@ import torch
 from torch.utils.data import DataLoader, Sampler
 
 from spacedex.config import Config, check_choice, check_range, get_preset, parse_overrides
-from spacedex.errors import ConfigError, SpaceDexError
+from spacedex.errors import ConfigError, InputError, SpaceDexError
 from spacedex.io import append_jsonl, atomic_write_json, atomic_write_text, read_jsonl
 from spacedex.policy.config import PolicyConfig
 
@@ -60,6 +60,10 @@ class TrainConfig(Config):
     # Decode the training images into RAM once when they take at most this many GB (one
     # process's copy); 0 reads them from zarr every step.
     cache_images_gb: float = 4.0
+    # A checkpoint whose weights start a new run (fine-tuning on a grown dataset, e.g. after
+    # ``spacedex dagger``); its architecture must match ``policy``. The normaliser is this
+    # run's data's. Ignored when the run resumes from its own state.
+    init_from: str = ""
 
     def validate(self) -> None:
         check_range("lr", self.lr, 0.0)
@@ -128,6 +132,24 @@ def _prune(folder: Path, keep: int) -> None:
         shutil.rmtree(p, ignore_errors=True)
 
 
+def _init_weights(policy: torch.nn.Module, init_from: str) -> None:
+    """Copy a checkpoint's weights into ``policy``; refuse one of another architecture."""
+    from spacedex.policy import load_policy
+
+    path = Path(init_from)
+    if not path.exists():
+        raise InputError(f"init_from={init_from!r}: no such checkpoint directory")
+    source = load_policy(path)
+    try:
+        policy.load_state_dict(source.state_dict(), strict=True)
+    except RuntimeError as e:
+        first = str(e).strip().splitlines()[:3]
+        raise InputError(
+            f"init_from={init_from!r} holds another architecture than this run's policy "
+            f"({' '.join(first)[:300]}); use a checkpoint of the same preset and sizes"
+        ) from e
+
+
 def train(
     cfg: TrainConfig, data_dir: str | Path, out_dir: str | Path, progress: bool = True
 ) -> dict:
@@ -165,6 +187,9 @@ def train(
     total = cfg.max_steps or cfg.epochs * steps_per_epoch
 
     policy = SpaceDexPolicy(cfg.policy)
+    pointer = out / "state" / "latest.json"
+    if cfg.init_from and not pointer.is_file():
+        _init_weights(policy, cfg.init_from)
     policy.set_normalization(stats)
     params = [p for p in policy.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -198,7 +223,6 @@ def train(
         set_seed(cfg.seed + accelerator.process_index)
 
     step = 0
-    pointer = out / "state" / "latest.json"
     if pointer.is_file():
         info = json.loads(pointer.read_text())
         accelerator.load_state(str(out / "state" / info["dir"]))

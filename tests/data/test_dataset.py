@@ -204,3 +204,14 @@ def test_relative_action_stats_match_the_windows(dataset_dir) -> None:
     # Another horizon recomputes instead of reusing the cached file.
     wider = load_stats(dataset_dir, horizon=2 * horizon)
     assert (wider["action_delta.max"] >= stats["action_delta.max"]).all()
+
+
+def test_an_episode_record_can_name_its_training_view(tmp_path) -> None:
+    with DatasetWriter(tmp_path / "d", image_size=32, control_hz=20.0) as w:
+        w.add_episode(synthetic_episode(10, 32, seed=0, view=0), episode_meta(0))
+        w.add_episode(synthetic_episode(10, 32, seed=1, view=0), {**episode_meta(1), "view": 2})
+        with pytest.raises(InputError, match="view=3"):
+            w.add_episode(synthetic_episode(10, 32, seed=2), {**episode_meta(2), "view": 3})
+    assert list(SequenceDataset(tmp_path / "d", horizon=4).views) == [0, 2]
+    front = SequenceDataset(tmp_path / "d", horizon=4, view_rule="front")
+    assert set(front.views) == {1}

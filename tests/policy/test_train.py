@@ -150,3 +150,25 @@ def test_ema_with_frozen_backbone(tmp_path, data_dir) -> None:
     got = load_policy(tmp_path / "f").obs_encoder.vision.head_backbone.state_dict()
     for k, v in init.items():
         assert torch.equal(v, got[k]), k
+
+
+def test_init_from_starts_from_a_checkpoint(tmp_path, data_dir) -> None:
+    from spacedex.config import parse_overrides
+    from spacedex.errors import InputError
+
+    first = build_config("cpu", parse_overrides(TINY), max_steps=3)
+    train(first, data_dir, tmp_path / "a", progress=False)
+    # lr 0: the new run's one step changes nothing, so its weights are the source's.
+    over = [*TINY, "lr=0", f"init_from={tmp_path / 'a' / 'latest'}"]
+    train(build_config("cpu", parse_overrides(over), max_steps=1), data_dir, tmp_path / "b",
+          progress=False)  # fmt: skip
+    a, b = load_policy(tmp_path / "a").state_dict(), load_policy(tmp_path / "b").state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    wider = [*TINY, "policy.d_model=48", f"init_from={tmp_path / 'a' / 'latest'}"]
+    with pytest.raises(InputError, match="another architecture"):
+        train(build_config("cpu", parse_overrides(wider), max_steps=1), data_dir, tmp_path / "c",
+              progress=False)  # fmt: skip
+    with pytest.raises(InputError, match="no such checkpoint"):
+        missing = [*TINY, f"init_from={tmp_path / 'nope'}"]
+        train(build_config("cpu", parse_overrides(missing), max_steps=1), data_dir,
+              tmp_path / "d", progress=False)  # fmt: skip

@@ -211,3 +211,30 @@ def test_simulator_blow_up_ends_the_episode_without_crashing(env):
     assert np.all(np.isfinite(env.data.qpos))
     assert env.observation_space.contains(obs)
     np.testing.assert_allclose(env.data.qpos, before, atol=1e-9)
+
+
+def test_restoring_a_snapshot_replays_the_same_trajectory(env):
+    obs, _ = env.reset(seed=2)
+    rng = np.random.default_rng(0)
+    q = obs["proprio"].astype(np.float64)
+    actions = [q + rng.normal(0.0, 0.05, q.shape) for _ in range(6)]
+    for a in actions[:2]:
+        env.step(a)
+    snap = env.snapshot()
+    first = [env.step(a) for a in actions[2:]]
+    env.restore(snap)
+    again = [env.step(a) for a in actions[2:]]
+    for (o1, *_r1, i1), (o2, *_r2, i2) in zip(first, again, strict=True):
+        np.testing.assert_array_equal(o1["proprio"], o2["proprio"])
+        np.testing.assert_array_equal(o1["tactile"], o2["tactile"])  # noise draws replayed too
+        assert i1["steps"] == i2["steps"]
+        assert i1["shelf_contact_force"] == i2["shelf_contact_force"]
+    assert again[-1][-1]["steps"] == 6
+
+
+def test_a_snapshot_of_another_scene_is_refused(env):
+    env.reset(seed=2)
+    snap = env.snapshot()
+    env.reset(seed=3)
+    with pytest.raises(InputError, match="another scene"):
+        env.restore(snap)

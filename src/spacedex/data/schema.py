@@ -81,6 +81,7 @@ _EPISODE_FIELDS: dict[str, tuple[tuple[type, ...], bool]] = {
     "success": ((bool,), True),
     "perturbation": ((str, type(None)), True),
     "perturbation_step": ((int, type(None)), True),
+    "view": ((int,), False),  # the head view to train on, when not the largest mask's
 }
 
 
@@ -93,6 +94,8 @@ def validate_episode_meta(meta: dict[str, Any]) -> dict[str, Any]:
         raise InputError(f"episode meta is missing {missing}; required: {sorted(_EPISODE_FIELDS)}")
     out = dict(meta)
     for k, (types, _) in _EPISODE_FIELDS.items():
+        if k not in out:
+            continue
         v = out[k]
         if isinstance(v, np.generic):
             v = out[k] = v.item()
@@ -110,6 +113,8 @@ def validate_episode_meta(meta: dict[str, Any]) -> dict[str, Any]:
         raise InputError(
             "episode meta perturbation and perturbation_step must both be set or both null"
         )
+    if out.get("view", 0) not in range(N_VIEWS):
+        raise InputError(f"episode meta view={out['view']!r}; expected 0 .. {N_VIEWS - 1}")
     if out["layer"] not in (1, 2, 3):
         raise InputError(f"episode meta layer={out['layer']!r}; expected 1, 2 or 3")
     return out

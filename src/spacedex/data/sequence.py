@@ -8,7 +8,9 @@ episode trains on one head view, picked once per episode the way the planner pic
 the start of a trial (``train_view_rule``):
 
 - "largest_mask": the view where the target's mask covers most pixels at the episode's first
-  frame (the least occluded view; stands in for the VLM's highest-confidence view),
+  frame (the least occluded view; stands in for the VLM's highest-confidence view), or the
+  episode's own ``view`` where its record has one (a takeover episode of
+  ``spacedex.expert.dagger`` keeps the view its policy ran on),
 - "front": always the front camera (also forced by policies with head_view="front").
 """
 
@@ -70,7 +72,10 @@ class SequenceDataset(Dataset):
             )
         self.episode_ids = np.asarray(keep, dtype=np.int64)
         starts, ends = r.episode_starts[keep], r.episode_ends[keep]
-        self.views = np.asarray([self._view(s, view_rule) for s in starts], dtype=np.int64)
+        self.views = np.asarray(
+            [self._view(s, view_rule, r.episodes[i]) for i, s in zip(keep, starts, strict=True)],
+            dtype=np.int64,
+        )
         lengths = ends - starts
         # Row t of sample i and the episode it belongs to (position in the kept list).
         self._ep_of_sample = np.repeat(np.arange(len(keep)), lengths)
@@ -127,9 +132,11 @@ class SequenceDataset(Dataset):
             view_rule="front" if cfg.head_view == "front" else cfg.train_view_rule,
         )
 
-    def _view(self, first_row: int, rule: str) -> int:
+    def _view(self, first_row: int, rule: str, meta: dict[str, Any]) -> int:
         if rule == "front":
             return FRONT_VIEW
+        if meta.get("view") is not None:
+            return int(meta["view"])
         mask = self.reader.read("head_mask", first_row)  # (3, H, W)
         return int(mask.reshape(mask.shape[0], -1).sum(1).argmax())
 

@@ -19,6 +19,7 @@ can recover locally.
 
 from __future__ import annotations
 
+import dataclasses
 import string
 from typing import Any
 
@@ -63,6 +64,23 @@ _WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQVEL,
 )
 _SETTLE_S = 0.3
+# Everything mj_step reads or integrates (qpos, qvel, act, ctrl, warm start, mocap, time, ...).
+_STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+# Python-side episode state that decides outcomes: a snapshot carries it with the physics.
+_BOOKKEEPING = (
+    "_goal", "_goal_rest_z", "_handled", "_terminate_on_success", "_held_for", "_lifted",
+    "_dropped", "_touched", "_steps", "_failure", "_success",
+)  # fmt: skip
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvSnapshot:
+    """What ``TieredShelfGraspEnv.snapshot`` returns; opaque to callers."""
+
+    scene: SceneSpec
+    state: np.ndarray
+    bookkeeping: dict[str, Any]
+    rng_state: dict[str, Any]
 
 
 class TieredShelfGraspEnv(gym.Env):
@@ -235,6 +253,35 @@ class TieredShelfGraspEnv(gym.Env):
     def goal_index(self) -> int:
         """Index of the current goal in ``world.scene.objects`` (0, the target, after reset)."""
         return self._goal
+
+    def snapshot(self) -> EnvSnapshot:
+        """The episode's state now: physics (``mjSTATE_INTEGRATION``) and the outcome bookkeeping.
+
+        ``restore`` returns to it within the same scene, e.g. to hand a policy's state to the
+        expert (``spacedex.expert.dagger``); stepping on from a restored snapshot with the same
+        actions gives the same trajectory.
+        """
+        m, d = self.model, self.data
+        state = np.empty(mujoco.mj_stateSize(m, _STATE_SPEC))
+        mujoco.mj_getState(m, d, state, _STATE_SPEC)
+        book = {k: getattr(self, k) for k in _BOOKKEEPING}
+        book["_handled"] = set(book["_handled"])
+        rng = self._sensor_rng.bit_generator.state
+        return EnvSnapshot(self.world.scene, state, book, rng)
+
+    def restore(self, snap: EnvSnapshot) -> dict[str, Any]:
+        """Return to ``snap`` (taken in this scene, since the last reset); the observation there."""
+        if snap.scene is not self.world.scene:
+            raise InputError("this snapshot was taken in another scene; reset to that scene first")
+        m, d = self.model, self.data
+        mujoco.mj_setState(m, d, snap.state, _STATE_SPEC)
+        mujoco.mj_forward(m, d)
+        for k, v in snap.bookkeeping.items():
+            setattr(self, k, set(v) if k == "_handled" else v)
+        obs = self._observe()
+        # After the observation's noise draw: the steps that follow draw what they drew before.
+        self._sensor_rng.bit_generator.state = snap.rng_state
+        return obs
 
     # -- internals ---------------------------------------------------------------------------
 

@@ -1,0 +1,370 @@
+"""``spacedex dagger``: the expert takes over from states a trained policy drove into.
+
+For each scene seed the policy runs alone, as in a demo (the scene's first sub-task, the
+ground-truth goal mask on one head view, its receding horizon), until its episode ends. If it
+failed at step T, the scene is restored (``env.snapshot``) to the state ``back`` steps before
+T, for each ``--back``, and the scripted expert re-plans and finishes from there. Each takeover
+the expert completes is stored as an episode that starts at the restored state, labelled with
+the expert's commands: the correction from a state the policy reached itself.
+
+This is DAgger's data aggregation with takeovers instead of per-state labels, because the
+expert is a script with phases whose command depends on its plan, not a function of the state
+alone. Training on the grown dataset (``spacedex train --set init_from=CKPT``) closes the loop.
+
+``--base DIR`` first copies an existing dataset (the demos) into ``--out``, so that ``--out`` is
+the aggregate to train on. Every seed is logged to ``DIR/dagger_log.jsonl`` after its episodes
+are committed; a re-run with the same arguments skips logged seeds. The settings that change
+what is stored are kept in ``DIR/dagger_config.json``; a resume with other values is refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+import json
+import shutil
+import sys
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spacedex.errors import InputError, SpaceDexError
+from spacedex.expert.collect import FRAME_KEYS, _env, _parse_seeds
+from spacedex.io import append_jsonl, atomic_write_json, read_jsonl
+
+LOG_NAME = "dagger_log.jsonl"
+CONFIG_NAME = "dagger_config.json"
+ZARR_NAME = "dataset.zarr"
+
+
+@dataclasses.dataclass(frozen=True)
+class DaggerConfig:
+    policy: str  # checkpoint directory
+    out: Path
+    seed_start: int
+    seed_stop: int
+    base: Path | None = None
+    split: str = "train"
+    backs: tuple[int, ...] = (8, 24)  # takeovers this many steps before the policy's failure
+    resolution: int = 128
+    policy_steps: int = 300  # the policy's step budget
+    expert_steps: int = 300  # each takeover's step budget
+    workers: int = 1
+    keep_failures: bool = False
+
+    def settings(self) -> dict[str, Any]:
+        """What a resume must match: everything that changes a stored episode."""
+        return {
+            "policy": str(Path(self.policy).resolve()),
+            "split": self.split,
+            "backs": list(self.backs),
+            "resolution": self.resolution,
+            "policy_steps": self.policy_steps,
+            "expert_steps": self.expert_steps,
+            "keep_failures": self.keep_failures,
+        }
+
+
+# -- one seed -------------------------------------------------------------------------------
+def rollout(env, policy, seed: int, split: str, max_steps: int) -> tuple[dict, list, int]:
+    """Run ``policy`` from the reset of ``seed``: (record, snapshot before each step, view)."""
+    obs, _ = env.reset(seed=seed, options={"split": split})
+    u = env.unwrapped
+    u.set_goal(u.world.scene.subtasks[0])
+    obs = u.observe()
+    mask = np.asarray(obs["head_mask"])
+    view = int(mask.reshape(mask.shape[0], -1).sum(1).argmax())  # the dataset's view rule
+    n_exec, n_obs = int(policy.cfg.n_action_steps), int(policy.cfg.n_obs_steps)
+    history: collections.deque = collections.deque(maxlen=n_obs)
+    snaps: list = []
+    info: dict[str, Any] = {"is_success": False, "failure": "timeout"}
+    ended = False
+    while not ended and len(snaps) < max_steps:
+        history.append({k: np.asarray(obs[k]) for k in ("head_rgb", "head_mask", "wrist_rgb")}
+                       | {k: np.asarray(obs[k], np.float32) for k in ("tactile", "proprio")})  # fmt: skip
+        frames = [history[0]] * (n_obs - len(history)) + list(history)
+        pobs = {k: np.stack([f[k] for f in frames]) for k in frames[0]} if n_obs > 1 else frames[0]
+        chunk_seed = (seed * 7919 + len(snaps)) % (2**31 - 1)
+        chunk = policy.predict_chunk({**pobs, "view": view, "instruction": obs["instruction"]},
+                                     seed=chunk_seed)  # fmt: skip
+        for action in chunk[:n_exec]:
+            snaps.append(u.snapshot())
+            obs, _r, term, trunc, info = env.step(action)
+            ended = term or trunc
+            if ended or len(snaps) >= max_steps:
+                break
+    record = {
+        "seed": int(seed),
+        "policy_success": bool(info["is_success"]),
+        "policy_failure": None if info["is_success"] else info["failure"] or "timeout",
+        "policy_steps": len(snaps),
+        "view": view,
+        "instruction": obs["instruction"],
+    }
+    return record, snaps, view
+
+
+def takeover(env, snap, seed: int, max_steps: int) -> tuple[dict, dict | None]:
+    """Restore ``snap`` and let the expert finish: (outcome, frames from the restored state)."""
+    from spacedex.expert.side_grasp import SideGrasp
+
+    u = env.unwrapped
+    obs = u.restore(snap)
+    dt = u.cfg.control_dt
+    frames: dict[str, list] = {k: [] for k in (*FRAME_KEYS, "action", "timestamp")}
+    expert = SideGrasp()
+    info: dict[str, Any] = {"is_success": False, "failure": "timeout"}
+    step = 0
+    try:
+        expert.reset(env)
+        while step < max_steps:
+            action = expert.act(obs)
+            if expert.phase == "done":  # the script ran out without a success: it stays so
+                break
+            for k in FRAME_KEYS:
+                frames[k].append(obs[k])
+            frames["action"].append(action)
+            frames["timestamp"].append(step * dt)
+            obs, _r, term, trunc, info = env.step(action)
+            step += 1
+            if term or trunc:
+                break
+    except Exception as e:  # the script found no plan from here: a failed takeover
+        err = "".join(traceback.format_exception_only(type(e), e)).strip()
+        return {"success": False, "failure": "expert_error", "steps": step, "error": err}, None
+    outcome = {
+        "success": bool(info["is_success"]),
+        "failure": None if info["is_success"] else info["failure"] or "timeout",
+        "steps": step,
+        "phase": expert.phase,
+    }
+    return outcome, {k: np.asarray(v) for k, v in frames.items()}
+
+
+def relabel_seed(env, policy, cfg: DaggerConfig, seed: int) -> tuple[dict, list]:
+    """The policy's rollout of ``seed`` and its takeovers: (log record, [(meta, frames)])."""
+    t0 = time.perf_counter()
+    record, snaps, view = rollout(env, policy, seed, cfg.split, cfg.policy_steps)
+    scene = env.unwrapped.world.scene
+    goal = scene.objects[env.unwrapped.goal_index]
+    base_meta = {
+        "instruction": record.pop("instruction"),
+        "object": goal.name,
+        "category": goal.category,
+        "layer": int(goal.layer),
+        "shelf_variant": scene.shelf_variant,
+        "seed": int(seed),
+        "split": cfg.split,
+        "perturbation": None,
+        "perturbation_step": None,
+        "view": view,
+    }
+    record.update(category=goal.category, layer=int(goal.layer), takeovers=[])
+    episodes = []
+    if not record["policy_success"]:
+        starts = sorted({max(0, len(snaps) - b) for b in cfg.backs})
+        for start in starts:
+            outcome, frames = takeover(env, snaps[start], seed, cfg.expert_steps)
+            store = frames is not None and (outcome["success"] or cfg.keep_failures)
+            record["takeovers"].append({"step": start, **outcome, "stored": store})
+            if store:
+                meta = {**base_meta, "success": outcome["success"], "failure": outcome["failure"],
+                        "steps": outcome["steps"]}  # fmt: skip
+                meta["takeover"] = {"step": start, "policy_failure": record["policy_failure"],
+                                    "policy_steps": record["policy_steps"]}  # fmt: skip
+                episodes.append((meta, frames))
+    record["wall_s"] = round(time.perf_counter() - t0, 3)
+    return record, episodes
+
+
+_POLICY_CACHE: dict = {}
+
+
+def _job(job: tuple[DaggerConfig, int]) -> tuple[dict, list]:
+    """One seed in a worker process: its env and policy are built once and kept."""
+    cfg, seed = job
+    policy = _POLICY_CACHE.get(cfg.policy)
+    if policy is None:
+        import torch
+
+        from spacedex.evaluation.policies import checkpoint_dir
+        from spacedex.policy import load_policy
+
+        torch.set_num_threads(1)  # one thread per worker: the workers share the cores
+        policy = _POLICY_CACHE[cfg.policy] = load_policy(checkpoint_dir(cfg.policy)).eval()
+    env = _env(cfg.resolution, cfg.policy_steps + cfg.expert_steps)
+    try:
+        return relabel_seed(env, policy, cfg, seed)
+    except Exception as e:  # a crash in one seed is logged, not fatal to the run
+        err = "".join(traceback.format_exception_only(type(e), e)).strip()
+        return {"seed": seed, "error": err, "takeovers": []}, []
+
+
+# -- the run ----------------------------------------------------------------------------------
+def _prepare(cfg: DaggerConfig) -> None:
+    """Copy the base dataset in (once, atomically) and pin the settings."""
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    if cfg.base is not None and not (cfg.out / ZARR_NAME).exists():
+        src = cfg.base / ZARR_NAME
+        if not src.is_dir():
+            raise InputError(f"--base {cfg.base}: no {ZARR_NAME} there")
+        tmp = cfg.out / (ZARR_NAME + ".copying")
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(src, tmp)
+        tmp.rename(cfg.out / ZARR_NAME)
+    path, mine = cfg.out / CONFIG_NAME, cfg.settings()
+    if path.is_file():
+        stored = json.loads(path.read_text())
+        diff = {k: (stored.get(k), v) for k, v in mine.items() if stored.get(k) != v}
+        if diff:
+            text = ", ".join(f"{k}: {a!r} stored, {b!r} asked" for k, (a, b) in diff.items())
+            raise InputError(f"{cfg.out} was relabelled with other settings ({text})")
+    else:
+        atomic_write_json(path, mine)
+
+
+def run(cfg: DaggerConfig, progress: bool = True) -> dict[str, Any]:
+    """Relabel every seed of the range (resuming); the summary."""
+    from tqdm import tqdm
+
+    from spacedex.data import DatasetWriter
+    from spacedex.data.stats import load_stats
+    from spacedex.evaluation.policies import checkpoint_dir
+    from spacedex.sim.config import SimConfig
+
+    t_start = time.perf_counter()
+    checkpoint_dir(cfg.policy)  # a clear error before any work
+    _prepare(cfg)
+    log_path = cfg.out / LOG_NAME
+    done = {int(r["seed"]) for r in read_jsonl(log_path)}
+    todo = [s for s in range(cfg.seed_start, cfg.seed_stop) if s not in done]
+    stored_now = 0
+    with DatasetWriter(cfg.out, cfg.resolution, SimConfig().control_hz) as writer:
+        # Episodes committed before a kill whose seed was not yet logged: do not store twice.
+        stored_seeds = {int(m["seed"]) for m in writer.root.attrs["episodes"][: writer.n_episodes]
+                        if "takeover" in m}  # fmt: skip
+        todo = [s for s in todo if s not in stored_seeds]
+        bar = tqdm(total=len(todo), disable=not progress, desc="dagger", unit="seed",
+                   dynamic_ncols=True)  # fmt: skip
+        jobs = [(cfg, s) for s in todo]
+        pool = None
+        if cfg.workers > 1:
+            import multiprocessing as mp
+
+            pool = mp.get_context("spawn").Pool(cfg.workers)
+        try:
+            results = pool.imap(_job, jobs) if pool else map(_job, jobs)
+            for record, episodes in results:  # in seed order
+                for meta, frames in episodes:
+                    writer.add_episode(frames, meta)
+                stored_now += len(episodes)
+                append_jsonl(log_path, record)
+                bar.set_postfix(stored=stored_now, refresh=False)
+                bar.update()
+        finally:
+            if pool is not None:
+                pool.terminate()
+                pool.join()
+            bar.close()
+        n_frames, n_episodes = writer.n_frames, writer.n_episodes
+    if n_episodes:
+        load_stats(cfg.out)
+    return summarize(read_jsonl(log_path), n_episodes, n_frames, stored_now,
+                     time.perf_counter() - t_start)  # fmt: skip
+
+
+def summarize(log: list[dict], n_episodes: int, n_frames: int, stored_now: int, wall_s: float):
+    ran = [r for r in log if "error" not in r]
+    takeovers = [t for r in ran for t in r["takeovers"]]
+    return {
+        "seeds": len(log),
+        "seed_errors": len(log) - len(ran),
+        "policy_successes": sum(r["policy_success"] for r in ran),
+        "policy_failures": dict(
+            collections.Counter(r["policy_failure"] for r in ran if not r["policy_success"])
+        ),  # fmt: skip
+        "takeovers": len(takeovers),
+        "takeover_successes": sum(t["success"] for t in takeovers),
+        "takeover_failures": dict(
+            collections.Counter(t["failure"] for t in takeovers if not t["success"])
+        ),  # fmt: skip
+        "stored_this_run": stored_now,
+        "dataset_episodes": n_episodes,
+        "dataset_frames": n_frames,
+        "wall_s": round(wall_s, 2),
+    }
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="spacedex dagger", description=__doc__.splitlines()[0])
+    p.add_argument("--policy", required=True, help="checkpoint directory (or a training run)")
+    p.add_argument("--out", required=True, help="dataset directory (created; resumed if present)")
+    p.add_argument("--seeds", required=True, help="scene seed range A:B (B exclusive)")
+    p.add_argument("--base", help="dataset directory to copy into --out first (the demos)")
+    p.add_argument("--split", default="train", help="object split: train or unseen")
+    p.add_argument("--back", default="8,24",
+                   help="comma-separated steps before the policy's failure to take over at")  # fmt: skip
+    p.add_argument("--resolution", "--image-size", dest="resolution", type=int, default=128)
+    p.add_argument("--policy-steps", type=int, default=300, help="the policy's step budget")
+    p.add_argument("--expert-steps", type=int, default=300, help="each takeover's step budget")
+    p.add_argument("--workers", type=int, default=1, help="parallel simulation processes")
+    p.add_argument("--keep-failures", action="store_true", help="also store failed takeovers")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def parse_args(argv: list[str]) -> tuple[DaggerConfig, bool]:
+    from spacedex.sim.config import SPLITS
+
+    try:
+        a = build_parser().parse_args(argv)
+    except SystemExit as e:
+        if e.code == 0:
+            raise
+        raise InputError("invalid arguments (see usage above)") from None
+    start, stop = _parse_seeds(a.seeds)
+    if stop is None:
+        raise InputError(f"--seeds {a.seeds!r}: expected a closed range A:B")
+    try:
+        backs = tuple(int(b) for b in a.back.split(","))
+    except ValueError:
+        raise InputError(
+            f"--back {a.back!r}: expected comma-separated integers, e.g. 8,24"
+        ) from None
+    if not backs or min(backs) < 1:
+        raise InputError(f"--back {a.back!r}: expected step counts >= 1")
+    if a.split not in SPLITS:
+        raise InputError(f"--split {a.split!r}: expected one of {list(SPLITS)}")
+    for name in ("policy_steps", "expert_steps", "workers"):
+        if getattr(a, name) < 1:
+            raise InputError(f"--{name.replace('_', '-')} {getattr(a, name)}: expected >= 1")
+    if not 16 <= a.resolution <= 2048:
+        raise InputError(f"--resolution {a.resolution}: expected 16..2048 pixels")
+    cfg = DaggerConfig(
+        a.policy, Path(a.out), start, stop, Path(a.base) if a.base else None, a.split, backs,
+        a.resolution, a.policy_steps, a.expert_steps, a.workers, a.keep_failures,
+    )  # fmt: skip
+    return cfg, not a.no_progress
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        cfg, progress = parse_args(argv)
+        summary = run(cfg, progress=progress)
+    except SpaceDexError as e:
+        print(f"spacedex dagger: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("spacedex dagger: interrupted; re-run the same command to resume", file=sys.stderr)
+        return 130
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
