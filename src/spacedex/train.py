@@ -179,8 +179,9 @@ def train(
         stats = load_stats(data_dir, horizon=cfg.policy.horizon)
     set_seed(cfg.seed)  # the same seed on every process: identical initial weights
     dataset = SequenceDataset.from_config(data_dir, cfg.policy)
-    if 0 < dataset.image_nbytes <= cfg.cache_images_gb * 1e9:
-        dataset.cache_images()
+    rgb_size = cfg.policy.image_size
+    if 0 < dataset.image_nbytes(rgb_size) <= cfg.cache_images_gb * 1e9:
+        dataset.cache_images(rgb_size)
     global_batch = cfg.batch_size * accelerator.num_processes
     drop_last = len(dataset) >= global_batch
     steps_per_epoch = len(dataset) // global_batch if drop_last else 1

@@ -151,10 +151,24 @@ def test_cached_images_give_the_same_samples(dataset_dir) -> None:
     plain, cached = SequenceDataset(dataset_dir, **kw), SequenceDataset(dataset_dir, **kw)
     cached.cache_images()
     assert list(cached.episode_ids) == [0, 1, 3]
-    assert cached.image_nbytes == len(cached) * 32 * 32 * 7
+    assert cached.image_nbytes() == len(cached) * 32 * 32 * 7
     for i in range(len(plain)):
         a, b = plain[i], cached[i]
         assert all(torch.equal(a[k], b[k]) for k in a), i
+
+
+def test_images_cached_at_the_policy_size_reach_the_encoder_unchanged(dataset_dir) -> None:
+    from spacedex.policy.vision import resize_images
+
+    plain = SequenceDataset(dataset_dir, horizon=8, include_failures=True)
+    small = SequenceDataset(dataset_dir, horizon=8, include_failures=True)
+    small.cache_images(rgb_size=20)
+    assert small.image_nbytes(20) == len(small) * (32 * 32 + 6 * 20 * 20)
+    for i in (0, 13, len(plain) - 1):
+        a, b = plain[i], small[i]
+        assert b["head_rgb"].shape == (1, 20, 20, 3) and torch.equal(a["head_mask"], b["head_mask"])
+        for key in ("head_rgb", "wrist_rgb"):  # the policy's resize of either: the same values
+            assert torch.equal(resize_images(a[key], 20), resize_images(b[key], 20)), (i, key)
 
 
 def test_recovery_and_failure_filters(dataset_dir) -> None:

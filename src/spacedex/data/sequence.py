@@ -40,6 +40,16 @@ def window_indices(
     return obs, np.minimum(raw, end - 1), raw >= end
 
 
+def resize_rgb_uint8(rgb: np.ndarray, size: int) -> np.ndarray:
+    """(N, H, W, 3) uint8 -> (N, size, size, 3) uint8 by the resize ``policy.vision`` applies
+    to its inputs (antialiased bilinear on the channels-last view): the same values."""
+    x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2)
+    y = torch.nn.functional.interpolate(
+        x, size=(size, size), mode="bilinear", antialias=True, align_corners=False
+    )
+    return y.permute(0, 2, 3, 1).contiguous().numpy()
+
+
 class SequenceDataset(Dataset):
     def __init__(
         self,
@@ -84,23 +94,31 @@ class SequenceDataset(Dataset):
         self._low = r.low_dim  # actions / proprio / tactile in memory
         self._images: dict[str, np.ndarray] | None = None
 
-    @property
-    def image_nbytes(self) -> int:
-        """Bytes the images this dataset reads take decoded: one head view, its mask, the wrist."""
+    def image_nbytes(self, rgb_size: int | None = None) -> int:
+        """Bytes the images this dataset reads take decoded: one head view, its mask, the wrist
+        (RGB at ``rgb_size`` when given, as :meth:`cache_images` keeps them)."""
         s = self.reader.image_size
-        return len(self._rows) * s * s * (3 + 1 + 3)
+        r = s if rgb_size is None else min(int(rgb_size), s)
+        return len(self._rows) * (s * s + 2 * 3 * r * r)
 
-    def cache_images(self) -> None:
+    def cache_images(self, rgb_size: int | None = None) -> None:
         """Decode every kept episode's images of its training view into memory, once.
 
         Decoding zarr chunks costs about as much as a small model's training step on CPU; with
         the images in RAM (``image_nbytes``) the loader stops being the bottleneck.
+        ``rgb_size`` (the policy's ``image_size``) keeps the RGB images resized to it, by the
+        policy's own uint8 antialiased resize, so a sample reaches the encoder unchanged while
+        taking a fraction of the memory (masks stay full size: the policy resizes them as 0/1).
         Cache row j holds dataset row ``self._rows[j]`` (sample j's frame).
         """
-        parts = [
-            self._read_images(int(self.episode_ids[k]), int(self.views[k]), slice(s, e))
-            for k, (s, e) in enumerate(zip(self._starts, self._ends, strict=True))
-        ]
+        size = None if rgb_size is None or rgb_size >= self.reader.image_size else int(rgb_size)
+        parts = []
+        for k, (s, e) in enumerate(zip(self._starts, self._ends, strict=True)):
+            part = self._read_images(int(self.episode_ids[k]), int(self.views[k]), slice(s, e))
+            if size is not None:
+                for key in ("head_rgb", "wrist_rgb"):
+                    part[key] = resize_rgb_uint8(part[key], size)
+            parts.append(part)
         self._images = {key: np.concatenate([p[key] for p in parts]) for key in IMAGE_KEYS}
 
     def _read_images(self, episode: int, view: int, rows: slice) -> dict[str, np.ndarray]:
