@@ -48,7 +48,7 @@ def expert_path(env, seed: int, split: str, max_steps: int):
 
 
 def policy_path(env, policy, seed: int, split: str, max_steps: int):
-    record, snaps, _ = dagger.rollout(env, policy, seed, split, max_steps)
+    record, snaps = dagger.rollout(env, policy, seed, split, max_steps)
     u, site = env.unwrapped, env.unwrapped.world.robot.grasp_site
     path, joints = [], []
     for snap in snaps:

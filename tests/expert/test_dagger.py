@@ -55,7 +55,7 @@ def test_takeovers_start_at_the_policys_states_and_resume(tmp_path, checkpoint) 
     from spacedex.policy import load_policy
 
     env = _env(32, 14)
-    again, snaps, _ = D.rollout(env, load_policy(checkpoint), 3, "train", 8)
+    again, snaps = D.rollout(env, load_policy(checkpoint), 3, "train", 8)
     assert again["policy_steps"] == t
     for k, m in enumerate(taken):
         obs = env.unwrapped.restore(snaps[m["takeover"]["step"]])

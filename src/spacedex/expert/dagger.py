@@ -70,8 +70,10 @@ class DaggerConfig:
 
 
 # -- one seed -------------------------------------------------------------------------------
-def rollout(env, policy, seed: int, split: str, max_steps: int) -> tuple[dict, list, int]:
-    """Run ``policy`` from the reset of ``seed``: (record, snapshot before each step, view)."""
+def rollout(env, policy, seed: int, split: str, max_steps: int) -> tuple[dict, list]:
+    """Run ``policy`` from the reset of ``seed``: (record, the snapshot before each step).
+
+    The record holds the outcome, the step count and the head ``view`` the policy ran on."""
     obs, _ = env.reset(seed=seed, options={"split": split})
     u = env.unwrapped
     u.set_goal(u.world.scene.subtasks[0])
@@ -105,10 +107,10 @@ def rollout(env, policy, seed: int, split: str, max_steps: int) -> tuple[dict, l
         "view": view,
         "instruction": obs["instruction"],
     }
-    return record, snaps, view
+    return record, snaps
 
 
-def takeover(env, snap, seed: int, max_steps: int) -> tuple[dict, dict | None]:
+def takeover(env, snap, max_steps: int) -> tuple[dict, dict | None]:
     """Restore ``snap`` and let the expert finish: (outcome, frames from the restored state)."""
     from spacedex.expert.side_grasp import SideGrasp
 
@@ -148,7 +150,7 @@ def takeover(env, snap, seed: int, max_steps: int) -> tuple[dict, dict | None]:
 def relabel_seed(env, policy, cfg: DaggerConfig, seed: int) -> tuple[dict, list]:
     """The policy's rollout of ``seed`` and its takeovers: (log record, [(meta, frames)])."""
     t0 = time.perf_counter()
-    record, snaps, view = rollout(env, policy, seed, cfg.split, cfg.policy_steps)
+    record, snaps = rollout(env, policy, seed, cfg.split, cfg.policy_steps)
     scene = env.unwrapped.world.scene
     goal = scene.objects[env.unwrapped.goal_index]
     base_meta = {
@@ -161,15 +163,16 @@ def relabel_seed(env, policy, cfg: DaggerConfig, seed: int) -> tuple[dict, list]
         "split": cfg.split,
         "perturbation": None,
         "perturbation_step": None,
-        "view": view,
+        "view": record["view"],
     }
     record.update(category=goal.category, layer=int(goal.layer), takeovers=[])
     episodes = []
     if not record["policy_success"]:
         starts = sorted({max(0, len(snaps) - b) for b in cfg.backs})
         for start in starts:
-            outcome, frames = takeover(env, snaps[start], seed, cfg.expert_steps)
-            store = frames is not None and (outcome["success"] or cfg.keep_failures)
+            outcome, frames = takeover(env, snaps[start], cfg.expert_steps)
+            kept = outcome["success"] or cfg.keep_failures
+            store = frames is not None and outcome["steps"] > 0 and kept
             record["takeovers"].append({"step": start, **outcome, "stored": store})
             if store:
                 meta = {**base_meta, "success": outcome["success"], "failure": outcome["failure"],
