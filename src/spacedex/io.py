@@ -80,3 +80,29 @@ def read_jsonl(path: str | os.PathLike) -> list[dict]:
         except json.JSONDecodeError:
             continue
     return out
+
+
+def pin_settings(path: str | os.PathLike, settings: dict, keys=None) -> None:
+    """Write ``settings`` to ``path`` on a job's first run; on a resume, refuse other values.
+
+    ``keys`` limits the comparison (default: every key of ``settings``). The error names each
+    differing key with its stored and asked value.
+    """
+    from spacedex.errors import InputError
+
+    path = Path(path)
+    if not path.is_file():
+        atomic_write_json(path, settings)
+        return
+    try:
+        stored = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise InputError(f"{path} cannot be read ({e}); delete it to start over") from e
+    keys = list(settings) if keys is None else list(keys)
+    diff = {k: (stored.get(k), settings[k]) for k in keys if stored.get(k) != settings[k]}
+    if diff:
+        text = ", ".join(f"{k}: {a!r} stored, {b!r} asked" for k, (a, b) in diff.items())
+        raise InputError(
+            f"{path.parent} was written with other settings ({text}); resume with the stored "
+            "values or use a new directory"
+        )

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from spacedex.errors import InputError, SpaceDexError
-from spacedex.io import append_jsonl, atomic_write_json, read_jsonl
+from spacedex.io import append_jsonl, pin_settings, read_jsonl
 
 LOG_NAME = "collection_log.jsonl"
 CONFIG_NAME = "collect_config.json"
@@ -233,25 +233,6 @@ def _attempt(job: tuple[int, str, float, int, int]) -> tuple[dict, dict | None]:
 
 
 # -- the collection loop ----------------------------------------------------------------------
-def _check_settings(cfg: CollectConfig) -> None:
-    path = cfg.out / CONFIG_NAME
-    mine = cfg.settings()
-    if path.is_file():
-        try:
-            stored = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise InputError(f"{path} cannot be read ({e}); delete it to start over") from e
-        diff = {k: (stored.get(k), mine[k]) for k in RESUME_KEYS if stored.get(k) != mine[k]}
-        if diff:
-            text = ", ".join(f"{k}: {a!r} stored, {b!r} asked" for k, (a, b) in diff.items())
-            raise InputError(
-                f"{cfg.out} was collected with other settings ({text}); resume with the stored "
-                "values or collect into a new directory"
-            )
-    else:
-        atomic_write_json(path, mine)
-
-
 def _seed_iter(cfg: CollectConfig, done: set[int]) -> Iterator[int]:
     s = cfg.seed_start
     while cfg.seed_stop is None or s < cfg.seed_stop:
@@ -272,7 +253,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     log_path = cfg.out / LOG_NAME
     control_hz = SimConfig().control_hz
     with DatasetWriter(cfg.out, cfg.resolution, control_hz) as writer:
-        _check_settings(cfg)
+        pin_settings(cfg.out / CONFIG_NAME, cfg.settings(), RESUME_KEYS)
         stored = writer.root.attrs["episodes"][: writer.n_episodes]
         logged = {int(r["seed"]) for r in read_jsonl(log_path)}
         # The log line follows the commit: a kill between the two leaves a stored, unlogged

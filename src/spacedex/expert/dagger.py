@@ -34,7 +34,7 @@ import numpy as np
 
 from spacedex.errors import InputError, SpaceDexError
 from spacedex.expert.collect import FRAME_KEYS, _env, _parse_seeds
-from spacedex.io import append_jsonl, atomic_write_json, read_jsonl
+from spacedex.io import append_jsonl, pin_settings, read_jsonl
 
 LOG_NAME = "dagger_log.jsonl"
 CONFIG_NAME = "dagger_config.json"
@@ -219,15 +219,7 @@ def _prepare(cfg: DaggerConfig) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
         shutil.copytree(src, tmp)
         tmp.rename(cfg.out / ZARR_NAME)
-    path, mine = cfg.out / CONFIG_NAME, cfg.settings()
-    if path.is_file():
-        stored = json.loads(path.read_text())
-        diff = {k: (stored.get(k), v) for k, v in mine.items() if stored.get(k) != v}
-        if diff:
-            text = ", ".join(f"{k}: {a!r} stored, {b!r} asked" for k, (a, b) in diff.items())
-            raise InputError(f"{cfg.out} was relabelled with other settings ({text})")
-    else:
-        atomic_write_json(path, mine)
+    pin_settings(cfg.out / CONFIG_NAME, cfg.settings())
 
 
 def run(cfg: DaggerConfig, progress: bool = True) -> dict[str, Any]:
