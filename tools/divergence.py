@@ -22,17 +22,15 @@ import torch
 
 import spacedex  # noqa: F401  (headless GL before mujoco)
 from spacedex.expert import dagger
-from spacedex.expert.collect import _env, _parse_seeds
+from spacedex.expert.collect import _env, _parse_seeds, start_first_subtask
 from spacedex.expert.side_grasp import SideGrasp
 from spacedex.policy import load_policy
 from spacedex.sim.robot import N_ARM
 
 
 def expert_path(env, seed: int, split: str, max_steps: int):
-    obs, _ = env.reset(seed=seed, options={"split": split})
+    obs = start_first_subtask(env, seed, split)
     u = env.unwrapped
-    u.set_goal(u.world.scene.subtasks[0])
-    obs = u.observe()
     expert, site = SideGrasp(), u.world.robot.grasp_site
     expert.reset(env)
     path, joints, phases, info = [], [], {}, {"failure": "timeout"}

@@ -120,6 +120,12 @@ def validate_episode_meta(meta: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def largest_mask_view(head_mask: np.ndarray) -> int:
+    """The head view (index) where the target's mask covers most pixels: (3, H, W) -> 0..2."""
+    mask = np.asarray(head_mask)
+    return int(mask.reshape(mask.shape[0], -1).sum(1).argmax())
+
+
 def is_recovery(meta: dict[str, Any]) -> bool:
     """A recovery demonstration: an injected perturbation followed by a correction."""
     return meta.get("perturbation") is not None

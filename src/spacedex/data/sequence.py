@@ -24,7 +24,7 @@ import torch
 from torch.utils.data import Dataset
 
 from spacedex.data.reader import DatasetReader
-from spacedex.data.schema import FRONT_VIEW, IMAGE_KEYS, is_recovery
+from spacedex.data.schema import FRONT_VIEW, IMAGE_KEYS, is_recovery, largest_mask_view
 from spacedex.errors import InputError
 
 if TYPE_CHECKING:  # the data stage does not import the policy at run time
@@ -155,8 +155,7 @@ class SequenceDataset(Dataset):
             return FRONT_VIEW
         if meta.get("view") is not None:
             return int(meta["view"])
-        mask = self.reader.read("head_mask", first_row)  # (3, H, W)
-        return int(mask.reshape(mask.shape[0], -1).sum(1).argmax())
+        return largest_mask_view(self.reader.read("head_mask", first_row))
 
     def __len__(self) -> int:
         return len(self._rows)

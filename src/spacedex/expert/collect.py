@@ -140,6 +140,17 @@ def make_expert(seed: int, perturbation: str | None):
     return RecoveryWrapper(expert, perturbation, rng_seed=seed) if perturbation else expert
 
 
+def start_first_subtask(env, seed: int, split: str) -> dict:
+    """Reset to scene ``seed`` with its first sub-task as the goal; the observation.
+
+    One demonstration is one grasp: the scene's first sub-task by ground truth, a blocker when
+    the target is blocked, as the agent runs the controller once per sub-task.
+    """
+    env.reset(seed=seed, options={"split": split})
+    env.unwrapped.set_goal(env.unwrapped.world.scene.subtasks[0])
+    return env.unwrapped.observe()
+
+
 def run_episode(
     env, seed: int, split: str, recovery_fraction: float, perturbation: str | None = "auto"
 ) -> tuple[dict, dict | None]:
@@ -155,12 +166,8 @@ def run_episode(
         choose_perturbation(seed, recovery_fraction) if perturbation == "auto" else perturbation
     )
     t0 = time.perf_counter()
-    obs, info = env.reset(seed=seed, options={"split": split})
+    obs = start_first_subtask(env, seed, split)
     scene = env.unwrapped.world.scene
-    # One demonstration is one grasp: the scene's first sub-task by ground truth, a blocker when
-    # the target is blocked, as the agent runs the controller once per sub-task.
-    env.unwrapped.set_goal(scene.subtasks[0])
-    obs = env.unwrapped.observe()
     goal = scene.objects[env.unwrapped.goal_index]
     record: dict[str, Any] = {
         "instruction": obs["instruction"],

@@ -32,8 +32,9 @@ from typing import Any
 
 import numpy as np
 
+from spacedex.data.schema import largest_mask_view
 from spacedex.errors import InputError, SpaceDexError
-from spacedex.expert.collect import FRAME_KEYS, _env, _parse_seeds
+from spacedex.expert.collect import FRAME_KEYS, _env, _parse_seeds, start_first_subtask
 from spacedex.io import append_jsonl, pin_settings, read_jsonl
 
 LOG_NAME = "dagger_log.jsonl"
@@ -74,12 +75,9 @@ def rollout(env, policy, seed: int, split: str, max_steps: int) -> tuple[dict, l
     """Run ``policy`` from the reset of ``seed``: (record, the snapshot before each step).
 
     The record holds the outcome, the step count and the head ``view`` the policy ran on."""
-    obs, _ = env.reset(seed=seed, options={"split": split})
+    obs = start_first_subtask(env, seed, split)
     u = env.unwrapped
-    u.set_goal(u.world.scene.subtasks[0])
-    obs = u.observe()
-    mask = np.asarray(obs["head_mask"])
-    view = int(mask.reshape(mask.shape[0], -1).sum(1).argmax())  # the dataset's view rule
+    view = largest_mask_view(obs["head_mask"])  # the dataset's view rule
     n_exec, n_obs = int(policy.cfg.n_action_steps), int(policy.cfg.n_obs_steps)
     history: collections.deque = collections.deque(maxlen=n_obs)
     snaps: list = []
