@@ -41,13 +41,12 @@ def window_indices(
 
 
 def resize_rgb_uint8(rgb: np.ndarray, size: int) -> np.ndarray:
-    """(N, H, W, 3) uint8 -> (N, size, size, 3) uint8 by the resize ``policy.vision`` applies
-    to its inputs (antialiased bilinear on the channels-last view): the same values."""
+    """(N, H, W, 3) uint8 -> (N, size, size, 3) uint8 by the resize the policy applies to its
+    inputs (``policy.vision.resize_uint8`` on the channels-last view): the same values."""
+    from spacedex.policy.vision import resize_uint8  # only when caching for a policy's size
+
     x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2)
-    y = torch.nn.functional.interpolate(
-        x, size=(size, size), mode="bilinear", antialias=True, align_corners=False
-    )
-    return y.permute(0, 2, 3, 1).contiguous().numpy()
+    return resize_uint8(x, size).permute(0, 2, 3, 1).contiguous().numpy()
 
 
 class SequenceDataset(Dataset):

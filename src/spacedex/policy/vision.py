@@ -70,17 +70,21 @@ def _freeze_unused(model: Dinov2Model) -> Dinov2Model:
     return model
 
 
-def _resize_uint8(x: torch.Tensor, size: int) -> torch.Tensor:
-    """(N, C, H, W) uint8 -> (N, C, size, size) float in [0, 1].
+def resize_uint8(x: torch.Tensor, size: int) -> torch.Tensor:
+    """(N, C, H, W) uint8 -> (N, C, size, size) uint8, antialiased bilinear (unchanged at size).
 
-    Resizing in uint8 (antialiased bilinear) takes torch's vectorised uint8 path, an order of
-    magnitude faster on CPU than resizing float images; the rounding error is below 1/255.
+    Resizing in uint8 takes torch's vectorised uint8 path, an order of magnitude faster on CPU
+    than resizing float images; the rounding error is below 1/255. The training image cache
+    (``SequenceDataset.cache_images``) resizes with this too, so cached images are the same.
     """
-    if x.shape[-2:] != (size, size):
-        x = F.interpolate(
-            x, size=(size, size), mode="bilinear", antialias=True, align_corners=False
-        )
-    return x.float().div_(255.0)
+    if x.shape[-2:] == (size, size):
+        return x
+    return F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
+
+
+def _resize_uint8(x: torch.Tensor, size: int) -> torch.Tensor:
+    """(N, C, H, W) uint8 -> (N, C, size, size) float in [0, 1]."""
+    return resize_uint8(x, size).float().div_(255.0)
 
 
 def resize_images(rgb: torch.Tensor, size: int) -> torch.Tensor:
