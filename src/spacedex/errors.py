@@ -1,5 +1,11 @@
 """Exceptions raised at SpaceDex's boundaries, each naming the bad input and what was expected."""
 
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from typing import Any
+
 
 class SpaceDexError(Exception):
     """Base class for every error SpaceDex raises on purpose."""
@@ -11,3 +17,18 @@ class ConfigError(SpaceDexError, ValueError):
 
 class InputError(SpaceDexError, ValueError):
     """An argument passed at runtime (action, option, file) is invalid."""
+
+
+def run_job(
+    prog: str, work: Callable[[], Any], interrupted: str = "re-run the same command to resume"
+) -> tuple[int, Any]:
+    """(exit code, result) of a command's ``work``: 0 and its result; 2 after printing a
+    SpaceDexError; 130 after Ctrl-C, saying how to resume (``interrupted``)."""
+    try:
+        return 0, work()
+    except SpaceDexError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2, None
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; {interrupted}", file=sys.stderr)
+        return 130, None

@@ -34,7 +34,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from spacedex.errors import InputError, SpaceDexError
+from spacedex.errors import InputError, SpaceDexError, run_job
 from spacedex.io import atomic_write_json, atomic_write_text, read_jsonl
 
 STAGES = ("collect", "train", "eval", "report")
@@ -457,14 +457,9 @@ def reproduce(args: argparse.Namespace) -> dict[str, Any]:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
-    try:
-        summary = reproduce(args)
-    except SpaceDexError as e:
-        print(f"spacedex reproduce: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("spacedex reproduce: interrupted; rerun the same command to resume", file=sys.stderr)
-        return 130
+    rc, summary = run_job("spacedex reproduce", lambda: reproduce(args))
+    if rc:
+        return rc
     print(json.dumps(summary, indent=2))
     return 0
 

@@ -30,7 +30,7 @@ import torch
 from torch.utils.data import DataLoader, Sampler
 
 from spacedex.config import Config, check_choice, check_range, get_preset, parse_overrides
-from spacedex.errors import ConfigError, InputError, SpaceDexError
+from spacedex.errors import ConfigError, InputError, SpaceDexError, run_job
 from spacedex.io import append_jsonl, atomic_write_json, atomic_write_text, read_jsonl
 from spacedex.policy.config import PolicyConfig
 
@@ -350,18 +350,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     args = parser.parse_args(argv)
-    try:
+
+    def work() -> dict:
         cfg = build_config(args.preset, parse_overrides(args.overrides), args.max_steps)
-        summary = train(cfg, args.data, args.out, progress=not args.no_progress)
-    except SpaceDexError as e:
-        print(f"spacedex train: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(
-            "spacedex train: interrupted; state saved, re-run the command to resume",
-            file=sys.stderr,
-        )
-        return 130
+        return train(cfg, args.data, args.out, progress=not args.no_progress)
+
+    rc, summary = run_job("spacedex train", work, "state saved, re-run the command to resume")
+    if rc:
+        return rc
     if int(os.environ.get("RANK", "0")) == 0:  # one summary line under `accelerate launch`
         print(json.dumps(summary))
     return 0

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from spacedex.errors import InputError, SpaceDexError
+from spacedex.errors import InputError, run_job
 from spacedex.io import append_jsonl, pin_settings, read_jsonl
 
 LOG_NAME = "collection_log.jsonl"
@@ -367,15 +367,15 @@ def summarize(
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    try:
+
+    def work() -> tuple[CollectConfig, dict[str, Any]]:
         cfg, progress = parse_args(argv)
-        summary = collect(cfg, progress=progress)
-    except SpaceDexError as e:
-        print(f"spacedex collect: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("spacedex collect: interrupted; re-run the same command to resume", file=sys.stderr)
-        return 130
+        return cfg, collect(cfg, progress=progress)
+
+    rc, result = run_job("spacedex collect", work)
+    if rc:
+        return rc
+    cfg, summary = result
     print(json.dumps(summary))
     if not summary["complete"]:
         print(

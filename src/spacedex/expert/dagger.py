@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from spacedex.data.schema import largest_mask_view
-from spacedex.errors import InputError, SpaceDexError
+from spacedex.errors import InputError, run_job
 from spacedex.expert.collect import FRAME_KEYS, _env, _parse_seeds, start_first_subtask
 from spacedex.io import append_jsonl, pin_settings, read_jsonl
 
@@ -346,15 +346,14 @@ def parse_args(argv: list[str]) -> tuple[DaggerConfig, bool]:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    try:
+
+    def work() -> dict[str, Any]:
         cfg, progress = parse_args(argv)
-        summary = run(cfg, progress=progress)
-    except SpaceDexError as e:
-        print(f"spacedex dagger: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("spacedex dagger: interrupted; re-run the same command to resume", file=sys.stderr)
-        return 130
+        return run(cfg, progress=progress)
+
+    rc, summary = run_job("spacedex dagger", work)
+    if rc:
+        return rc
     print(json.dumps(summary))
     return 0
 
