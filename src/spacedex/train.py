@@ -133,7 +133,11 @@ def _prune(folder: Path, keep: int) -> None:
 
 
 def _init_weights(policy: torch.nn.Module, init_from: str) -> None:
-    """Copy a checkpoint's weights into ``policy``; refuse one of another architecture."""
+    """Copy a checkpoint's weights into ``policy``; refuse one of another architecture.
+
+    Tensors of modules the checkpoint lacks (a token this run's config adds, such as the mask
+    geometry token) keep their fresh initialisation and are listed; everything else must match.
+    """
     from spacedex.policy import load_policy
 
     path = Path(init_from)
@@ -141,13 +145,21 @@ def _init_weights(policy: torch.nn.Module, init_from: str) -> None:
         raise InputError(f"init_from={init_from!r}: no such checkpoint directory")
     source = load_policy(path)
     try:
-        policy.load_state_dict(source.state_dict(), strict=True)
+        result = policy.load_state_dict(source.state_dict(), strict=False)
     except RuntimeError as e:
         first = str(e).strip().splitlines()[:3]
         raise InputError(
             f"init_from={init_from!r} holds another architecture than this run's policy "
             f"({' '.join(first)[:300]}); use a checkpoint of the same preset and sizes"
         ) from e
+    if result.unexpected_keys:
+        raise InputError(
+            f"init_from={init_from!r} holds another architecture than this run's policy: it has "
+            f"tensors this policy lacks, {sorted(result.unexpected_keys)[:6]}"
+        )
+    if result.missing_keys:
+        modules = sorted({k.rsplit(".", 2)[0] for k in result.missing_keys})
+        print(f"init_from: {len(result.missing_keys)} tensors start fresh, in {modules}")
 
 
 def train(

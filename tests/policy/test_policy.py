@@ -24,9 +24,36 @@ def test_token_counts_follow_config(tiny_policy: SpaceDexPolicy) -> None:
     cfg = tiny_policy.cfg
     batch = make_batch(cfg, b=2)
     enc = tiny_policy.encode(batch)
-    # wrist + head patch tokens, one proprio and one tactile token
-    assert enc.tokens.shape == (2, 2 * cfg.n_patches + 2, cfg.d_model)
+    # wrist + head patch tokens, the mask geometry, one proprio and one tactile token
+    assert cfg.mask_geometry_token
+    assert enc.tokens.shape == (2, 2 * cfg.n_patches + 3, cfg.d_model)
     assert enc.bias.shape == enc.tokens.shape[:2]
+    plain = make_tiny_policy(mask_geometry_token=False)
+    assert plain.encode(batch).tokens.shape[1] == 2 * cfg.n_patches + 2
+    assert plain.obs_encoder.geometry_proj is None
+
+
+def test_mask_geometry_reads_position_and_size_at_any_resolution() -> None:
+    from spacedex.policy.vision import mask_geometry
+
+    m = torch.zeros(2, 20, 40, dtype=torch.uint8)
+    m[0, 5:10, 10:30] = 1  # rows 5-9, cols 10-29; m[1] is empty
+    g = mask_geometry(m)
+    xs, ys = torch.linspace(-1, 1, 40), torch.linspace(-1, 1, 20)
+    want = [
+        1.0,
+        (100 / 800) ** 0.5,
+        xs[10:30].mean(),
+        ys[5:10].mean(),
+        xs[10],
+        ys[5],
+        xs[29],
+        ys[9],
+    ]
+    assert torch.allclose(g[0], torch.tensor(want), atol=1e-6)
+    assert torch.equal(g[1], torch.zeros(8))
+    big = m.repeat_interleave(2, 1).repeat_interleave(2, 2)  # the same masks at 2x resolution
+    assert torch.allclose(mask_geometry(big), g, atol=2 / 40)
 
 
 def test_paper_preset_dimensions_on_meta_device() -> None:
@@ -165,10 +192,11 @@ def test_camera_dropout_masks_head_tokens() -> None:
     assert not keep.any()
     enc = p.encode(batch, keep)
     n = p.cfg.n_patches
-    assert torch.isinf(enc.bias[:, n : 2 * n]).all()
-    assert torch.isfinite(enc.bias[:, :n]).all() and torch.isfinite(enc.bias[:, 2 * n :]).all()
-    # With the head dropped, the head image cannot influence the encoding.
-    batch2 = dict(batch, head_rgb=255 - batch["head_rgb"])
+    head = slice(n, 2 * n + 1)  # head patches and the mask geometry token
+    assert torch.isinf(enc.bias[:, head]).all()
+    assert torch.isfinite(enc.bias[:, :n]).all() and torch.isfinite(enc.bias[:, head.stop :]).all()
+    # With the head dropped, neither the head image nor its mask can influence the encoding.
+    batch2 = dict(batch, head_rgb=255 - batch["head_rgb"], head_mask=1 - batch["head_mask"])
     e2 = p.encode(batch2, keep)
     wrist = slice(0, n)
     assert torch.allclose(enc.tokens[:, wrist], e2.tokens[:, wrist], atol=1e-6)
@@ -290,6 +318,20 @@ def test_checkpoints_without_an_action_frame_load_as_absolute(tmp_path) -> None:
     assert load_policy(tmp_path / "old").cfg.action_frame == "absolute"
 
 
+def test_checkpoints_without_a_geometry_token_field_load_without_one(tmp_path) -> None:
+    import json
+
+    old = make_tiny_policy(mask_geometry_token=False)
+    old.save_pretrained(tmp_path / "old")
+    meta = json.loads((tmp_path / "old" / "config.json").read_text())
+    del meta["config"]["mask_geometry_token"]  # as written before the field existed
+    (tmp_path / "old" / "config.json").write_text(json.dumps(meta))
+    loaded = load_policy(tmp_path / "old")
+    assert not loaded.cfg.mask_geometry_token
+    obs = make_obs(old.cfg)
+    assert np.array_equal(old.predict_chunk(obs, seed=1), loaded.predict_chunk(obs, seed=1))
+
+
 def test_bad_observations_raise_clear_errors(tiny_policy: SpaceDexPolicy) -> None:
     cfg = tiny_policy.cfg
     good = make_obs(cfg)
@@ -314,7 +356,7 @@ def test_multi_obs_steps() -> None:
     a = p.predict_chunk(make_obs(p.cfg), seed=0)
     assert a.shape == (p.cfg.horizon, 22)
     enc = p.encode(make_batch(p.cfg, b=2))
-    assert enc.tokens.shape[1] == 2 * (2 * p.cfg.n_patches + 2)
+    assert enc.tokens.shape[1] == 2 * (2 * p.cfg.n_patches + 3)  # two steps of 2P + 3 tokens
     with pytest.raises(InputError, match="proprio"):
         p.predict_chunk(make_obs(tiny_config()), seed=0)
 

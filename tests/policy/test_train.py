@@ -156,14 +156,28 @@ def test_init_from_starts_from_a_checkpoint(tmp_path, data_dir) -> None:
     from spacedex.config import parse_overrides
     from spacedex.errors import InputError
 
-    first = build_config("cpu", parse_overrides(TINY), max_steps=3)
+    plain = [*TINY, "policy.mask_geometry_token=false"]
+    first = build_config("cpu", parse_overrides(plain), max_steps=3)
     train(first, data_dir, tmp_path / "a", progress=False)
     # lr 0: the new run's one step changes nothing, so its weights are the source's.
-    over = [*TINY, "lr=0", f"init_from={tmp_path / 'a' / 'latest'}"]
+    over = [*plain, "lr=0", f"init_from={tmp_path / 'a' / 'latest'}"]
     train(build_config("cpu", parse_overrides(over), max_steps=1), data_dir, tmp_path / "b",
           progress=False)  # fmt: skip
     a, b = load_policy(tmp_path / "a").state_dict(), load_policy(tmp_path / "b").state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
+    # A run that adds the geometry token keeps every shared tensor and starts that one fresh.
+    added = [*TINY, "lr=0", f"init_from={tmp_path / 'a' / 'latest'}"]
+    train(build_config("cpu", parse_overrides(added), max_steps=1), data_dir, tmp_path / "e",
+          progress=False)  # fmt: skip
+    e = load_policy(tmp_path / "e").state_dict()
+    assert set(e) - set(a) and all(
+        k.startswith("obs_encoder.geometry_proj.") for k in set(e) - set(a)
+    )
+    assert all(torch.equal(a[k], e[k]) for k in a)
+    with pytest.raises(InputError, match="tensors this policy lacks"):
+        dropped = [*plain, f"init_from={tmp_path / 'e' / 'latest'}"]
+        train(build_config("cpu", parse_overrides(dropped), max_steps=1), data_dir,
+              tmp_path / "f", progress=False)  # fmt: skip
     wider = [*TINY, "policy.d_model=48", f"init_from={tmp_path / 'a' / 'latest'}"]
     with pytest.raises(InputError, match="another architecture"):
         train(build_config("cpu", parse_overrides(wider), max_steps=1), data_dir, tmp_path / "c",

@@ -2,7 +2,11 @@
 
 Token layout for each observation step (concatenated over the n_obs_steps steps):
 
-    [ f'_wrist (P) | f_head (P) | proprio (1) | tactile (1, only with use_tactile) ]
+    [ f'_wrist (P) | f_head (P) | mask geometry (1, only with mask_geometry_token) | proprio (1)
+      | tactile (1, only with use_tactile) ]
+
+The mask geometry token is typed as a head token: it comes from the external camera, so it is
+weighted and dropped with that camera's patches.
 
 With ``conditioning="wrist_xattn"`` the wrist tokens are first refined by
 f'_wrist = f_wrist + Attn(Q=f_wrist, K=V=f_ctx), f_ctx = head + proprio + tactile tokens. With
@@ -25,7 +29,7 @@ from torch import nn
 
 from spacedex.policy.attention import Attention
 from spacedex.policy.config import PolicyConfig
-from spacedex.policy.vision import VisionEncoder
+from spacedex.policy.vision import MASK_GEOMETRY_DIM, VisionEncoder, mask_geometry
 
 TOKEN_WRIST, TOKEN_HEAD, TOKEN_PROPRIO, TOKEN_TACTILE = range(4)
 
@@ -62,6 +66,9 @@ class ObservationEncoder(nn.Module):
         self.vision = VisionEncoder(cfg, load_pretrained)
         self.proprio_proj = _mlp(cfg.proprio_dim, d)
         self.tactile_proj = _mlp(cfg.tactile_dim, d) if cfg.use_tactile else None
+        self.geometry_proj = (
+            _mlp(MASK_GEOMETRY_DIM, d) if cfg.use_mask and cfg.mask_geometry_token else None
+        )
         self.type_embed = nn.Embedding(4, d)
         self.view_embed = nn.Embedding(cfg.n_head_views, d) if cfg.view_embedding else None
         self.step_embed = nn.Parameter(torch.zeros(cfg.n_obs_steps, d))
@@ -69,7 +76,10 @@ class ObservationEncoder(nn.Module):
         self.out_norm = nn.LayerNorm(d)
         n_p = cfg.n_patches
         # Token type ids of one observation step, in the order of the module docstring.
-        types = [TOKEN_WRIST] * n_p + [TOKEN_HEAD] * n_p + [TOKEN_PROPRIO]
+        types = [TOKEN_WRIST] * n_p + [TOKEN_HEAD] * n_p
+        if self.geometry_proj is not None:
+            types.append(TOKEN_HEAD)
+        types.append(TOKEN_PROPRIO)
         if cfg.use_tactile:
             types.append(TOKEN_TACTILE)
         self.register_buffer("token_types", torch.tensor(types), persistent=False)
@@ -91,6 +101,9 @@ class ObservationEncoder(nn.Module):
         flat = lambda x: x.flatten(0, 1)  # noqa: E731 - (B, T, ...) -> (B*T, ...)
         mask = flat(obs["head_mask"]) if cfg.use_mask else None
         f_head, f_wrist = self.vision(flat(obs["head_rgb"]), mask, flat(obs["wrist_rgb"]))
+        if self.geometry_proj is not None:
+            # The centroid means a different place in each view, so it gets the view embedding.
+            f_head = torch.cat([f_head, self.geometry_proj(mask_geometry(mask))[:, None]], dim=1)
         if self.view_embed is not None:
             f_head = f_head + self.view_embed(obs["view"]).repeat_interleave(t, 0)[:, None, :]
         parts = [f_wrist, f_head, self.proprio_proj(flat(obs["proprio"]))[:, None, :]]

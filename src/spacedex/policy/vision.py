@@ -101,6 +101,45 @@ def resize_masks(mask: torch.Tensor, size: int) -> torch.Tensor:
     return _resize_uint8((mask * 255).unsqueeze(1), size)
 
 
+MASK_GEOMETRY_DIM = 8
+
+
+def mask_geometry(mask: torch.Tensor) -> torch.Tensor:
+    """(N, H, W) 0/1 -> (N, 8): present, sqrt(area fraction), centroid (x, y), box (x0, y0, x1, y1).
+
+    Coordinates are pixel centres mapped to [-1, 1] (x right, y down), so the features do not
+    depend on the image size; an empty mask gives all zeros. Hand-written because it is a few
+    reductions that no library exposes for batched tensors.
+    """
+    m = (mask > 0).float()
+    n, h, w = m.shape
+    xs = torch.linspace(-1.0, 1.0, w, device=m.device) if w > 1 else m.new_zeros(1)
+    ys = torch.linspace(-1.0, 1.0, h, device=m.device) if h > 1 else m.new_zeros(1)
+    cols, rows = m.sum(1), m.sum(2)  # (N, W), (N, H)
+    area = cols.sum(1)
+    present = area > 0
+    safe = area.clamp_min(1.0)
+    inf = torch.tensor(float("inf"), device=m.device)
+    x0 = torch.where(cols > 0, xs, inf).amin(1)
+    x1 = torch.where(cols > 0, xs, -inf).amax(1)
+    y0 = torch.where(rows > 0, ys, inf).amin(1)
+    y1 = torch.where(rows > 0, ys, -inf).amax(1)
+    feats = torch.stack(
+        [
+            present.float(),
+            (area / (h * w)).sqrt(),
+            (cols * xs).sum(1) / safe,
+            (rows * ys).sum(1) / safe,
+            x0,
+            y0,
+            x1,
+            y1,
+        ],
+        dim=1,
+    )
+    return torch.where(present[:, None], feats, 0.0)
+
+
 class MaskEncoder(nn.Module):
     """Lightweight conv encoder: one token per DINOv2 patch, so fusion is patch by patch.
 
