@@ -1,6 +1,7 @@
 """Diagnostic: how far a checkpoint's sampled chunks are from the demonstrations it trained on.
 
     python tools/chunk_error.py CHECKPOINT DATASET [--frames 0,30,80] [--episodes 12]
+        [--set num_inference_steps=1]
 
 For a spread of episodes and frames, it samples one chunk from the stored observation and
 prints the mean |sampled - demonstrated| arm-joint error (rad) over the executed prefix
@@ -20,6 +21,7 @@ import numpy as np
 import torch
 
 import spacedex  # noqa: F401  (headless GL before mujoco)
+from spacedex.config import parse_overrides
 from spacedex.data.sequence import SequenceDataset
 from spacedex.policy import load_policy
 
@@ -30,9 +32,10 @@ def main() -> None:
     p.add_argument("dataset")
     p.add_argument("--frames", default="0,30,80")
     p.add_argument("--episodes", type=int, default=12)
+    p.add_argument("--set", nargs="*", default=[], help="run-time policy fields, KEY=VALUE")
     a = p.parse_args()
     torch.set_num_threads(1)
-    policy = load_policy(a.checkpoint).eval()
+    policy = load_policy(a.checkpoint, **parse_overrides(a.set)).eval()
     cfg = policy.cfg
     ds = SequenceDataset.from_config(a.dataset, cfg)
     n_arm, k = cfg.n_arm, cfg.n_action_steps

@@ -374,3 +374,21 @@ def test_config_validation() -> None:
 
 def test_fake_stats_shape() -> None:
     assert fake_stats(tiny_config())["action.min"].shape == (22,)
+
+
+def test_adaln_lowdim_starts_as_the_model_without_it_and_respects_camera_dropout() -> None:
+    plain = make_tiny_policy()
+    film = make_tiny_policy(adaln_lowdim=True)
+    missing = film.load_state_dict(plain.state_dict(), strict=False).missing_keys
+    assert missing and all(k.startswith("dit.lowdim_embed.") for k in missing)
+    obs = make_obs(plain.cfg)
+    # The zero-initialised output layer: no change until training moves it.
+    assert np.allclose(plain.predict_chunk(obs, seed=2), film.predict_chunk(obs, seed=2), atol=1e-6)
+    batch = make_batch(film.cfg, b=2)
+    enc = film.encode(batch)
+    assert enc.lowdim.shape == (2, film.cfg.lowdim_dim) == (2, 22 + 5 + 8)
+    moved = dict(batch, head_mask=torch.zeros_like(batch["head_mask"]))
+    assert not torch.equal(film.encode(moved).lowdim, enc.lowdim)
+    keep = torch.zeros(2, dtype=torch.bool)  # camera dropped: its mask geometry is hidden too
+    assert torch.equal(film.encode(moved, keep).lowdim, film.encode(batch, keep).lowdim)
+    assert plain.encode(batch).lowdim is None

@@ -28,8 +28,8 @@ import torch
 from torch import nn
 
 from spacedex.policy.attention import Attention
-from spacedex.policy.config import PolicyConfig
-from spacedex.policy.vision import MASK_GEOMETRY_DIM, VisionEncoder, mask_geometry
+from spacedex.policy.config import MASK_GEOMETRY_DIM, PolicyConfig
+from spacedex.policy.vision import VisionEncoder, mask_geometry
 
 TOKEN_WRIST, TOKEN_HEAD, TOKEN_PROPRIO, TOKEN_TACTILE = range(4)
 
@@ -37,6 +37,9 @@ TOKEN_WRIST, TOKEN_HEAD, TOKEN_PROPRIO, TOKEN_TACTILE = range(4)
 class ObsEncoding(NamedTuple):
     tokens: torch.Tensor  # (B, S, D)
     bias: torch.Tensor  # (B, S) additive attention-logit bias
+    # (B, cfg.lowdim_dim) proprio, tactile and mask geometry of every step (adaln_lowdim only);
+    # the geometry is zero where the external camera is dropped.
+    lowdim: torch.Tensor | None = None
 
 
 def _mlp(d_in: int, d: int) -> nn.Sequential:
@@ -101,9 +104,10 @@ class ObservationEncoder(nn.Module):
         flat = lambda x: x.flatten(0, 1)  # noqa: E731 - (B, T, ...) -> (B*T, ...)
         mask = flat(obs["head_mask"]) if cfg.use_mask else None
         f_head, f_wrist = self.vision(flat(obs["head_rgb"]), mask, flat(obs["wrist_rgb"]))
-        if self.geometry_proj is not None:
+        geometry = mask_geometry(mask) if self.geometry_proj is not None else None
+        if geometry is not None:
             # The centroid means a different place in each view, so it gets the view embedding.
-            f_head = torch.cat([f_head, self.geometry_proj(mask_geometry(mask))[:, None]], dim=1)
+            f_head = torch.cat([f_head, self.geometry_proj(geometry)[:, None]], dim=1)
         if self.view_embed is not None:
             f_head = f_head + self.view_embed(obs["view"]).repeat_interleave(t, 0)[:, None, :]
         parts = [f_wrist, f_head, self.proprio_proj(flat(obs["proprio"]))[:, None, :]]
@@ -127,4 +131,17 @@ class ObservationEncoder(nn.Module):
             ctx_bias = torch.where(bias[:, ~is_wrist].isinf(), bias[:, ~is_wrist], 0.0)
             x = x.clone()
             x[:, is_wrist] = self.wrist_xattn(wrist, ctx, ctx_bias)
-        return ObsEncoding(self.out_norm(x), bias)
+        lowdim = self._lowdim(obs, geometry, head_keep) if cfg.adaln_lowdim else None
+        return ObsEncoding(self.out_norm(x), bias, lowdim)
+
+    def _lowdim(
+        self, obs: dict[str, torch.Tensor], geometry: torch.Tensor | None, head_keep: torch.Tensor
+    ) -> torch.Tensor:
+        """(B, lowdim_dim): the steps' proprio [, tactile] [, mask geometry], flattened."""
+        parts = [obs["proprio"]]
+        if self.cfg.use_tactile:
+            parts.append(obs["tactile"])
+        if geometry is not None:
+            b, t = obs["proprio"].shape[:2]
+            parts.append(geometry.view(b, t, -1) * head_keep[:, None, None])
+        return torch.cat(parts, dim=-1).flatten(1)

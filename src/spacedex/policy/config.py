@@ -12,6 +12,9 @@ import dataclasses
 from spacedex.config import Config, check, check_choice, check_range, register_preset
 from spacedex.data.schema import FRONT_VIEW, HEAD_VIEWS
 
+# Numbers per mask in spacedex.policy.vision.mask_geometry.
+MASK_GEOMETRY_DIM = 8
+
 __all__ = ["FRONT_VIEW", "HEAD_VIEWS", "PolicyConfig", "cpu_config", "paper_config"]
 
 
@@ -67,6 +70,10 @@ class PolicyConfig(Config):
     camera_dropout: float = 0.5  # P(drop all head tokens of a sample) during training
 
     # -- denoiser (DiT) -------------------------------------------------------------------
+    # Also drive every block's adaLN with an MLP of the low-dimensional observation (proprio,
+    # tactile, mask geometry), added to the timestep embedding: diffusion_policy's FiLM
+    # "global conditioning". Off in the paper, where they reach the DiT by cross-attention only.
+    adaln_lowdim: bool = False
     dit_layers: int = 12
     dit_heads: int = 12
     dit_mlp_ratio: int = 4
@@ -166,6 +173,14 @@ class PolicyConfig(Config):
     @property
     def n_patches(self) -> int:
         return (self.image_size // self.patch_size) ** 2
+
+    @property
+    def lowdim_dim(self) -> int:
+        """Width of the low-dimensional observation vector (all n_obs_steps steps)."""
+        per_step = self.proprio_dim + (self.tactile_dim if self.use_tactile else 0)
+        if self.use_mask and self.mask_geometry_token:
+            per_step += MASK_GEOMETRY_DIM
+        return self.n_obs_steps * per_step
 
     @property
     def arm_width(self) -> int:

@@ -1,7 +1,8 @@
 """DiT denoiser over the action chunk: adaLN-Zero timestep modulation, cross-attention to C_obs.
 
 Each block: self-attention over the H_a action tokens and an MLP, both modulated by the
-diffusion timestep (shift, scale, gate from adaLN, zero-initialised so each block starts as the
+diffusion timestep (plus, with ``adaln_lowdim``, an MLP of the low-dimensional observation)
+(shift, scale, gate from adaLN, zero-initialised so each block starts as the
 identity, as in DiT), with a plain pre-norm cross-attention to the observation tokens between
 them (as in PixArt-alpha). The cross-attention K/V depend only on the observation, so
 :meth:`DiT.project_condition` computes them once per chunk.
@@ -58,6 +59,14 @@ class DiT(nn.Module):
         self.pos_embed = nn.Parameter(torch.randn(1, cfg.horizon, d) * 0.02)
         self.time_proj = Timesteps(d, flip_sin_to_cos=True, downscale_freq_shift=0)
         self.time_embed = TimestepEmbedding(d, d)
+        self.lowdim_embed = None
+        if cfg.adaln_lowdim:
+            # Zero-initialised output: a model fine-tuned with it starts as the one without.
+            self.lowdim_embed = nn.Sequential(
+                nn.Linear(cfg.lowdim_dim, d), nn.SiLU(), nn.Linear(d, d)
+            )
+            nn.init.zeros_(self.lowdim_embed[2].weight)
+            nn.init.zeros_(self.lowdim_embed[2].bias)
         self.blocks = nn.ModuleList(DiTBlock(cfg) for _ in range(cfg.dit_layers))
         self.cond_norm = nn.LayerNorm(d)
         self.final_norm = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
@@ -81,6 +90,8 @@ class DiT(nn.Module):
             kv_cache = self.project_condition(cond)
         timestep = timestep.expand(sample.shape[0]) if timestep.ndim == 0 else timestep
         c = self.time_embed(self.time_proj(timestep).to(sample.dtype))
+        if self.lowdim_embed is not None:
+            c = c + self.lowdim_embed(cond.lowdim)
         x = self.in_proj(sample) + self.pos_embed
         for blk, kv in zip(self.blocks, kv_cache, strict=True):
             x = blk(x, c, kv, cond.bias)

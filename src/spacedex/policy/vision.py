@@ -101,11 +101,9 @@ def resize_masks(mask: torch.Tensor, size: int) -> torch.Tensor:
     return _resize_uint8((mask * 255).unsqueeze(1), size)
 
 
-MASK_GEOMETRY_DIM = 8
-
-
 def mask_geometry(mask: torch.Tensor) -> torch.Tensor:
-    """(N, H, W) 0/1 -> (N, 8): present, sqrt(area fraction), centroid (x, y), box (x0, y0, x1, y1).
+    """(N, H, W) 0/1 -> (N, 8): present, sqrt(area fraction), centroid (x, y), box (x0, y0, x1,
+    y1); 8 is ``config.MASK_GEOMETRY_DIM``.
 
     Coordinates are pixel centres mapped to [-1, 1] (x right, y down), so the features do not
     depend on the image size; an empty mask gives all zeros. Hand-written because it is a few
