@@ -24,13 +24,13 @@ def test_token_counts_follow_config(tiny_policy: SpaceDexPolicy) -> None:
     cfg = tiny_policy.cfg
     batch = make_batch(cfg, b=2)
     enc = tiny_policy.encode(batch)
-    # wrist + head patch tokens, the mask geometry, one proprio and one tactile token
-    assert cfg.mask_geometry_token
-    assert enc.tokens.shape == (2, 2 * cfg.n_patches + 3, cfg.d_model)
+    # wrist + head patch tokens, one proprio and one tactile token
+    assert enc.tokens.shape == (2, 2 * cfg.n_patches + 2, cfg.d_model)
     assert enc.bias.shape == enc.tokens.shape[:2]
-    plain = make_tiny_policy(mask_geometry_token=False)
-    assert plain.encode(batch).tokens.shape[1] == 2 * cfg.n_patches + 2
-    assert plain.obs_encoder.geometry_proj is None
+    assert tiny_policy.obs_encoder.geometry_proj is None
+    # + the mask geometry token
+    geometric = make_tiny_policy(mask_geometry_token=True)
+    assert geometric.encode(batch).tokens.shape[1] == 2 * cfg.n_patches + 3
 
 
 def test_mask_geometry_reads_position_and_size_at_any_resolution() -> None:
@@ -186,7 +186,7 @@ def test_wrist_xattn_switch_changes_graph() -> None:
 
 
 def test_camera_dropout_masks_head_tokens() -> None:
-    p = make_tiny_policy(camera_dropout=1.0).train()
+    p = make_tiny_policy(camera_dropout=1.0, mask_geometry_token=True).train()
     batch = make_batch(p.cfg)
     keep = p._head_dropout(4, torch.device("cpu"))
     assert not keep.any()
@@ -201,7 +201,7 @@ def test_camera_dropout_masks_head_tokens() -> None:
     wrist = slice(0, n)
     assert torch.allclose(enc.tokens[:, wrist], e2.tokens[:, wrist], atol=1e-6)
     # Camera weights: log(w) on wrist and head tokens.
-    p0 = make_tiny_policy().eval()
+    p0 = make_tiny_policy(mask_geometry_token=True).eval()
     bias = p0.encode(batch).bias
     assert torch.allclose(bias[:, :n], torch.full_like(bias[:, :n], np.log(2.0)))
     assert torch.allclose(bias[:, n : 2 * n], torch.zeros_like(bias[:, n : 2 * n]))
@@ -318,16 +318,16 @@ def test_checkpoints_without_an_action_frame_load_as_absolute(tmp_path) -> None:
     assert load_policy(tmp_path / "old").cfg.action_frame == "absolute"
 
 
-def test_checkpoints_without_a_geometry_token_field_load_without_one(tmp_path) -> None:
+def test_checkpoints_written_before_the_lowdim_fields_load_unchanged(tmp_path) -> None:
     import json
 
-    old = make_tiny_policy(mask_geometry_token=False)
+    old = make_tiny_policy()
     old.save_pretrained(tmp_path / "old")
     meta = json.loads((tmp_path / "old" / "config.json").read_text())
-    del meta["config"]["mask_geometry_token"]  # as written before the field existed
+    del meta["config"]["mask_geometry_token"], meta["config"]["adaln_lowdim"]  # older fields
     (tmp_path / "old" / "config.json").write_text(json.dumps(meta))
     loaded = load_policy(tmp_path / "old")
-    assert not loaded.cfg.mask_geometry_token
+    assert not loaded.cfg.mask_geometry_token and not loaded.cfg.adaln_lowdim
     obs = make_obs(old.cfg)
     assert np.array_equal(old.predict_chunk(obs, seed=1), loaded.predict_chunk(obs, seed=1))
 
@@ -356,7 +356,7 @@ def test_multi_obs_steps() -> None:
     a = p.predict_chunk(make_obs(p.cfg), seed=0)
     assert a.shape == (p.cfg.horizon, 22)
     enc = p.encode(make_batch(p.cfg, b=2))
-    assert enc.tokens.shape[1] == 2 * (2 * p.cfg.n_patches + 3)  # two steps of 2P + 3 tokens
+    assert enc.tokens.shape[1] == 2 * (2 * p.cfg.n_patches + 2)
     with pytest.raises(InputError, match="proprio"):
         p.predict_chunk(make_obs(tiny_config()), seed=0)
 
@@ -377,8 +377,8 @@ def test_fake_stats_shape() -> None:
 
 
 def test_adaln_lowdim_starts_as_the_model_without_it_and_respects_camera_dropout() -> None:
-    plain = make_tiny_policy()
-    film = make_tiny_policy(adaln_lowdim=True)
+    plain = make_tiny_policy(mask_geometry_token=True)
+    film = make_tiny_policy(mask_geometry_token=True, adaln_lowdim=True)
     missing = film.load_state_dict(plain.state_dict(), strict=False).missing_keys
     assert missing and all(k.startswith("dit.lowdim_embed.") for k in missing)
     obs = make_obs(plain.cfg)

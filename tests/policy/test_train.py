@@ -156,7 +156,7 @@ def test_init_from_starts_from_a_checkpoint(tmp_path, data_dir) -> None:
     from spacedex.config import parse_overrides
     from spacedex.errors import InputError
 
-    plain = [*TINY, "policy.mask_geometry_token=false"]
+    plain = TINY
     first = build_config("cpu", parse_overrides(plain), max_steps=3)
     train(first, data_dir, tmp_path / "a", progress=False)
     # lr 0: the new run's one step changes nothing, so its weights are the source's.
@@ -166,7 +166,12 @@ def test_init_from_starts_from_a_checkpoint(tmp_path, data_dir) -> None:
     a, b = load_policy(tmp_path / "a").state_dict(), load_policy(tmp_path / "b").state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
     # A run that adds the geometry token keeps every shared tensor and starts that one fresh.
-    added = [*TINY, "lr=0", f"init_from={tmp_path / 'a' / 'latest'}"]
+    added = [
+        *TINY,
+        "policy.mask_geometry_token=true",
+        "lr=0",
+        f"init_from={tmp_path / 'a' / 'latest'}",
+    ]
     train(build_config("cpu", parse_overrides(added), max_steps=1), data_dir, tmp_path / "e",
           progress=False)  # fmt: skip
     e = load_policy(tmp_path / "e").state_dict()

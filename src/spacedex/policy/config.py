@@ -54,7 +54,9 @@ class PolicyConfig(Config):
     mask_fusion: str = "concat"  # "concat": cat per patch then project; "add": sum of projections
     use_mask: bool = True
     # One extra head token from the full-resolution mask's geometry (centroid, box, size), so
-    # the target's image position reaches the policy at sub-patch precision; off in the paper.
+    # the target's image position reaches the policy at sub-patch precision. Off in both
+    # presets: on the cpu preset it did not raise closed-loop success (docs/policy.md,
+    # "Reading the target's position").
     mask_geometry_token: bool = False
     wrist_layers: int = 3  # extra transformer layers on the wrist DINOv2 tokens
     head_view: str = "selected"  # "selected": obs["view"]; "front": always the front camera
@@ -241,9 +243,6 @@ def cpu_config(**kw) -> PolicyConfig:
         # One wrist refiner layer instead of the paper's 3 buys ~15 % train throughput on CPU.
         wrist_layers=1,
         share_wrist_backbone=True,
-        # At 56 px a view is 4 x 4 patches; the glide out of home needs the target's position
-        # to a few pixels (docs/policy.md, "Mask geometry token").
-        mask_geometry_token=True,
     )
     return PolicyConfig(**{**base, **kw})
 
