@@ -74,7 +74,8 @@ class PolicyConfig(Config):
     # -- denoiser (DiT) -------------------------------------------------------------------
     # Also drive every block's adaLN with an MLP of the low-dimensional observation (proprio,
     # tactile, mask geometry), added to the timestep embedding: diffusion_policy's FiLM
-    # "global conditioning". Off in the paper, where they reach the DiT by cross-attention only.
+    # "global conditioning". Off in both presets: in the paper they reach the DiT by
+    # cross-attention only, and on the cpu preset it did not raise closed-loop success.
     adaln_lowdim: bool = False
     dit_layers: int = 12
     dit_heads: int = 12

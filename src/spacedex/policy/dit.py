@@ -1,10 +1,10 @@
 """DiT denoiser over the action chunk: adaLN-Zero timestep modulation, cross-attention to C_obs.
 
 Each block: self-attention over the H_a action tokens and an MLP, both modulated by the
-diffusion timestep (plus, with ``adaln_lowdim``, an MLP of the low-dimensional observation)
-(shift, scale, gate from adaLN, zero-initialised so each block starts as the
+diffusion timestep (shift, scale, gate from adaLN, zero-initialised so each block starts as the
 identity, as in DiT), with a plain pre-norm cross-attention to the observation tokens between
-them (as in PixArt-alpha). The cross-attention K/V depend only on the observation, so
+them (as in PixArt-alpha). With ``adaln_lowdim`` an MLP of the low-dimensional observation is
+added to the timestep embedding that drives the adaLN. The cross-attention K/V depend only on the observation, so
 :meth:`DiT.project_condition` computes them once per chunk.
 """
 

@@ -110,7 +110,7 @@ def mask_geometry(mask: torch.Tensor) -> torch.Tensor:
     reductions that no library exposes for batched tensors.
     """
     m = (mask > 0).float()
-    n, h, w = m.shape
+    _, h, w = m.shape
     xs = torch.linspace(-1.0, 1.0, w, device=m.device) if w > 1 else m.new_zeros(1)
     ys = torch.linspace(-1.0, 1.0, h, device=m.device) if h > 1 else m.new_zeros(1)
     cols, rows = m.sum(1), m.sum(2)  # (N, W), (N, H)
