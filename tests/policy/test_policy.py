@@ -370,6 +370,8 @@ def test_config_validation() -> None:
         tiny_config().override(d_modle=3)
     with pytest.raises(ConfigError, match="n_action_steps"):
         tiny_config(n_action_steps=9)
+    with pytest.raises(ConfigError, match="mask_geometry_token=true needs use_mask"):
+        tiny_config(mask_geometry_token=True, use_mask=False)
 
 
 def test_fake_stats_shape() -> None:

@@ -69,9 +69,7 @@ class ObservationEncoder(nn.Module):
         self.vision = VisionEncoder(cfg, load_pretrained)
         self.proprio_proj = _mlp(cfg.proprio_dim, d)
         self.tactile_proj = _mlp(cfg.tactile_dim, d) if cfg.use_tactile else None
-        self.geometry_proj = (
-            _mlp(MASK_GEOMETRY_DIM, d) if cfg.use_mask and cfg.mask_geometry_token else None
-        )
+        self.geometry_proj = _mlp(MASK_GEOMETRY_DIM, d) if cfg.mask_geometry_token else None
         self.type_embed = nn.Embedding(4, d)
         self.view_embed = nn.Embedding(cfg.n_head_views, d) if cfg.view_embedding else None
         self.step_embed = nn.Parameter(torch.zeros(cfg.n_obs_steps, d))

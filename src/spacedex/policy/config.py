@@ -143,6 +143,10 @@ class PolicyConfig(Config):
             check_range(f, getattr(self, f), 1)
         check_range("wrist_layers", self.wrist_layers, 0)
         check_choice("mask_fusion", self.mask_fusion, ["concat", "add"])
+        check(
+            self.use_mask or not self.mask_geometry_token,
+            "mask_geometry_token=true needs use_mask=true (the token is computed from the mask)",
+        )
         check_choice("head_view", self.head_view, ["selected", "front"])
         check_choice("conditioning", self.conditioning, ["wrist_xattn", "concat"])
         check_range("w_wrist", self.w_wrist, 1e-3)
@@ -181,7 +185,7 @@ class PolicyConfig(Config):
     def lowdim_dim(self) -> int:
         """Width of the low-dimensional observation vector (all n_obs_steps steps)."""
         per_step = self.proprio_dim + (self.tactile_dim if self.use_tactile else 0)
-        if self.use_mask and self.mask_geometry_token:
+        if self.mask_geometry_token:
             per_step += MASK_GEOMETRY_DIM
         return self.n_obs_steps * per_step
 

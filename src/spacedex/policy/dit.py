@@ -4,8 +4,8 @@ Each block: self-attention over the H_a action tokens and an MLP, both modulated
 diffusion timestep (shift, scale, gate from adaLN, zero-initialised so each block starts as the
 identity, as in DiT), with a plain pre-norm cross-attention to the observation tokens between
 them (as in PixArt-alpha). With ``adaln_lowdim`` an MLP of the low-dimensional observation is
-added to the timestep embedding that drives the adaLN. The cross-attention K/V depend only on the observation, so
-:meth:`DiT.project_condition` computes them once per chunk.
+added to the timestep embedding that drives the adaLN. The cross-attention K/V depend only on
+the observation, so :meth:`DiT.project_condition` computes them once per chunk.
 """
 
 from __future__ import annotations
