@@ -245,3 +245,54 @@ def test_blockers_are_released_beside_the_half_of_the_shelf_they_came_from():
     right = _release_point(release, np.array([0.47, -0.02, 0.33]))
     assert left[1] == -right[1] == abs(release[1])
     assert left[0] == right[0] == release[0] and left[2] == right[2] == release[2]
+
+
+class RamPolicy:
+    """Drives the arm 0.05 rad per step towards joints with the grasp site inside board 2."""
+
+    def __init__(self, goal: np.ndarray) -> None:
+        self.goal = goal
+
+    def predict_chunk(self, obs):
+        q = np.asarray(obs["proprio"], float)
+        return np.stack([q + np.clip(self.goal - q, -0.05 * k, 0.05 * k) for k in range(1, 9)])
+
+
+def _ram_run(guard: bool) -> dict:
+    from spacedex.expert.ik import ArmIK
+
+    env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False, max_steps=90))
+    try:
+        robot = SimRobot(env)
+        obs, _ = robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+        board = env.unwrapped.world.shelf.layer(2).board_top_z
+        fingers_forward = np.column_stack([[0, 1, 0], [0, 0, 1], [1, 0, 0]]).astype(float)
+        goal = (
+            ArmIK(None, env.unwrapped.cfg)
+            .solve(
+                obs["proprio"], np.array([0.5, 0.0, board - 0.03]), fingers_forward, iterations=300
+            )
+            .q
+        )
+        cfg = AgentConfig(planner="cpu", max_backoffs=0, remove_max_steps=90, shelf_guard=guard)
+        return SpaceDexAgent(RamPolicy(goal), cfg).run(robot, seed=0).to_dict()
+    finally:
+        env.close()
+
+
+def test_the_shelf_guard_turns_a_strike_into_a_stop():
+    hit, guarded = _ram_run(False), _ram_run(True)
+    assert hit["robot_failure"] == "shelf_collision" and hit["guarded_steps"] == 0
+    assert guarded["robot_failure"] != "shelf_collision", guarded["subtasks"]
+    assert guarded["guarded_steps"] > 10  # it held the arm back, step after step
+    assert max(s["max_shelf_force"] for s in guarded["subtasks"]) < 1.0
+
+
+def test_the_shelf_guard_needs_a_robot_that_names_its_shelf(env, policy):
+    class Bare(SimRobot):
+        shelf_variant = None
+
+    robot = Bare(env)
+    robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+    with pytest.raises(InputError, match="shelf_variant"):
+        SpaceDexAgent(policy, AgentConfig(planner="cpu", shelf_guard=True)).run(robot, seed=0)

@@ -84,6 +84,11 @@ class AgentConfig(Config):
     aside_segment_steps: int = 20  # control steps of the joint moves (home, no IK)
     aside_step_m: float = 0.02  # Cartesian step per control step while pulling out and aside
     aside_open_steps: int = 10
+    # Shelf guard (not in the paper): pass every arm command through ``expert.ik.ShelfGuard``,
+    # which stops it short of the shelf's boards (kinematic model of the robot and the shelf).
+    shelf_guard: bool = False
+    shelf_guard_clearance: float = 0.002  # m; the expert's own commands come within 1.6 mm
+    shelf_guard_max_step: float = 0.0  # rad per control step and arm joint; 0 = no rate limit
     # Seed of the policy's sampling noise (mixed with the episode seed and the chunk counter).
     policy_seed: int = 0
 
@@ -101,6 +106,8 @@ class AgentConfig(Config):
         check_range("aside_segment_steps", self.aside_segment_steps, 1)
         check_range("aside_step_m", self.aside_step_m, 1e-3, 0.05)
         check_range("aside_open_steps", self.aside_open_steps, 1)
+        check_range("shelf_guard_clearance", self.shelf_guard_clearance, 0.0, 0.05)
+        check_range("shelf_guard_max_step", self.shelf_guard_max_step, 0.0)
         check(len(self.aside_release) == 3, f"aside_release={self.aside_release} must be (x, y, z)")
 
 
@@ -337,6 +344,7 @@ class AgentResult:
     saturated_trace: list[int]  # per step of the final grasp: fingers saturated
     lift_trace: list[float]
     touched: bool = False
+    guarded_steps: int = 0  # steps whose arm command the shelf guard changed (> 1 mrad)
     error: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
@@ -390,6 +398,7 @@ class SpaceDexAgent:
         self.n_obs_steps = int(getattr(pcfg, "n_obs_steps", 1))
         self._ik: Any | None = None
         self._ik_variant: str | None = None
+        self._guards: dict[str, Any] = {}
         self.last_plan: Any | None = None
 
     # -- public ---------------------------------------------------------------------------
@@ -420,6 +429,8 @@ class SpaceDexAgent:
         self._feedback = StepFeedback()
         self._trackers: list[_MaskFeed | None] = []
         self._current = 0
+        self._guard = self._shelf_guard(robot) if self.cfg.shelf_guard else None
+        self._guarded_steps = 0
 
         plan, planner_s, error = self._plan(robot, instruction, obs)
         self.last_plan = plan  # the Plan / TargetNotVisible object, for overlays; None on error
@@ -459,6 +470,7 @@ class SpaceDexAgent:
         result.steps = self._steps
         result.policy_s = self._policy_s
         result.touched = self._touched
+        result.guarded_steps = self._guarded_steps
         result.wall_time_s = time.perf_counter() - t0
         return result
 
@@ -606,6 +618,10 @@ class SpaceDexAgent:
     # -- low-level stepping ---------------------------------------------------------------
     def _apply(self, action: np.ndarray, res: SubTaskResult, record: bool) -> StepFeedback:
         action = np.asarray(action, np.float64)
+        if self._guard is not None:
+            guarded = self._guard.filter(action, self._robot.observe()["proprio"])
+            self._guarded_steps += int(np.abs(guarded - action).max() > 1e-3)
+            action = guarded
         self._arm_history.append(np.asarray(self._robot.observe()["proprio"], np.float64)[:N_ARM])
         fb = self._robot.apply(action)
         for tracker in self._trackers[self._current :]:  # the current and pending sub-tasks
@@ -713,6 +729,27 @@ class SpaceDexAgent:
             for q in path:
                 self._move(_with_hand(q, opened[N_ARM:]), 1, res, record=False)
         self._move(home, cfg.aside_segment_steps, res, record=False)
+
+    def _shelf_guard(self, robot: Any) -> Any:
+        variant = getattr(robot, "shelf_variant", None)
+        if variant is None:
+            raise InputError(
+                f"shelf_guard=True needs a robot that reports its shelf_variant; "
+                f"{type(robot).__name__} does not"
+            )
+        if variant not in self._guards:
+            from spacedex.expert.ik import ShelfGuard
+
+            cfg = getattr(getattr(robot, "unwrapped", None), "cfg", None)
+            self._guards[variant] = ShelfGuard(
+                variant,
+                cfg,
+                clearance=self.cfg.shelf_guard_clearance,
+                max_step=self.cfg.shelf_guard_max_step or None,
+            )
+        guard = self._guards[variant]
+        guard.reset(np.asarray(robot.observe()["proprio"], np.float64))
+        return guard
 
     def _arm_ik(self, robot: Any) -> Any | None:
         variant = getattr(robot, "shelf_variant", None)

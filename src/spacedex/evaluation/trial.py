@@ -72,6 +72,7 @@ def run_trial(
         if r["robot_failure"] == "shelf_collision"
         else None,
         "goal_touched": bool(r["touched"]),
+        "guarded_steps": int(r.get("guarded_steps", 0)),
         "control_hz": float(u.cfg.control_hz),
         "tactile_trace": r["tactile_trace"],
         "saturated_trace": r["saturated_trace"],
@@ -115,6 +116,7 @@ def error_record(
         "policy_s": 0.0,
         "max_shelf_force": 0.0,
         "goal_touched": False,
+        "guarded_steps": 0,
         "control_hz": None,
         "tactile_trace": [],
         "saturated_trace": [],

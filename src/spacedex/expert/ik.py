@@ -207,3 +207,91 @@ def solve_path(
     final = ik.solve(q, np.asarray(positions[-1]), rotation, iterations=150)
     out[-1] = final.q
     return out, bool(ok and final.ok and final.min_shelf_distance > -0.003)
+
+
+class ShelfGuard:
+    """Keeps commanded arm poses clear of a known shelf, for any controller.
+
+    ``filter(q, q_now)`` returns the arm joints nearest ``q`` that the collision limit allows,
+    reached from the measured joints ``q_now`` (or, without them, from the last command it
+    returned): a few mink steps of a joint-space posture task under the
+    same hand-and-forearm / shelf ``CollisionAvoidanceLimit`` the expert's IK uses. Where the
+    request stays clear of the shelf it comes back unchanged (the expert's demos pass through
+    it within 3e-4 rad); a request into a board stops short of it and keeps its sideways part,
+    so the hand slides along instead of striking. With ``max_step`` (rad), no arm joint moves
+    further than that from the last command per call: a jump between chunks swings the arm off
+    the straight joint-space way the limit checked. The hand joints are never changed.
+    """
+
+    def __init__(
+        self,
+        shelf_variant: str,
+        cfg: SimConfig | None = None,
+        *,
+        clearance: float = 0.002,
+        iterations: int = 4,
+        max_step: float | None = None,
+        substep: float = 0.025,
+    ) -> None:
+        self._ik = ArmIK(shelf_variant, cfg, shelf_clearance=clearance)
+        self._posture = mink.PostureTask(self._ik.model, cost=1.0)
+        # Held as an equality constraint: zeroing the hand's velocity after the solve instead
+        # let the QP meet the collision limit by moving a finger, then the arm went in anyway.
+        self._hand_fixed = mink.DofFreezingTask(
+            self._ik.model, dof_indices=[int(i) for i in self._ik.robot.qvel[N_ARM:]]
+        )
+        self.iterations = iterations
+        self.max_step = max_step
+        jnt = self._ik.model.dof_jntid[self._ik.robot.qvel]
+        # Each mink step moves an arm joint at most ``substep`` rad and the limit is linearised
+        # afresh: in one 0.09 rad step the fingertips, 4 mm under a board, swung up into it
+        # although the limit, linearised where they started, saw them moving away (trial 3).
+        self.substep = substep
+        arm = {self._ik.model.joint(int(j)).name: substep for j in jnt[:N_ARM]}
+        self._limits = [*self._ik.limits, mink.VelocityLimit(self._ik.model, arm)]
+        # A command beyond a joint's range makes the frozen-hand QP infeasible: clip first,
+        # as the robot's own position limits would.
+        self._low, self._high = self._ik.model.jnt_range[jnt].T
+        self._last: np.ndarray | None = None
+
+    def reset(self, q: np.ndarray) -> None:
+        """Start from ``q`` (22,), the robot's joints now."""
+        self._last = np.asarray(q, float).copy()
+
+    def filter(self, q_cmd: np.ndarray, q_now: np.ndarray | None = None) -> np.ndarray:
+        if self._last is None:
+            raise RuntimeError("ShelfGuard.reset(q) before filter()")
+        ik = self._ik
+        q_cmd = np.clip(np.asarray(q_cmd, float), self._low, self._high)
+        if self.max_step is not None:
+            step = np.clip(q_cmd[:N_ARM] - self._last[:N_ARM], -self.max_step, self.max_step)
+            q_cmd[:N_ARM] = self._last[:N_ARM] + step
+        q = np.zeros(ik.model.nq)
+        # From where the arm is: it lags its commands by up to 0.04 rad, and the way from there
+        # to a command that is itself clear may still cut a board (unseen trial 0).
+        start = q_now if q_now is not None else self._last
+        q[ik.robot.qpos] = np.clip(start, self._low, self._high)
+        q[ik.robot.qpos[N_ARM:]] = q_cmd[N_ARM:]
+        ik.configuration.update(q)
+        target = q.copy()
+        target[ik.robot.qpos] = q_cmd
+        self._posture.set_target(target)
+        gap = float(np.abs(q_cmd[:N_ARM] - q[ik.robot.qpos[:N_ARM]]).max())
+        for _ in range(max(self.iterations, int(np.ceil(gap / self.substep)) + 1)):
+            try:
+                v = mink.solve_ik(
+                    ik.configuration,
+                    [self._posture],
+                    1.0,  # dt: mink's collision bound is gain * gap / dt on dq, so 1 step
+                    "daqp",
+                    1e-3,
+                    limits=self._limits,
+                    constraints=[self._hand_fixed],
+                )
+            except mink.exceptions.NoSolutionFound:
+                break  # boxed in by the limits: stay where the last command left the arm
+            ik.configuration.integrate_inplace(v, 1.0)
+        out = q_cmd.copy()
+        out[:N_ARM] = ik.configuration.q[ik.robot.qpos[:N_ARM]]
+        self._last = out
+        return out
