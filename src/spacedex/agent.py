@@ -87,8 +87,12 @@ class AgentConfig(Config):
     # Shelf guard (not in the paper): pass every arm command through ``expert.ik.ShelfGuard``,
     # which stops it short of the shelf's boards (kinematic model of the robot and the shelf).
     shelf_guard: bool = False
-    shelf_guard_clearance: float = 0.002  # m; the expert's own commands come within 1.6 mm
-    shelf_guard_max_step: float = 0.0  # rad per control step and arm joint; 0 = no rate limit
+    # m: the arm lags its commands by a few mm near the boards; with 2 mm, 8 of 12 unseen trials
+    # still struck the shelf, with 6 mm 2 (the expert's own commands come within 1.6 mm).
+    shelf_guard_clearance: float = 0.006
+    # rad per control step and arm joint (the expert's cap); 0 = no rate limit. Chunk seams
+    # jumped up to 0.15 rad and swung the arm off the way the limit had checked.
+    shelf_guard_max_step: float = 0.1
     # Seed of the policy's sampling noise (mixed with the episode seed and the chunk counter).
     policy_seed: int = 0
 
