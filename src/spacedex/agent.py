@@ -93,6 +93,8 @@ class AgentConfig(Config):
     # rad per control step and arm joint (the expert's cap); 0 = no rate limit. Chunk seams
     # jumped up to 0.15 rad and swung the arm off the way the limit had checked.
     shelf_guard_max_step: float = 0.1
+    # Control steps of the arm's measured approach to the shelf added to the clearance.
+    shelf_guard_brake: float = 0.0
     # Seed of the policy's sampling noise (mixed with the episode seed and the chunk counter).
     policy_seed: int = 0
 
@@ -112,6 +114,7 @@ class AgentConfig(Config):
         check_range("aside_open_steps", self.aside_open_steps, 1)
         check_range("shelf_guard_clearance", self.shelf_guard_clearance, 0.0, 0.05)
         check_range("shelf_guard_max_step", self.shelf_guard_max_step, 0.0)
+        check_range("shelf_guard_brake", self.shelf_guard_brake, 0.0)
         check(len(self.aside_release) == 3, f"aside_release={self.aside_release} must be (x, y, z)")
 
 
@@ -750,6 +753,7 @@ class SpaceDexAgent:
                 cfg,
                 clearance=self.cfg.shelf_guard_clearance,
                 max_step=self.cfg.shelf_guard_max_step or None,
+                brake=self.cfg.shelf_guard_brake,
             )
         guard = self._guards[variant]
         guard.reset(np.asarray(robot.observe()["proprio"], np.float64))

@@ -86,3 +86,25 @@ def test_the_hand_command_passes_through(ram):
         q = (1 - u) * start + u * inside
         q[N_ARM:] = 0.3 * u  # the fingers close on the way in
         np.testing.assert_array_equal(guard.filter(q)[N_ARM:], q[N_ARM:])
+
+
+def test_braking_holds_a_fast_arm_further_from_the_board(ram):
+    """Fed back its own commands as the measured joints (a perfect servo), the braking guard is
+    still centimetres out when the plain one has reached its clearance, then creeps in."""
+    shelf, start, inside = ram
+    plain = ShelfGuard(VARIANT, clearance=0.004)
+    braking = ShelfGuard(VARIANT, clearance=0.004, brake=3.0)
+    plain.reset(start)
+    braking.reset(start)
+    now_p, now_b = start, start
+    reached = None
+    for k, u in enumerate(np.linspace(0.0, 1.0, 25)[1:]):
+        q = (1 - u) * start + u * inside
+        now_p, now_b = plain.filter(q, now_p), braking.filter(q, now_b)
+        if reached is None and shelf.shelf_distance_at(now_p) < 0.0045:
+            reached = k
+            assert shelf.shelf_distance_at(now_b) > 0.004 + 0.002
+    assert reached is not None
+    for _ in range(30):  # the request stays inside the board: the arm slows, the margin shrinks
+        now_b = braking.filter(inside, now_b)
+    assert shelf.shelf_distance_at(now_b) == pytest.approx(0.004, abs=1e-3)

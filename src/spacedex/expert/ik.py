@@ -220,7 +220,10 @@ class ShelfGuard:
     it within 3e-4 rad); a request into a board stops short of it and keeps its sideways part,
     so the hand slides along instead of striking. With ``max_step`` (rad), no arm joint moves
     further than that from the last command per call: a jump between chunks swings the arm off
-    the straight joint-space way the limit checked. The hand joints are never changed.
+    the straight joint-space way the limit checked. With ``brake`` (control steps) and the
+    measured joints, the clearance grows by that many steps of the arm's measured approach to
+    the shelf: a position-servoed arm lags its commands by up to 0.1 rad at speed and carries
+    on for a few mm after a command stops. The hand joints are never changed.
     """
 
     def __init__(
@@ -232,6 +235,7 @@ class ShelfGuard:
         iterations: int = 4,
         max_step: float | None = None,
         substep: float = 0.025,
+        brake: float = 0.0,
     ) -> None:
         self._ik = ArmIK(shelf_variant, cfg, shelf_clearance=clearance)
         self._posture = mink.PostureTask(self._ik.model, cost=1.0)
@@ -252,11 +256,18 @@ class ShelfGuard:
         # A command beyond a joint's range makes the frozen-hand QP infeasible: clip first,
         # as the robot's own position limits would.
         self._low, self._high = self._ik.model.jnt_range[jnt].T
+        self.clearance, self.brake = clearance, brake
+        self._collision = next(
+            (lim for lim in self._ik.limits if isinstance(lim, mink.CollisionAvoidanceLimit)),
+            None,
+        )
         self._last: np.ndarray | None = None
+        self._distance: float | None = None  # measured robot-shelf distance at the last call
 
     def reset(self, q: np.ndarray) -> None:
         """Start from ``q`` (22,), the robot's joints now."""
         self._last = np.asarray(q, float).copy()
+        self._distance = None
 
     def filter(self, q_cmd: np.ndarray, q_now: np.ndarray | None = None) -> np.ndarray:
         if self._last is None:
@@ -270,6 +281,13 @@ class ShelfGuard:
         # From where the arm is: it lags its commands by up to 0.04 rad, and the way from there
         # to a command that is itself clear may still cut a board (unseen trial 0).
         start = q_now if q_now is not None else self._last
+        if self.brake and q_now is not None and self._collision is not None:
+            distance = ik.shelf_distance_at(np.asarray(q_now, float))
+            approach = 0.0 if self._distance is None else max(0.0, self._distance - distance)
+            self._distance = distance
+            margin = self.clearance + self.brake * approach
+            self._collision.minimum_distance_from_collisions = margin
+            self._collision.collision_detection_distance = margin + 0.05
         q[ik.robot.qpos] = np.clip(start, self._low, self._high)
         q[ik.robot.qpos[N_ARM:]] = q_cmd[N_ARM:]
         ik.configuration.update(q)
