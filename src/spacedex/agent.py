@@ -627,7 +627,7 @@ class SpaceDexAgent:
         action = np.asarray(action, np.float64)
         if self._guard is not None:
             guarded = self._guard.filter(action, self._robot.observe()["proprio"])
-            self._guarded_steps += int(np.abs(guarded - action).max() > 1e-3)
+            self._guarded_steps += int(np.abs(guarded[:N_ARM] - action[:N_ARM]).max() > 1e-3)
             action = guarded
         self._arm_history.append(np.asarray(self._robot.observe()["proprio"], np.float64)[:N_ARM])
         fb = self._robot.apply(action)
