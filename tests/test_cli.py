@@ -41,3 +41,11 @@ def test_bad_preset_is_one_clear_line(capsys):
 def test_bad_override_names_valid_keys(capsys):
     assert main(["info", "--set", "image_sise=64"]) == 2
     assert "image_size" in capsys.readouterr().err
+
+
+def test_demo_refuses_an_unknown_agent_field_before_it_builds_a_scene(capsys, tmp_path):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--agent-set", "shelf_gaurd=true"]) == 2
+    err = capsys.readouterr().err
+    assert "shelf_gaurd" in err and "shelf_guard" in err
+    assert not out.exists()

@@ -97,11 +97,14 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             steps=args.steps,
         )
     else:
+        from spacedex.config import parse_overrides
+
         summary = demo.run_agent_demo(
             args.out,
             policy=args.policy or demo.SHIPPED_CHECKPOINT,
             trial=demo.DEMO_TRIAL if args.trial is None else args.trial,
             cfg=_sim_config(args),
+            agent_overrides=parse_overrides(args.agent_set or []),
         )
     print(json.dumps(summary, indent=2))
     return 0
@@ -139,6 +142,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scripted-reach", action="store_true", help="the open-loop IK reach only")
     p.add_argument("--layer", type=int, default=1, help="--scripted-reach: target layer (1-3)")
     p.add_argument("--steps", type=int, default=None, help="--scripted-reach: control steps")
+    p.add_argument(
+        "--agent-set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override an AgentConfig field, e.g. shelf_guard=true",
+    )
     _add_sim_args(p)
     p.set_defaults(func=_cmd_demo)
 

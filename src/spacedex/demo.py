@@ -110,9 +110,11 @@ def run_agent_demo(
     trial: int = DEMO_TRIAL,
     cfg: SimConfig | None = None,
     progress: bool = True,
+    agent_overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Plan, remove blockers and grasp with ``policy`` (a checkpoint directory or "expert") on
-    trial ``trial`` of unseen-100; writes demo.mp4, plan_overlay.png and summary.json."""
+    trial ``trial`` of unseen-100; writes demo.mp4, plan_overlay.png and summary.json.
+    ``agent_overrides`` change ``AgentConfig`` fields (e.g. ``{"shelf_guard": True}``)."""
     from spacedex.agent import AgentConfig, SimRobot, SpaceDexAgent
     from spacedex.errors import InputError
     from spacedex.evaluation.policies import check_loaded_policy, load_eval_policy
@@ -133,9 +135,9 @@ def run_agent_demo(
     if not 0 <= trial < unseen.n_trials:
         raise InputError(f"--trial {trial} must be in [0, {unseen.n_trials}) (unseen-100)")
     spec = trial_spec(unseen.split, unseen.base, trial)
+    agent_cfg = AgentConfig(planner="sim").override(**(agent_overrides or {}))
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    agent_cfg = AgentConfig(planner="sim")
     # The evaluation's budget: each blocker's removal gets its own steps.
     cfg = (cfg or SimConfig()).override(steps_per_blocker=agent_cfg.remove_max_steps)
     env = TieredShelfGraspEnv(cfg, render_mode="rgb_array")
@@ -172,6 +174,8 @@ def run_agent_demo(
         "failure": result.robot_failure,
         "recoveries": [r.kind for r in result.recoveries],
         "steps": result.steps,
+        "agent_overrides": dict(agent_overrides or {}),
+        "guarded_steps": result.guarded_steps,
         "policy_s": round(result.policy_s, 2),
         "wall_time_s": round(time.perf_counter() - t0, 2),
         "video": str(video),
