@@ -214,15 +214,15 @@ class ShelfGuard:
 
     ``filter(q, q_now)`` returns the arm joints nearest ``q`` that the collision limit allows,
     reached from the measured joints ``q_now`` (or, without them, from the last command it
-    returned): a few mink steps of a joint-space posture task under the
-    same hand-and-forearm / shelf ``CollisionAvoidanceLimit`` the expert's IK uses. Where the
-    request stays clear of the shelf it comes back unchanged (the expert's demos pass through
-    it within 3e-4 rad); a request into a board stops short of it and keeps its sideways part,
+    returned): mink steps of a joint-space posture task under the same hand-and-forearm /
+    shelf ``CollisionAvoidanceLimit`` the expert's IK uses. Where the request stays clear of the
+    shelf it comes back unchanged (at 6 mm it changed 13 of the expert's 1,139 arm commands, by
+    at most 0.006 rad); a request into a board stops short of it and keeps its sideways part,
     so the hand slides along instead of striking. With ``max_step`` (rad), no arm joint moves
     further than that from the last command per call: a jump between chunks swings the arm off
     the straight joint-space way the limit checked. With ``brake`` (control steps) and the
     measured joints, the clearance grows by that many steps of the arm's measured approach to
-    the shelf: a position-servoed arm lags its commands by up to 0.1 rad at speed and carries
+    the shelf: a position-servoed arm lags its commands by up to 0.12 rad at speed and carries
     on for a few mm after a command stops. The hand joints are never changed.
     """
 
@@ -278,8 +278,8 @@ class ShelfGuard:
             step = np.clip(q_cmd[:N_ARM] - self._last[:N_ARM], -self.max_step, self.max_step)
             q_cmd[:N_ARM] = self._last[:N_ARM] + step
         q = np.zeros(ik.model.nq)
-        # From where the arm is: it lags its commands by up to 0.04 rad, and the way from there
-        # to a command that is itself clear may still cut a board (unseen trial 0).
+        # From where the arm is: it lags its commands, and the way from there to a command
+        # that is itself clear may still cut a board (unseen trial 0).
         start = q_now if q_now is not None else self._last
         if self.brake and q_now is not None and self._collision is not None:
             distance = ik.shelf_distance_at(np.asarray(q_now, float))
@@ -307,7 +307,7 @@ class ShelfGuard:
                     constraints=[self._hand_fixed],
                 )
             except mink.exceptions.NoSolutionFound:
-                break  # boxed in by the limits: stay where the last command left the arm
+                break  # boxed in by the limits: keep what the steps so far reached
             ik.configuration.integrate_inplace(v, 1.0)
         out = q_cmd.copy()
         out[:N_ARM] = ik.configuration.q[ik.robot.qpos[:N_ARM]]
