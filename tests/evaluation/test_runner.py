@@ -170,3 +170,25 @@ def test_ablation_runner_writes_table_iv(tmp_path):
     assert "| **full (Full)** |" in text and "| w/o thing |" in text
     assert result["n_trials"] == 1 and (tmp_path / "full" / "report.md").is_file()
     assert (tmp_path / "w_o_thing" / "results.json").is_file()
+
+
+def test_report_says_how_often_the_shelf_guard_acted(tmp_path):
+    from spacedex.agent import AgentConfig
+    from spacedex.evaluation.report import render_report
+
+    ids = [f"unseen/{i}/cuboid/L1/oak_plain" for i in range(4)]
+    recs = [
+        {"trial_id": t, "index": i, "success": False, "failure": "no_grasp", "category": "cuboid",
+         "layer": 1, "shelf_variant": "oak_plain", "occluded": False, "recoveries": [],
+         "n_recoveries": 0, "chosen_view": "front", "steps": 10, "guarded_steps": i,
+         "wall_time_s": 1.0, "policy_s": 0.1, "planner_s": 0.01}
+        for i, t in enumerate(ids)
+    ]  # fmt: skip
+    s = build_summary(recs, "guarded", "custom", ids)
+    assert (s["guarded_steps"], s["total_steps"]) == (6, 40)
+    cfg = {"policy": "p", "planner": "sim", "image_size": 32, "max_steps": 10}
+    on = AgentConfig(shelf_guard=True).to_dict()
+    text = render_report(s, {**cfg, "agent": on}, {}, {}, [])
+    assert "shelf guard on (clearance 0.006 m" in text and "6 of 40 steps (15.0 %)" in text
+    off = render_report(s, {**cfg, "agent": AgentConfig().to_dict()}, {}, {}, [])
+    assert "shelf guard" not in off

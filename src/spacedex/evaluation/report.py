@@ -92,6 +92,9 @@ def build_summary(
             "success_after_recovery": rate(r["success"] for r in with_rec).to_dict(),
         },
         "chosen_view": dict(Counter(str(r["chosen_view"]) for r in recs)),
+        # Steps whose arm command the agent's shelf guard changed (0 with the guard off).
+        "guarded_steps": sum(int(r.get("guarded_steps", 0)) for r in recs),
+        "total_steps": sum(int(r["steps"]) for r in recs),
         "mean_steps": mean_or_nan(r["steps"] for r in recs),
         "mean_wall_time_s": mean_or_nan(r["wall_time_s"] for r in recs),
         "total_wall_time_s": wall,
@@ -252,6 +255,7 @@ def render_report(
         f"- trials with at least one recovery: {rec['trials_with_recovery']}, of which successful: "
         f"{_fmt(rec['success_after_recovery'])}",
         f"- chosen views: {', '.join(f'{k}: {v}' for k, v in sorted(s['chosen_view'].items()))}",
+        *_guard_lines(s, cfg.get("agent", {})),
         "",
         "## Effort",
         "",
@@ -281,6 +285,18 @@ def render_report(
         L += ["", "## Videos", ""] + [f"- `{v}`" for v in videos]
     L.append("")
     return "\n".join(L)
+
+
+def _guard_lines(s: dict, agent: dict) -> list[str]:
+    if not agent.get("shelf_guard"):
+        return []
+    total = s.get("total_steps") or 0
+    share = f"{100.0 * s.get('guarded_steps', 0) / total:.1f} %" if total else "--"
+    return [
+        f"- shelf guard on (clearance {agent.get('shelf_guard_clearance')} m, at most "
+        f"{agent.get('shelf_guard_max_step')} rad per step, brake {agent.get('shelf_guard_brake')}):"
+        f" it changed the arm command on {s.get('guarded_steps', 0)} of {total} steps ({share})"
+    ]
 
 
 def write_report(
