@@ -57,12 +57,11 @@ def main() -> None:
     picked = np.linspace(0, len(ds.episode_ids) - 1, min(a.episodes, len(ds.episode_ids)))
     rows: dict[int, dict[str, list[float]]] = {}
     for ep in picked.astype(int):
-        first = int(np.flatnonzero(ds._ep_of_sample == ep)[0])
-        length = int(ds._ends[ep] - ds._starts[ep])
+        samples = ds.episode_samples(ep)
         for f in (int(x) for x in a.frames.split(",")):
-            if f >= length:
+            if f >= len(samples):
                 continue
-            s = ds[first + f]
+            s = ds[samples[f]]
             view = int(s["view"])
             head = np.zeros((cfg.n_head_views, *s["head_rgb"].shape[1:]), np.uint8)
             mask = np.zeros((cfg.n_head_views, *s["head_mask"].shape[1:]), np.uint8)
@@ -81,7 +80,7 @@ def main() -> None:
             r = rows.setdefault(f, {"policy": [], "hold": [], "knn": []})
             r["policy"].append(float(np.abs(chunk - demo).mean()))
             r["hold"].append(float(np.abs(hold - demo).mean()))
-            r["knn"].append(float(np.abs(knn_chunk(int(ds._starts[ep]) + f) - demo).mean()))
+            r["knn"].append(float(np.abs(knn_chunk(ds.episode_rows(ep)[f]) - demo).mean()))
     out = {
         f"frame {f}": {m: round(float(np.mean(v)), 3) for m, v in r.items()} | {"n": len(r["hold"])}
         for f, r in sorted(rows.items())

@@ -32,10 +32,9 @@ def load(path: str, frames: list[int], k: int) -> tuple[np.ndarray, np.ndarray, 
     ds = SequenceDataset.from_config(path, cfg)
     feats, chunks, index = [], [], []
     for ep in range(len(ds.episode_ids)):
-        first = int(np.flatnonzero(ds._ep_of_sample == ep)[0])
-        length = int(ds._ends[ep] - ds._starts[ep])
-        for f in (f for f in frames if f < length):
-            s = ds[first + f]
+        samples = ds.episode_samples(ep)
+        for f in (f for f in frames if f < len(samples)):
+            s = ds[samples[f]]
             joints = s["proprio"][0].numpy()[: cfg.n_arm]
             geometry = mask_geometry(s["head_mask"][:1]).numpy()[0]
             feats.append(

@@ -139,6 +139,15 @@ def test_sequence_dataset_windows(dataset_dir) -> None:
     assert torch.equal(first["proprio"][0], first["proprio"][1])  # clamped at the start
     # Largest-mask view rule: the synthetic episodes put the target in view i % 3.
     assert list(ds.views) == [0, 1, 2, 0]
+    # Every kept episode's samples, in order, are its rows' frames.
+    spans = [ds.episode_samples(k) for k in range(len(ds.episode_ids))]
+    assert [i for r in spans for i in r] == list(range(len(ds)))
+    low = DatasetReader(dataset_dir).low_dim["proprio"]
+    for k, samples in enumerate(spans):
+        rows = ds.episode_rows(k)
+        assert len(rows) == len(samples)
+        for f in (0, len(samples) - 1):
+            assert np.array_equal(ds[samples[f]]["proprio"][-1].numpy(), low[rows[f]])
     ep = DatasetReader(dataset_dir).episode(0)
     assert torch.equal(first["head_rgb"][1], torch.from_numpy(ep["head_rgb"][0, 0]))
     front = SequenceDataset(dataset_dir, horizon=8, view_rule="front", include_failures=True)

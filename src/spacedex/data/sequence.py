@@ -159,6 +159,16 @@ class SequenceDataset(Dataset):
     def __len__(self) -> int:
         return len(self._rows)
 
+    def episode_samples(self, k: int) -> range:
+        """Sample indices of kept episode ``k`` (position in ``episode_ids``), one per frame."""
+        first = int(np.searchsorted(self._ep_of_sample, k, side="left"))
+        return range(first, first + int(self._ends[k] - self._starts[k]))
+
+    def episode_rows(self, k: int) -> range:
+        """Dataset rows of kept episode ``k``: row ``episode_rows(k)[f]`` is sample
+        ``episode_samples(k)[f]``'s frame."""
+        return range(int(self._starts[k]), int(self._ends[k]))
+
     def __getitem__(self, i: int) -> dict[str, Any]:
         if not 0 <= i < len(self):
             raise IndexError(i)
