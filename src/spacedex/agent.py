@@ -625,11 +625,12 @@ class SpaceDexAgent:
     # -- low-level stepping ---------------------------------------------------------------
     def _apply(self, action: np.ndarray, res: SubTaskResult, record: bool) -> StepFeedback:
         action = np.asarray(action, np.float64)
+        proprio = np.asarray(self._robot.observe()["proprio"], np.float64)
         if self._guard is not None:
-            guarded = self._guard.filter(action, self._robot.observe()["proprio"])
+            guarded = self._guard.filter(action, proprio)
             self._guarded_steps += int(np.abs(guarded[:N_ARM] - action[:N_ARM]).max() > 1e-3)
             action = guarded
-        self._arm_history.append(np.asarray(self._robot.observe()["proprio"], np.float64)[:N_ARM])
+        self._arm_history.append(proprio[:N_ARM])
         fb = self._robot.apply(action)
         for tracker in self._trackers[self._current :]:  # the current and pending sub-tasks
             if tracker is not None:
