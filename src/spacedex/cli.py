@@ -20,6 +20,10 @@ _DELEGATED = {
         "train a controller: spacedex train --preset cpu --data DIR --out DIR",
     ),
     "collect": ("spacedex.expert.collect", "collect expert demonstrations into a dataset"),
+    "train-state": (
+        "spacedex.policy.state",
+        "fit the privileged state-based reference policy (a diagnostic, not the paper's)",
+    ),
     "dagger": (
         "spacedex.expert.dagger",
         "the expert takes over from a trained policy's failing states: more training data",

@@ -6,6 +6,8 @@
 * a directory -- a trained checkpoint (``save_pretrained`` dir or a training run's OUT, which
   resolves to ``OUT/latest``), e.g. the full SpaceDex model, an ablation or the
   DexGraspVLA-style baseline: they differ only in their saved config;
+* a ``spacedex train-state`` directory -- the privileged state-based reference policy
+  (``spacedex.policy.state``), a diagnostic;
 * ``random:PRESET`` -- a *randomly initialised* SpaceDexPolicy of a policy preset (``random:cpu``)
   with normalisation statistics from the robot's joint limits. It is a real policy producing
   valid chunks, for smoke tests and timing; its success rate measures nothing about learning.
@@ -67,6 +69,12 @@ def load_eval_policy(spec: str, overrides: dict[str, Any] | None = None, env: An
         policy.set_normalization(joint_limit_stats(env, policy.cfg))
         return policy.eval()
     path = checkpoint_dir(spec)
+    from spacedex.policy.state import StatePolicy, read_state_config
+
+    if read_state_config(path) is not None:
+        if overrides:
+            raise InputError(f"--policy-set {sorted(overrides)}: the state policy takes none")
+        return StatePolicy.from_pretrained(path)
     from spacedex.policy import load_policy
 
     try:
@@ -160,6 +168,10 @@ def policy_config(spec: str, overrides: dict[str, Any] | None = None) -> Any | N
 
         cfg = get_preset("policy", spec[len(RANDOM_PREFIX) :])
         return cfg.override(**overrides) if overrides else cfg
+    from spacedex.policy.state import read_state_config
+
+    if read_state_config(checkpoint_dir(spec)) is not None:
+        return None  # not a PolicyConfig: its fixed dimensions are the schema's
     return read_checkpoint_config(spec, overrides)
 
 

@@ -1,0 +1,311 @@
+"""StatePolicy: behaviour cloning from the simulator's exact target state (a diagnostic).
+
+The learned controllers of docs/reproduce.md fail closed loop even on seen scenes. This policy
+separates the two possible causes. It gets, instead of images and masks, the exact pose, size
+and shelf layer of the current goal, read from the simulator at ``reset`` (privileged, like the
+scripted expert), with the joints and the fingertip forces. An MLP regresses the whole chunk.
+If it grasps, the images are what the vision controllers fail to read; if it does not, cloning
+these demonstrations closed loop is the gap, whatever the encoder.
+
+It is not the paper's controller and has no place on a real robot. Train it with
+``spacedex train-state`` (below) and evaluate it like any checkpoint:
+``spacedex eval --policy DIR``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from spacedex.config import Config, check, check_range
+from spacedex.data.schema import ACTION_DIM, CATEGORIES, PROPRIO_DIM, TACTILE_DIM
+from spacedex.errors import InputError, SpaceDexError
+from spacedex.io import atomic_directory, atomic_write_json
+
+STATE_TYPE = "spacedex-state"
+CONFIG_NAME = "config.json"
+WEIGHTS_NAME = "model.safetensors"
+# centre xyz, footprint half sizes x/y, height, board top, ceiling, lip height, divider,
+# grasp side, category one-hot
+TARGET_DIM = 11 + len(CATEGORIES)
+
+
+def target_state(env: Any) -> np.ndarray:
+    """What the expert plans from, for the env's current goal: (TARGET_DIM,) float32."""
+    from spacedex.expert.side_grasp import _half_extents
+    from spacedex.sim.scene import grasp_side
+    from spacedex.sim.shelf import get_variant
+
+    env = getattr(env, "unwrapped", env)
+    w, d = env.world, env.data
+    goal = w.scene.objects[env.goal_index]
+    centre = d.xipos[w.object_body_ids[env.goal_index]]
+    half_x, half_y = _half_extents(goal.category, goal.extents, goal.yaw)
+    layer = w.shelf.layer(goal.layer)
+    variant = get_variant(w.scene.shelf_variant)
+    return np.array(
+        [
+            *centre,
+            half_x,
+            half_y,
+            goal.extents[2],
+            layer.board_top_z,
+            layer.ceiling_bottom_z,
+            variant.lip_height,
+            float(variant.divider),
+            grasp_side(goal.category, goal.extents[2]),
+            *(float(goal.category == c) for c in CATEGORIES),
+        ],
+        np.float32,
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class StatePolicyConfig(Config):
+    horizon: int = 32
+    n_action_steps: int = 16
+    hidden: int = 512
+    layers: int = 3
+    n_obs_steps: int = 1  # the agent reads it; this policy sees the latest frame only
+
+    def validate(self) -> None:
+        check_range("horizon", self.horizon, 1)
+        check_range("n_action_steps", self.n_action_steps, 1, self.horizon)
+        check_range("hidden", self.hidden, 1)
+        check_range("layers", self.layers, 1)
+        check(self.n_obs_steps == 1, f"n_obs_steps={self.n_obs_steps}; this policy takes 1")
+
+
+IN_DIM = TARGET_DIM + PROPRIO_DIM + TACTILE_DIM
+
+
+class StatePolicy(nn.Module):
+    """MLP from (target state, joints, tactile) to the chunk relative to the joints."""
+
+    def __init__(self, cfg: StatePolicyConfig | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg = cfg or StatePolicyConfig()
+        dims = [IN_DIM] + [cfg.hidden] * cfg.layers
+        blocks: list[nn.Module] = []
+        for a, b in zip(dims[:-1], dims[1:], strict=True):
+            blocks += [nn.Linear(a, b), nn.GELU()]
+        self.net = nn.Sequential(*blocks, nn.Linear(dims[-1], cfg.horizon * ACTION_DIM))
+        # Gaussian normalisation of inputs and outputs, fitted by train_state_policy.
+        for name, n in (("x", IN_DIM), ("y", cfg.horizon * ACTION_DIM)):
+            self.register_buffer(f"{name}_mean", torch.zeros(n))
+            self.register_buffer(f"{name}_std", torch.ones(n))
+        self._target: np.ndarray | None = None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, IN_DIM) raw inputs -> (B, horizon, ACTION_DIM) chunk minus the joints."""
+        y = self.net((x - self.x_mean) / self.x_std) * self.y_std + self.y_mean
+        return y.view(len(x), self.cfg.horizon, ACTION_DIM)
+
+    # -- the agent's controller interface ----------------------------------------------------
+    def reset(self, env: Any) -> None:
+        """Read the current goal's state from the simulator (the agent's ``policy_context``)."""
+        if not hasattr(getattr(env, "unwrapped", env), "world"):
+            raise InputError(
+                f"StatePolicy.reset needs the simulator env (privileged), got {type(env).__name__}"
+            )
+        self._target = target_state(env)
+
+    @torch.no_grad()
+    def predict_chunk(self, obs: dict) -> np.ndarray:
+        if self._target is None:
+            raise InputError("call StatePolicy.reset(env) before predict_chunk(obs)")
+        proprio = np.asarray(obs["proprio"], np.float32).reshape(-1, PROPRIO_DIM)[-1]
+        tactile = np.asarray(obs["tactile"], np.float32).reshape(-1, TACTILE_DIM)[-1]
+        x = torch.from_numpy(np.concatenate([self._target, proprio, tactile]))[None]
+        chunk = self(x)[0].numpy() + proprio[:ACTION_DIM]
+        return chunk.astype(np.float32)
+
+    # -- checkpoints ---------------------------------------------------------------------------
+    def save_pretrained(self, path: str | Path, extra: dict | None = None) -> Path:
+        from safetensors.torch import save_file
+
+        with atomic_directory(path) as tmp:
+            state = {k: v.contiguous() for k, v in self.state_dict().items()}
+            save_file(state, str(tmp / WEIGHTS_NAME))
+            meta = {"type": STATE_TYPE, "config": self.cfg.to_dict(), **(extra or {})}
+            atomic_write_json(tmp / CONFIG_NAME, meta)
+        return Path(path)
+
+    @classmethod
+    def from_pretrained(cls, path: str | Path) -> StatePolicy:
+        from safetensors.torch import load_file
+
+        path = Path(path)
+        meta = read_state_config(path)
+        if meta is None:
+            raise InputError(f"{path} holds no {STATE_TYPE} checkpoint ({CONFIG_NAME})")
+        policy = cls(StatePolicyConfig.from_dict(meta["config"]))
+        policy.load_state_dict(load_file(str(path / WEIGHTS_NAME)))
+        return policy.eval()
+
+
+def read_state_config(path: str | Path) -> dict | None:
+    """The saved meta of a StatePolicy directory, or None for any other directory."""
+    f = Path(path) / CONFIG_NAME
+    try:
+        meta = json.loads(f.read_text())
+    except (OSError, ValueError):
+        return None
+    return meta if isinstance(meta, dict) and meta.get("type") == STATE_TYPE else None
+
+
+# -- training ----------------------------------------------------------------------------------
+def episode_targets(reader: Any, image_size: int = 32) -> np.ndarray:
+    """(n_episodes, TARGET_DIM): each demo's goal state at its start, rebuilt from its seed.
+
+    The datasets do not store object poses; a scene is a pure function of its seed and split
+    (docs/world.md), so resetting to it gives the pose the expert planned from.
+    """
+    from tqdm import tqdm
+
+    from spacedex.expert.collect import start_first_subtask
+    from spacedex.sim.config import SimConfig
+    from spacedex.sim.env import TieredShelfGraspEnv
+
+    env = TieredShelfGraspEnv(SimConfig(image_size=image_size, render_depth=False))
+    out = []
+    try:
+        for meta in tqdm(reader.episodes, desc="scenes", unit="ep", leave=False):
+            start_first_subtask(env, int(meta["seed"]), meta.get("split", "train"))
+            if env.unwrapped.goal != meta["object"]:
+                raise InputError(
+                    f"seed {meta['seed']} rebuilt with goal {env.unwrapped.goal!r}, the demo's is "
+                    f"{meta['object']!r}: the dataset was collected with another scene generator"
+                )
+            out.append(target_state(env))
+    finally:
+        env.close()
+    return np.stack(out)
+
+
+def training_arrays(
+    data: str | Path, horizon: int, include_failures: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """(inputs (N, IN_DIM), chunks minus joints (N, horizon * ACTION_DIM)) of every frame of
+    the successful demos (and the failed ones, if asked); actions past an episode's end repeat
+    its last, as in SequenceDataset."""
+    from spacedex.data.reader import DatasetReader
+    from spacedex.data.sequence import window_indices
+
+    reader = DatasetReader(data)
+    low = reader.low_dim
+    targets = episode_targets(reader)
+    xs, ys = [], []
+    for i, meta in enumerate(reader.episodes):
+        if not (meta["success"] or include_failures):
+            continue
+        s, e = reader.episode_range(i)
+        for t in range(s, e):
+            _, rows, _ = window_indices(t, s, e, 1, horizon)
+            p = low["proprio"][t]
+            xs.append(np.concatenate([targets[i], p, low["tactile"][t]]))
+            ys.append((low["action"][rows] - p[:ACTION_DIM]).ravel())
+    if not xs:
+        what = "episode" if include_failures else "successful demonstration"
+        raise InputError(f"{data} holds no {what} to train on")
+    return np.asarray(xs, np.float32), np.asarray(ys, np.float32)
+
+
+def train_state_policy(
+    data: str | Path,
+    out: str | Path,
+    steps: int = 20_000,
+    batch_size: int = 256,
+    lr: float = 1e-3,
+    seed: int = 0,
+    cfg: StatePolicyConfig | None = None,
+    include_failures: bool = False,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Fit a StatePolicy by MSE on normalised chunks (AdamW, cosine decay); writes ``out``."""
+    from tqdm import tqdm
+
+    check_range("steps", steps, 1)
+    check_range("batch_size", batch_size, 1)
+    torch.manual_seed(seed)
+    policy = StatePolicy(cfg)
+    t0 = time.perf_counter()
+    x, y = training_arrays(data, policy.cfg.horizon, include_failures)
+    build_s = time.perf_counter() - t0
+    x_t, y_t = torch.from_numpy(x), torch.from_numpy(y)
+    for name, a in (("x", x_t), ("y", y_t)):
+        getattr(policy, f"{name}_mean").copy_(a.mean(0))
+        getattr(policy, f"{name}_std").copy_(a.std(0).clamp_min(1e-4))
+    y_n = (y_t - policy.y_mean) / policy.y_std
+    opt = torch.optim.AdamW(policy.net.parameters(), lr=lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+    gen = torch.Generator().manual_seed(seed)
+    losses = []
+    t1 = time.perf_counter()
+    for _ in tqdm(range(steps), desc="train-state", disable=not progress):
+        idx = torch.randint(len(x_t), (batch_size,), generator=gen)
+        pred = policy.net((x_t[idx] - policy.x_mean) / policy.x_std)
+        loss = nn.functional.mse_loss(pred, y_n[idx])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        losses.append(loss.item())
+    summary = {
+        "data": str(data),
+        "frames": len(x),
+        "steps": steps,
+        "batch_size": batch_size,
+        "lr": lr,
+        "seed": seed,
+        "first_loss": round(losses[0], 6),
+        "final_loss": round(float(np.mean(losses[-200:])), 6),
+        "scene_rebuild_s": round(build_s, 1),
+        "train_s": round(time.perf_counter() - t1, 1),
+    }
+    policy.eval().save_pretrained(out, extra={"training": summary})
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="spacedex train-state",
+        description="Fit the privileged state-based reference policy (spacedex.policy.state).",
+    )
+    p.add_argument("--data", required=True, help="a dataset of `spacedex collect`")
+    p.add_argument("--out", required=True, help="checkpoint directory (written atomically)")
+    p.add_argument("--steps", type=int, default=20_000)
+    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--hidden", type=int, default=512)
+    p.add_argument("--layers", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--include-failures", action="store_true", help="also fit failed episodes")
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    try:
+        summary = train_state_policy(
+            a.data,
+            a.out,
+            a.steps,
+            a.batch_size,
+            a.lr,
+            a.seed,
+            StatePolicyConfig(hidden=a.hidden, layers=a.layers),
+            a.include_failures,
+            progress=not a.no_progress,
+        )
+    except SpaceDexError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary, indent=2))
+    return 0

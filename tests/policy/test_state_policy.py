@@ -1,0 +1,108 @@
+"""The privileged state-based reference policy: it reads the goal from the simulator, fits the
+demonstrated chunks, round-trips through its checkpoint, loads through --policy and refuses
+misuse with clear errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from spacedex.errors import InputError
+from spacedex.evaluation.policies import load_eval_policy, policy_config
+from spacedex.expert import collect as C
+from spacedex.expert.collect import start_first_subtask
+from spacedex.policy.state import (
+    TARGET_DIM,
+    StatePolicy,
+    StatePolicyConfig,
+    main,
+    target_state,
+    train_state_policy,
+    training_arrays,
+)
+from spacedex.sim.config import SimConfig
+from spacedex.sim.env import TieredShelfGraspEnv
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False))
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    """Two short expert attempts (kept although they do not finish: 15 steps)."""
+    out = tmp_path_factory.mktemp("state") / "demos"
+    C.collect(
+        C.CollectConfig(
+            out=out, episodes=2, resolution=32, max_steps=15, keep_failures=True,
+            recovery_fraction=0.0,
+        ),
+        progress=False,
+    )  # fmt: skip
+    return out
+
+
+def test_target_state_is_the_goal_on_its_layer(env) -> None:
+    start_first_subtask(env, 0, "train")
+    u = env.unwrapped
+    s = target_state(env)
+    assert s.shape == (TARGET_DIM,) and s.dtype == np.float32
+    np.testing.assert_allclose(s[:3], u.data.xipos[u.world.object_body_ids[u.goal_index]], 1e-6)
+    board, ceiling = s[6], s[7]
+    assert board < s[2] < ceiling  # the centre rests between its board and the one above
+    assert s[-4:].sum() == 1.0  # one category
+    # A different goal in the same scene gives a different state.
+    others = [o.name for o in u.world.scene.objects if o.name != u.goal]
+    if others:
+        u.set_goal(others[0])
+        assert not np.allclose(target_state(env)[:3], s[:3])
+
+
+def test_fits_the_demos_and_round_trips(demos, tmp_path, env) -> None:
+    x, y = training_arrays(demos, 32, include_failures=True)
+    assert x.shape[1] == TARGET_DIM + 22 + 5 and y.shape == (len(x), 32 * 22)
+    with pytest.raises(InputError, match="no successful demonstration"):
+        training_arrays(demos, 32)
+    cfg = StatePolicyConfig(hidden=64, layers=2)
+    summary = train_state_policy(
+        demos, tmp_path / "sp", steps=300, batch_size=16, cfg=cfg, include_failures=True,
+        progress=False,
+    )  # fmt: skip
+    assert summary["frames"] == len(x)
+    assert summary["final_loss"] < 0.2 * summary["first_loss"]
+    policy = load_eval_policy(str(tmp_path / "sp"))
+    assert isinstance(policy, StatePolicy) and policy.cfg == cfg
+    assert policy_config(str(tmp_path / "sp")) is None
+    # The fitted chunk beats holding still on the training frames.
+    with torch.no_grad():
+        pred = policy(torch.from_numpy(x)).reshape(len(x), -1).numpy()
+    assert np.abs(pred - y).mean() < 0.5 * np.abs(y).mean()
+    # Closed-loop interface: the goal from the env, a chunk of absolute joint targets.
+    start_first_subtask(env, 0, "train")
+    obs = env.unwrapped.observe()
+    policy.reset(env)
+    chunk = policy.predict_chunk(obs)
+    assert chunk.shape == (32, 22) and np.isfinite(chunk).all()
+    again = StatePolicy.from_pretrained(tmp_path / "sp")
+    again.reset(env)
+    np.testing.assert_allclose(again.predict_chunk(obs), chunk, atol=1e-6)
+
+
+def test_misuse_is_refused(demos, tmp_path, capsys) -> None:
+    policy = StatePolicy(StatePolicyConfig(hidden=8, layers=1))
+    with pytest.raises(InputError, match="before predict_chunk"):
+        policy.predict_chunk({"proprio": np.zeros(22), "tactile": np.zeros(5)})
+    with pytest.raises(InputError, match="simulator env"):
+        policy.reset(object())
+    policy.save_pretrained(tmp_path / "p")
+    with pytest.raises(InputError, match="takes none"):
+        load_eval_policy(str(tmp_path / "p"), {"num_inference_steps": 2})
+    assert main(["--data", str(demos), "--out", str(tmp_path / "q"), "--steps", "2"]) == 2
+    assert "no successful demonstration" in capsys.readouterr().err
+    assert main(["--data", str(demos), "--out", str(tmp_path / "q"), "--hidden", "0"]) == 2
+    assert "hidden=0" in capsys.readouterr().err
+    assert not (tmp_path / "q").exists()
