@@ -8,6 +8,10 @@ of training unless ``include_failures``), and N counts them.
 About ``--recovery-fraction`` of the seeds (deterministic per seed) carry one perturbation
 (``spacedex.expert.recovery``); its type and control step go into the episode record.
 
+``--action-noise SIGMA`` (rad, default 0) adds smooth seeded noise to the arm joint targets that
+are *executed*, while the expert's own targets are *stored* (DART, Laskey et al. 2017). A cloned
+controller drifts off the expert's path; these demos show the expert's answer from beside it.
+
 Every attempt, stored or not, is logged to ``DIR/collection_log.jsonl``. Episodes are committed
 one at a time, in seed order, through ``spacedex.data.DatasetWriter`` (a killed run keeps every
 complete episode). Re-running with the same arguments resumes: logged or stored seeds are not
@@ -45,7 +49,11 @@ META_KEYS = (
     "perturbation", "perturbation_step", "split", "failure", "steps",
 )  # fmt: skip
 # Settings that change an episode's content: a resume must use the same values.
-RESUME_KEYS = ("expert", "split", "resolution", "max_steps", "recovery_fraction", "keep_failures")
+RESUME_KEYS = (
+    "expert", "split", "resolution", "max_steps", "recovery_fraction", "keep_failures",
+    "action_noise",
+)  # fmt: skip
+NOISE_CORRELATION = 0.9  # per control step: the noise wanders over ~10 steps, like a drift
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +68,7 @@ class CollectConfig:
     workers: int = 1
     keep_failures: bool = False
     max_steps: int = 300
+    action_noise: float = 0.0
 
     def settings(self) -> dict[str, Any]:
         return {
@@ -69,6 +78,7 @@ class CollectConfig:
             "max_steps": self.max_steps,
             "recovery_fraction": self.recovery_fraction,
             "keep_failures": self.keep_failures,
+            "action_noise": self.action_noise,
         }
 
 
@@ -98,6 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1, help="parallel simulation processes")
     p.add_argument("--keep-failures", action="store_true", help="also store failed episodes")
     p.add_argument("--max-steps", type=int, default=300, help="control steps per episode")
+    p.add_argument("--action-noise", type=float, default=0.0,
+                   help="std (rad) of the noise on the executed arm targets (DART); 0: none")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -123,10 +135,12 @@ def parse_args(argv: list[str]) -> tuple[CollectConfig, bool]:
         raise InputError(f"--workers {a.workers}: expected at least 1")
     if a.max_steps < 1:
         raise InputError(f"--max-steps {a.max_steps}: expected a positive integer")
+    if not 0.0 <= a.action_noise <= 0.2:
+        raise InputError(f"--action-noise {a.action_noise}: expected 0 .. 0.2 rad")
     start, stop = _parse_seeds(a.seeds)
     cfg = CollectConfig(
         Path(a.out), a.episodes, a.split, start, stop, a.recovery_fraction, a.resolution,
-        a.workers, a.keep_failures, a.max_steps,
+        a.workers, a.keep_failures, a.max_steps, a.action_noise,
     )  # fmt: skip
     return cfg, not a.no_progress
 
@@ -151,16 +165,40 @@ def start_first_subtask(env, seed: int, split: str) -> dict:
     return env.unwrapped.observe()
 
 
+class ArmNoise:
+    """Seeded AR(1) noise on the arm joints, stationary std ``sigma``; the hand is untouched."""
+
+    def __init__(self, sigma: float, seed: int, n_arm: int) -> None:
+        self.sigma, self.n_arm = sigma, n_arm
+        self.rng = np.random.default_rng([seed, 0xDA27])  # not the recovery's stream
+        self.value = self.rng.normal(0.0, sigma, n_arm)
+
+    def __call__(self, action: np.ndarray) -> np.ndarray:
+        rho = NOISE_CORRELATION
+        step = self.rng.normal(0.0, self.sigma * np.sqrt(1 - rho**2), self.n_arm)
+        self.value = rho * self.value + step
+        out = np.array(action, dtype=np.float64)
+        out[: self.n_arm] += self.value
+        return out
+
+
 def run_episode(
-    env, seed: int, split: str, recovery_fraction: float, perturbation: str | None = "auto"
+    env,
+    seed: int,
+    split: str,
+    recovery_fraction: float,
+    perturbation: str | None = "auto",
+    action_noise: float = 0.0,
 ) -> tuple[dict, dict | None]:
     """One expert attempt. Returns (log record, frames or None when the expert raised).
 
     ``perturbation="auto"`` picks it with ``choose_perturbation(seed, recovery_fraction)``; a
     kind or None forces it (tests). A perturbation whose trigger phase is never reached (the
-    episode ended first) is recorded as none: it is not a recovery demo.
+    episode ended first) is recorded as none: it is not a recovery demo. ``action_noise`` > 0
+    executes the expert's arm targets plus :class:`ArmNoise` and stores the targets without it.
     """
     from spacedex.expert.recovery import choose_perturbation
+    from spacedex.sim.robot import N_ARM
 
     planned = (
         choose_perturbation(seed, recovery_fraction) if perturbation == "auto" else perturbation
@@ -187,6 +225,7 @@ def run_episode(
     frames: dict[str, list] = {k: [] for k in (*FRAME_KEYS, "action", "timestamp")}
     dt = env.unwrapped.cfg.control_dt
     expert = make_expert(seed, planned)
+    noise = ArmNoise(action_noise, seed, N_ARM) if action_noise > 0 else None
     step = 0
     try:
         expert.reset(env)
@@ -196,7 +235,7 @@ def run_episode(
                 frames[k].append(obs[k])
             frames["action"].append(action)
             frames["timestamp"].append(step * dt)
-            obs, _r, term, trunc, info = env.step(action)
+            obs, _r, term, trunc, info = env.step(action if noise is None else noise(action))
             step += 1
             if term or trunc:
                 break
@@ -234,9 +273,9 @@ def _env(resolution: int, max_steps: int):
     return env
 
 
-def _attempt(job: tuple[int, str, float, int, int]) -> tuple[dict, dict | None]:
-    seed, split, frac, resolution, max_steps = job
-    return run_episode(_env(resolution, max_steps), seed, split, frac)
+def _attempt(job: tuple[int, str, float, int, int, float]) -> tuple[dict, dict | None]:
+    seed, split, frac, resolution, max_steps, noise = job
+    return run_episode(_env(resolution, max_steps), seed, split, frac, action_noise=noise)
 
 
 # -- the collection loop ----------------------------------------------------------------------
@@ -287,7 +326,8 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
                 seed = next(seeds, None)
                 if seed is None:
                     return False
-                job = (seed, cfg.split, cfg.recovery_fraction, cfg.resolution, cfg.max_steps)
+                job = (seed, cfg.split, cfg.recovery_fraction, cfg.resolution, cfg.max_steps,
+                       cfg.action_noise)  # fmt: skip
                 pending.append(pool.apply_async(_attempt, (job,)) if pool else job)
                 return True
 
@@ -360,6 +400,7 @@ def summarize(
         "by_layer": _rates(log, "layer"),
         "failures": dict(collections.Counter(r.get("failure") for r in log if not r["success"])),
         "resolution": cfg.resolution,
+        "action_noise": cfg.action_noise,
         "workers": cfg.workers,
         "wall_s": round(wall_s, 2),
     }
