@@ -88,6 +88,7 @@ def test_bad_arguments_and_changed_settings_are_refused(tmp_path, capsys) -> Non
         (["--episodes", "1", "--resolution", "8"], "--resolution 8"),
         (["--episodes", "1", "--workers", "0"], "--workers 0"),
         (["--episodes", "1", "--seeds", "5:2"], "--seeds"),
+        (["--episodes", "1", "--action-noise", "-0.1"], "--action-noise -0.1"),
     ]:
         assert C.main(["--out", str(tmp_path / "x"), *argv]) == 2
         err = capsys.readouterr().err
@@ -97,6 +98,27 @@ def test_bad_arguments_and_changed_settings_are_refused(tmp_path, capsys) -> Non
         C.collect(_cfg(tmp_path / "d", 2, max_steps=6), progress=False)
     with pytest.raises(InputError, match="image_size=32"):
         C.collect(_cfg(tmp_path / "d", 2, max_steps=5, resolution=48), progress=False)
+    with pytest.raises(InputError, match="action_noise: 0.0 stored, 0.01 asked"):
+        C.collect(_cfg(tmp_path / "d", 2, max_steps=5, action_noise=0.01), progress=False)
+
+
+def test_action_noise_moves_the_arm_but_stores_the_experts_targets() -> None:
+    env = C._env(32, 12)
+    _, clean = C.run_episode(env, 0, "train", 0.0)
+    _, noisy = C.run_episode(env, 0, "train", 0.0, action_noise=0.02)
+    _, again = C.run_episode(env, 0, "train", 0.0, action_noise=0.02)
+    for k in noisy:  # seeded: the same noise, the same episode
+        assert np.array_equal(noisy[k], again[k]), k
+    # The first target is the expert's own (same start state); the arm then moves elsewhere.
+    np.testing.assert_array_equal(noisy["action"][0], clean["action"][0])
+    arm = slice(0, 7)
+    drift = np.abs(noisy["proprio"][1:, arm] - clean["proprio"][1:, arm]).max()
+    assert drift > 1e-3
+    # The noise itself: stationary std sigma on the arm, nothing on the hand.
+    n = C.ArmNoise(0.02, seed=3, n_arm=7)
+    samples = np.stack([n(np.zeros(22)) for _ in range(4000)])
+    assert np.all(samples[:, 7:] == 0.0)
+    assert 0.015 < samples[:, :7].std() < 0.025
 
 
 def _wait_for(path: Path, lines: int, proc: subprocess.Popen, timeout: float) -> None:

@@ -164,7 +164,7 @@ def read_state_config(path: str | Path) -> dict | None:
 
 
 # -- training ----------------------------------------------------------------------------------
-def episode_targets(reader: Any, image_size: int = 32) -> np.ndarray:
+def episode_targets(reader: Any, image_size: int = 32, progress: bool = True) -> np.ndarray:
     """(n_episodes, TARGET_DIM): each demo's goal state at its start, rebuilt from its seed.
 
     The datasets do not store object poses; a scene is a pure function of its seed and split
@@ -179,7 +179,9 @@ def episode_targets(reader: Any, image_size: int = 32) -> np.ndarray:
     env = TieredShelfGraspEnv(SimConfig(image_size=image_size, render_depth=False))
     out = []
     try:
-        for meta in tqdm(reader.episodes, desc="scenes", unit="ep", leave=False):
+        for meta in tqdm(
+            reader.episodes, desc="scenes", unit="ep", leave=False, disable=not progress
+        ):
             start_first_subtask(env, int(meta["seed"]), meta.get("split", "train"))
             if env.unwrapped.goal != meta["object"]:
                 raise InputError(
@@ -193,7 +195,7 @@ def episode_targets(reader: Any, image_size: int = 32) -> np.ndarray:
 
 
 def training_arrays(
-    data: str | Path, horizon: int, include_failures: bool = False
+    data: str | Path, horizon: int, include_failures: bool = False, progress: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
     """(inputs (N, IN_DIM), chunks minus joints (N, horizon * ACTION_DIM)) of every frame of
     the successful demos (and the failed ones, if asked); actions past an episode's end repeat
@@ -203,7 +205,7 @@ def training_arrays(
 
     reader = DatasetReader(data)
     low = reader.low_dim
-    targets = episode_targets(reader)
+    targets = episode_targets(reader, progress=progress)
     xs, ys = [], []
     for i, meta in enumerate(reader.episodes):
         if not (meta["success"] or include_failures):
@@ -239,7 +241,7 @@ def train_state_policy(
     torch.manual_seed(seed)
     policy = StatePolicy(cfg)
     t0 = time.perf_counter()
-    x, y = training_arrays(data, policy.cfg.horizon, include_failures)
+    x, y = training_arrays(data, policy.cfg.horizon, include_failures, progress)
     build_s = time.perf_counter() - t0
     x_t, y_t = torch.from_numpy(x), torch.from_numpy(y)
     for name, a in (("x", x_t), ("y", y_t)):
