@@ -4,6 +4,9 @@ misuse with clear errors."""
 
 from __future__ import annotations
 
+import copy
+
+import mujoco
 import numpy as np
 import pytest
 import torch
@@ -13,9 +16,11 @@ from spacedex.evaluation.policies import load_eval_policy, policy_config
 from spacedex.expert import collect as C
 from spacedex.expert.collect import start_first_subtask
 from spacedex.policy.state import (
+    HAND_DIM,
     TARGET_DIM,
     StatePolicy,
     StatePolicyConfig,
+    hand_features,
     main,
     target_state,
     train_state_policy,
@@ -106,3 +111,27 @@ def test_misuse_is_refused(demos, tmp_path, capsys) -> None:
     assert main(["--data", str(demos), "--out", str(tmp_path / "q"), "--hidden", "0"]) == 2
     assert "hidden=0" in capsys.readouterr().err
     assert not (tmp_path / "q").exists()
+
+
+def test_hand_features_are_the_grasp_site_seen_live(env, demos, tmp_path) -> None:
+    start_first_subtask(env, 0, "train")
+    u = env.unwrapped
+    env.step(u.observe()["proprio"] + 0.05)  # anywhere but home
+    proprio = u.data.qpos[u.world.robot.qpos]  # the observed joints carry sensor noise
+    centre = target_state(env)[:3]
+    f = hand_features(u.model, u.world.robot, proprio, centre)[0]
+    site = u.world.robot.grasp_site
+    live = copy.deepcopy(u.data)
+    mujoco.mj_kinematics(u.model, live)  # after mj_step, xpos lags qpos by one substep
+    np.testing.assert_allclose(f[:3], live.site_xpos[site], atol=1e-5)
+    rot = live.site_xmat[site].reshape(3, 3)
+    np.testing.assert_allclose(rot @ f[3:] + f[:3], centre, atol=1e-5)
+    # A hand-relative policy has the extra inputs, and fits and loads like the plain one.
+    cfg = StatePolicyConfig(hidden=32, layers=1, hand_relative=True)
+    x, _ = training_arrays(demos, 32, include_failures=True, hand_relative=True)
+    assert x.shape[1] == cfg.in_dim == TARGET_DIM + 27 + HAND_DIM
+    train_state_policy(demos, tmp_path / "h", steps=5, cfg=cfg, include_failures=True,
+                       progress=False)  # fmt: skip
+    policy = StatePolicy.from_pretrained(tmp_path / "h")
+    policy.reset(env)
+    assert policy.predict_chunk(u.observe()).shape == (32, 22)

@@ -37,6 +37,7 @@ WEIGHTS_NAME = "model.safetensors"
 # centre xyz, footprint half sizes x/y, height, board top, ceiling, lip height, divider,
 # grasp side, category one-hot
 TARGET_DIM = 11 + len(CATEGORIES)
+HAND_DIM = 6  # grasp site position, and the target's centre in the grasp site's frame
 
 
 def target_state(env: Any) -> np.ndarray:
@@ -69,12 +70,31 @@ def target_state(env: Any) -> np.ndarray:
     )
 
 
+def hand_features(model: Any, robot: Any, proprio: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """(T, HAND_DIM): where the grasp site is, and where the target is seen from it, for each
+    row of joints, by forward kinematics on the scene's model (a scratch MjData)."""
+    import mujoco
+
+    data = mujoco.MjData(model)
+    out = np.empty((len(proprio), HAND_DIM), np.float32)
+    for t, q in enumerate(np.asarray(proprio, np.float64).reshape(-1, PROPRIO_DIM)):
+        data.qpos[robot.qpos] = q
+        mujoco.mj_kinematics(model, data)
+        pos = data.site_xpos[robot.grasp_site]
+        rot = data.site_xmat[robot.grasp_site].reshape(3, 3)
+        out[t, :3], out[t, 3:] = pos, rot.T @ (centre - pos)
+    return out
+
+
 @dataclasses.dataclass(frozen=True)
 class StatePolicyConfig(Config):
     horizon: int = 32
     n_action_steps: int = 16
     hidden: int = 512
     layers: int = 3
+    # Also give the grasp site's position and the target seen from it (wrist-centric, as the
+    # paper's cross-attention): the MLP need not learn the arm's kinematics from the joints.
+    hand_relative: bool = False
     n_obs_steps: int = 1  # the agent reads it; this policy sees the latest frame only
 
     def validate(self) -> None:
@@ -84,8 +104,9 @@ class StatePolicyConfig(Config):
         check_range("layers", self.layers, 1)
         check(self.n_obs_steps == 1, f"n_obs_steps={self.n_obs_steps}; this policy takes 1")
 
-
-IN_DIM = TARGET_DIM + PROPRIO_DIM + TACTILE_DIM
+    @property
+    def in_dim(self) -> int:
+        return TARGET_DIM + PROPRIO_DIM + TACTILE_DIM + HAND_DIM * self.hand_relative
 
 
 class StatePolicy(nn.Module):
@@ -94,19 +115,20 @@ class StatePolicy(nn.Module):
     def __init__(self, cfg: StatePolicyConfig | None = None) -> None:
         super().__init__()
         self.cfg = cfg = cfg or StatePolicyConfig()
-        dims = [IN_DIM] + [cfg.hidden] * cfg.layers
+        dims = [cfg.in_dim] + [cfg.hidden] * cfg.layers
         blocks: list[nn.Module] = []
         for a, b in zip(dims[:-1], dims[1:], strict=True):
             blocks += [nn.Linear(a, b), nn.GELU()]
         self.net = nn.Sequential(*blocks, nn.Linear(dims[-1], cfg.horizon * ACTION_DIM))
         # Gaussian normalisation of inputs and outputs, fitted by train_state_policy.
-        for name, n in (("x", IN_DIM), ("y", cfg.horizon * ACTION_DIM)):
+        for name, n in (("x", cfg.in_dim), ("y", cfg.horizon * ACTION_DIM)):
             self.register_buffer(f"{name}_mean", torch.zeros(n))
             self.register_buffer(f"{name}_std", torch.ones(n))
         self._target: np.ndarray | None = None
+        self._env: Any = None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, IN_DIM) raw inputs -> (B, horizon, ACTION_DIM) chunk minus the joints."""
+        """(B, cfg.in_dim) raw inputs -> (B, horizon, ACTION_DIM) chunk minus the joints."""
         y = self.net((x - self.x_mean) / self.x_std) * self.y_std + self.y_mean
         return y.view(len(x), self.cfg.horizon, ACTION_DIM)
 
@@ -117,6 +139,7 @@ class StatePolicy(nn.Module):
             raise InputError(
                 f"StatePolicy.reset needs the simulator env (privileged), got {type(env).__name__}"
             )
+        self._env = getattr(env, "unwrapped", env)
         self._target = target_state(env)
 
     @torch.no_grad()
@@ -125,7 +148,11 @@ class StatePolicy(nn.Module):
             raise InputError("call StatePolicy.reset(env) before predict_chunk(obs)")
         proprio = np.asarray(obs["proprio"], np.float32).reshape(-1, PROPRIO_DIM)[-1]
         tactile = np.asarray(obs["tactile"], np.float32).reshape(-1, TACTILE_DIM)[-1]
-        x = torch.from_numpy(np.concatenate([self._target, proprio, tactile]))[None]
+        parts = [self._target, proprio, tactile]
+        if self.cfg.hand_relative:
+            u = self._env
+            parts.append(hand_features(u.model, u.world.robot, proprio, self._target[:3])[0])
+        x = torch.from_numpy(np.concatenate(parts))[None]
         chunk = self(x)[0].numpy() + proprio[:ACTION_DIM]
         return chunk.astype(np.float32)
 
@@ -164,66 +191,76 @@ def read_state_config(path: str | Path) -> dict | None:
 
 
 # -- training ----------------------------------------------------------------------------------
-def episode_targets(reader: Any, image_size: int = 32, progress: bool = True) -> np.ndarray:
-    """(n_episodes, TARGET_DIM): each demo's goal state at its start, rebuilt from its seed.
+def _episode_inputs(reader: Any, env: Any, i: int, hand_relative: bool) -> np.ndarray:
+    """(T, in_dim) inputs of episode ``i``: its goal state at the start, rebuilt from its seed,
+    then the joints, the tactile forces and (optionally) the hand features of each frame.
 
     The datasets do not store object poses; a scene is a pure function of its seed and split
     (docs/world.md), so resetting to it gives the pose the expert planned from.
     """
-    from tqdm import tqdm
-
     from spacedex.expert.collect import start_first_subtask
-    from spacedex.sim.config import SimConfig
-    from spacedex.sim.env import TieredShelfGraspEnv
 
-    env = TieredShelfGraspEnv(SimConfig(image_size=image_size, render_depth=False))
-    out = []
-    try:
-        for meta in tqdm(
-            reader.episodes, desc="scenes", unit="ep", leave=False, disable=not progress
-        ):
-            start_first_subtask(env, int(meta["seed"]), meta.get("split", "train"))
-            if env.unwrapped.goal != meta["object"]:
-                raise InputError(
-                    f"seed {meta['seed']} rebuilt with goal {env.unwrapped.goal!r}, the demo's is "
-                    f"{meta['object']!r}: the dataset was collected with another scene generator"
-                )
-            out.append(target_state(env))
-    finally:
-        env.close()
-    return np.stack(out)
+    meta = reader.episodes[i]
+    start_first_subtask(env, int(meta["seed"]), meta.get("split", "train"))
+    u = env.unwrapped
+    if u.goal != meta["object"]:
+        raise InputError(
+            f"{reader.directory}: seed {meta['seed']} rebuilt with goal {u.goal!r}, the demo's "
+            f"is {meta['object']!r}: the dataset was collected with another scene generator"
+        )
+    s, e = reader.episode_range(i)
+    proprio = reader.low_dim["proprio"][s:e]
+    target = target_state(u)
+    parts = [np.tile(target, (e - s, 1)), proprio, reader.low_dim["tactile"][s:e]]
+    if hand_relative:
+        parts.append(hand_features(u.model, u.world.robot, proprio, target[:3]))
+    return np.concatenate(parts, 1)
 
 
 def training_arrays(
-    data: str | Path, horizon: int, include_failures: bool = False, progress: bool = False
+    data: str | Path | list,
+    horizon: int,
+    include_failures: bool = False,
+    progress: bool = False,
+    hand_relative: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(inputs (N, IN_DIM), chunks minus joints (N, horizon * ACTION_DIM)) of every frame of
-    the successful demos (and the failed ones, if asked); actions past an episode's end repeat
-    its last, as in SequenceDataset."""
+    """(inputs (N, in_dim), chunks minus joints (N, horizon * ACTION_DIM)) of every frame of
+    the successful demos of one or several datasets (and the failed ones, if asked); actions
+    past an episode's end repeat its last, as in SequenceDataset."""
+    from tqdm import tqdm
+
     from spacedex.data.reader import DatasetReader
     from spacedex.data.sequence import window_indices
+    from spacedex.sim.config import SimConfig
+    from spacedex.sim.env import TieredShelfGraspEnv
 
-    reader = DatasetReader(data)
-    low = reader.low_dim
-    targets = episode_targets(reader, progress=progress)
-    xs, ys = [], []
-    for i, meta in enumerate(reader.episodes):
-        if not (meta["success"] or include_failures):
-            continue
-        s, e = reader.episode_range(i)
-        for t in range(s, e):
-            _, rows, _ = window_indices(t, s, e, 1, horizon)
-            p = low["proprio"][t]
-            xs.append(np.concatenate([targets[i], p, low["tactile"][t]]))
-            ys.append((low["action"][rows] - p[:ACTION_DIM]).ravel())
-    if not xs:
+    readers = [DatasetReader(d) for d in (data if isinstance(data, list | tuple) else [data])]
+    jobs = [
+        (r, i)
+        for r in readers
+        for i, m in enumerate(r.episodes)
+        if m["success"] or include_failures
+    ]
+    if not jobs:
         what = "episode" if include_failures else "successful demonstration"
         raise InputError(f"{data} holds no {what} to train on")
-    return np.asarray(xs, np.float32), np.asarray(ys, np.float32)
+    env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False))
+    xs, ys = [], []
+    try:
+        for r, i in tqdm(jobs, desc="scenes", unit="ep", leave=False, disable=not progress):
+            xs.append(_episode_inputs(r, env, i, hand_relative))
+            s, e = r.episode_range(i)
+            action, proprio = r.low_dim["action"], r.low_dim["proprio"]
+            for t in range(s, e):
+                _, rows, _ = window_indices(t, s, e, 1, horizon)
+                ys.append((action[rows] - proprio[t, :ACTION_DIM]).ravel())
+    finally:
+        env.close()
+    return np.concatenate(xs).astype(np.float32), np.asarray(ys, np.float32)
 
 
 def train_state_policy(
-    data: str | Path,
+    data: str | Path | list,
     out: str | Path,
     steps: int = 20_000,
     batch_size: int = 256,
@@ -241,7 +278,9 @@ def train_state_policy(
     torch.manual_seed(seed)
     policy = StatePolicy(cfg)
     t0 = time.perf_counter()
-    x, y = training_arrays(data, policy.cfg.horizon, include_failures, progress)
+    x, y = training_arrays(
+        data, policy.cfg.horizon, include_failures, progress, policy.cfg.hand_relative
+    )
     build_s = time.perf_counter() - t0
     x_t, y_t = torch.from_numpy(x), torch.from_numpy(y)
     for name, a in (("x", x_t), ("y", y_t)):
@@ -263,7 +302,7 @@ def train_state_policy(
         sched.step()
         losses.append(loss.item())
     summary = {
-        "data": str(data),
+        "data": [str(d) for d in data] if isinstance(data, list | tuple) else str(data),
         "frames": len(x),
         "steps": steps,
         "batch_size": batch_size,
@@ -283,13 +322,14 @@ def main(argv: list[str] | None = None) -> int:
         prog="spacedex train-state",
         description="Fit the privileged state-based reference policy (spacedex.policy.state).",
     )
-    p.add_argument("--data", required=True, help="a dataset of `spacedex collect`")
+    p.add_argument("--data", required=True, nargs="+", help="datasets of `spacedex collect`")
     p.add_argument("--out", required=True, help="checkpoint directory (written atomically)")
     p.add_argument("--steps", type=int, default=20_000)
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--hidden", type=int, default=512)
     p.add_argument("--layers", type=int, default=3)
+    p.add_argument("--hand-relative", action="store_true", help="add the hand features")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--include-failures", action="store_true", help="also fit failed episodes")
     p.add_argument("--no-progress", action="store_true")
@@ -302,7 +342,7 @@ def main(argv: list[str] | None = None) -> int:
             a.batch_size,
             a.lr,
             a.seed,
-            StatePolicyConfig(hidden=a.hidden, layers=a.layers),
+            StatePolicyConfig(hidden=a.hidden, layers=a.layers, hand_relative=a.hand_relative),
             a.include_failures,
             progress=not a.no_progress,
         )
