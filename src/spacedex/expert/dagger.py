@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
+import inspect
 import json
 import shutil
 import sys
@@ -77,6 +78,9 @@ def rollout(env, policy, seed: int, split: str, max_steps: int) -> tuple[dict, l
     The record holds the outcome, the step count and the head ``view`` the policy ran on."""
     obs = start_first_subtask(env, seed, split)
     u = env.unwrapped
+    if callable(getattr(policy, "reset", None)):
+        policy.reset(env)  # a privileged policy reads its goal here (spacedex.policy.state)
+    takes_seed = "seed" in inspect.signature(policy.predict_chunk).parameters
     view = largest_mask_view(obs["head_mask"])  # the dataset's view rule
     n_exec, n_obs = int(policy.cfg.n_action_steps), int(policy.cfg.n_obs_steps)
     history: collections.deque = collections.deque(maxlen=n_obs)
@@ -88,9 +92,11 @@ def rollout(env, policy, seed: int, split: str, max_steps: int) -> tuple[dict, l
                        | {k: np.asarray(obs[k], np.float32) for k in ("tactile", "proprio")})  # fmt: skip
         frames = [history[0]] * (n_obs - len(history)) + list(history)
         pobs = {k: np.stack([f[k] for f in frames]) for k in frames[0]} if n_obs > 1 else frames[0]
-        chunk_seed = (seed * 7919 + len(snaps)) % (2**31 - 1)
-        chunk = policy.predict_chunk({**pobs, "view": view, "instruction": obs["instruction"]},
-                                     seed=chunk_seed)  # fmt: skip
+        pobs = {**pobs, "view": view, "instruction": obs["instruction"]}
+        if takes_seed:
+            chunk = policy.predict_chunk(pobs, seed=(seed * 7919 + len(snaps)) % (2**31 - 1))
+        else:
+            chunk = policy.predict_chunk(pobs)
         for action in chunk[:n_exec]:
             snaps.append(u.snapshot())
             obs, _r, term, trunc, info = env.step(action)
@@ -192,11 +198,10 @@ def _job(job: tuple[DaggerConfig, int]) -> tuple[dict, list]:
     if policy is None:
         import torch
 
-        from spacedex.evaluation.policies import checkpoint_dir
-        from spacedex.policy import load_policy
+        from spacedex.evaluation.policies import load_eval_policy
 
         torch.set_num_threads(1)  # one thread per worker: the workers share the cores
-        policy = _POLICY_CACHE[cfg.policy] = load_policy(checkpoint_dir(cfg.policy)).eval()
+        policy = _POLICY_CACHE[cfg.policy] = load_eval_policy(cfg.policy).eval()
     env = _env(cfg.resolution, cfg.policy_steps + cfg.expert_steps)
     try:
         return relabel_seed(env, policy, cfg, seed)
