@@ -90,3 +90,15 @@ def test_a_missing_checkpoint_or_base_is_named(tmp_path, checkpoint) -> None:
         D.run(_cfg(tmp_path / "nope", tmp_path / "a"), progress=False)
     with pytest.raises(InputError, match="--base"):
         D.run(_cfg(checkpoint, tmp_path / "b", base=tmp_path / "empty"), progress=False)
+
+
+def test_the_state_reference_policy_runs_under_dagger(tmp_path) -> None:
+    """A privileged StatePolicy is reset with the env and takes no chunk seed."""
+    from spacedex.policy.state import StatePolicy, StatePolicyConfig
+
+    ckpt = StatePolicy(StatePolicyConfig(hidden=8, layers=1, n_action_steps=4)).save_pretrained(
+        tmp_path / "state"
+    )
+    D.run(_cfg(ckpt, tmp_path / "d"), progress=False)
+    (record,) = read_jsonl(tmp_path / "d" / D.LOG_NAME)
+    assert "error" not in record and record["policy_steps"] > 0
