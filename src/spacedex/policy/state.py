@@ -9,7 +9,7 @@ these demonstrations closed loop is the gap, whatever the encoder.
 
 It is not the paper's controller and has no place on a real robot. Train it with
 ``spacedex train-state`` (below) and evaluate it like any checkpoint:
-``spacedex eval --policy DIR``.
+``spacedex eval --policy DIR``. What it found: docs/policy.md, "A privileged state reference".
 """
 
 from __future__ import annotations
