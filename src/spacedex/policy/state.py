@@ -70,12 +70,15 @@ def target_state(env: Any) -> np.ndarray:
     )
 
 
-def hand_features(model: Any, robot: Any, proprio: np.ndarray, centre: np.ndarray) -> np.ndarray:
+def hand_features(
+    model: Any, robot: Any, proprio: np.ndarray, centre: np.ndarray, scratch: Any = None
+) -> np.ndarray:
     """(T, HAND_DIM): where the grasp site is, and where the target is seen from it, for each
-    row of joints, by forward kinematics on the scene's model (a scratch MjData)."""
+    row of joints, by forward kinematics on the scene's model in ``scratch`` (an MjData of
+    ``model`` that is overwritten; a new one when None)."""
     import mujoco
 
-    data = mujoco.MjData(model)
+    data = mujoco.MjData(model) if scratch is None else scratch
     out = np.empty((len(proprio), HAND_DIM), np.float32)
     for t, q in enumerate(np.asarray(proprio, np.float64).reshape(-1, PROPRIO_DIM)):
         data.qpos[robot.qpos] = q
@@ -126,6 +129,7 @@ class StatePolicy(nn.Module):
             self.register_buffer(f"{name}_std", torch.ones(n))
         self._target: np.ndarray | None = None
         self._env: Any = None
+        self._scratch: Any = None  # MjData for the hand features' kinematics, one per reset
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, cfg.in_dim) raw inputs -> (B, horizon, ACTION_DIM) chunk minus the joints."""
@@ -135,12 +139,16 @@ class StatePolicy(nn.Module):
     # -- the agent's controller interface ----------------------------------------------------
     def reset(self, env: Any) -> None:
         """Read the current goal's state from the simulator (the agent's ``policy_context``)."""
-        if not hasattr(getattr(env, "unwrapped", env), "world"):
+        u = getattr(env, "unwrapped", env)
+        if not hasattr(u, "world"):
             raise InputError(
                 f"StatePolicy.reset needs the simulator env (privileged), got {type(env).__name__}"
             )
-        self._env = getattr(env, "unwrapped", env)
-        self._target = target_state(env)
+        self._env, self._target = u, target_state(u)
+        if self.cfg.hand_relative:
+            import mujoco
+
+            self._scratch = mujoco.MjData(u.model)
 
     @torch.no_grad()
     def predict_chunk(self, obs: dict) -> np.ndarray:
@@ -151,7 +159,8 @@ class StatePolicy(nn.Module):
         parts = [self._target, proprio, tactile]
         if self.cfg.hand_relative:
             u = self._env
-            parts.append(hand_features(u.model, u.world.robot, proprio, self._target[:3])[0])
+            hand = hand_features(u.model, u.world.robot, proprio, self._target[:3], self._scratch)
+            parts.append(hand[0])
         x = torch.from_numpy(np.concatenate(parts))[None]
         chunk = self(x)[0].numpy() + proprio[:ACTION_DIM]
         return chunk.astype(np.float32)
