@@ -17,11 +17,14 @@ from spacedex.expert import collect as C
 from spacedex.expert.collect import start_first_subtask
 from spacedex.policy.state import (
     HAND_DIM,
+    SITE_STEP_DIM,
     TARGET_DIM,
     StatePolicy,
     StatePolicyConfig,
     hand_features,
     main,
+    site_poses,
+    site_targets,
     target_state,
     train_state_policy,
     training_arrays,
@@ -68,11 +71,11 @@ def test_target_state_is_the_goal_on_its_layer(env) -> None:
 
 
 def test_fits_the_demos_and_round_trips(demos, tmp_path, env) -> None:
-    x, y = training_arrays(demos, 32, include_failures=True)
+    cfg = StatePolicyConfig(hidden=64, layers=2)
+    x, y = training_arrays(demos, cfg, include_failures=True)
     assert x.shape[1] == TARGET_DIM + 22 + 5 and y.shape == (len(x), 32 * 22)
     with pytest.raises(InputError, match="no successful demonstration"):
-        training_arrays(demos, 32)
-    cfg = StatePolicyConfig(hidden=64, layers=2)
+        training_arrays(demos, cfg)
     summary = train_state_policy(
         demos, tmp_path / "sp", steps=300, batch_size=16, cfg=cfg, include_failures=True,
         progress=False,
@@ -128,10 +131,47 @@ def test_hand_features_are_the_grasp_site_seen_live(env, demos, tmp_path) -> Non
     np.testing.assert_allclose(rot @ f[3:] + f[:3], centre, atol=1e-5)
     # A hand-relative policy has the extra inputs, and fits and loads like the plain one.
     cfg = StatePolicyConfig(hidden=32, layers=1, hand_relative=True)
-    x, _ = training_arrays(demos, 32, include_failures=True, hand_relative=True)
+    x, _ = training_arrays(demos, cfg, include_failures=True)
     assert x.shape[1] == cfg.in_dim == TARGET_DIM + 27 + HAND_DIM
     train_state_policy(demos, tmp_path / "h", steps=5, cfg=cfg, include_failures=True,
                        progress=False)  # fmt: skip
     policy = StatePolicy.from_pretrained(tmp_path / "h")
     policy.reset(env)
     assert policy.predict_chunk(u.observe()).shape == (32, 22)
+
+
+def test_site_frame_labels_drive_the_arm_back_onto_the_demo(env, demos, tmp_path) -> None:
+    """A "site" chunk is the demo's own grasp-site poses; run through the IK it gives joint
+    targets whose site poses are those, and the policy fits, saves and loads in this frame."""
+    cfg = StatePolicyConfig(hidden=32, layers=1, action_frame="site", n_action_steps=4)
+    x, y = training_arrays(demos, cfg, include_failures=True)
+    assert y.shape == (len(x), 32 * SITE_STEP_DIM)
+    start_first_subtask(env, 0, "train")
+    u = env.unwrapped
+    centre = target_state(env)[:3]
+    rows = y[5].reshape(32, SITE_STEP_DIM)
+    # The rotation columns are orthonormal, the positions a few cm-per-step path.
+    a, b = rows[:, 3:6], rows[:, 6:9]
+    np.testing.assert_allclose(np.linalg.norm(a, axis=1), 1, atol=1e-5)
+    np.testing.assert_allclose((a * b).sum(1), 0, atol=1e-5)
+    assert np.abs(np.diff(rows[:, :3], axis=0)).max() < 0.05
+    # Hand-coded chunk: hold the site where it is now; the IK keeps the arm there.
+    q = u.observe()["proprio"].astype(np.float64)
+    pos, rot = site_poses(u.model, u.world.robot, q[None])
+    still = np.tile(site_targets(q[None], pos, rot, centre), (32, 1))
+    still[:, 9:] = 0.0  # the hand keeps its joints
+    policy = StatePolicy(cfg)
+    policy.reset(env)
+    out = policy._site_to_joints(still.astype(np.float32), q.astype(np.float32))
+    moved, _ = site_poses(u.model, u.world.robot, out)
+    assert np.abs(moved - pos).max() < 2e-3
+    np.testing.assert_allclose(out[:, 7:], np.tile(q[7:], (32, 1)), atol=1e-6)
+    train_state_policy(demos, tmp_path / "s", steps=5, cfg=cfg, include_failures=True,
+                       progress=False)  # fmt: skip
+    again = StatePolicy.from_pretrained(tmp_path / "s")
+    assert again.cfg.action_frame == "site"
+    again.reset(env)
+    chunk = again.predict_chunk(u.observe())
+    assert chunk.shape == (32, 22) and np.isfinite(chunk).all()
+    with pytest.raises(ValueError, match="action_frame='ee'"):
+        StatePolicyConfig(action_frame="ee")

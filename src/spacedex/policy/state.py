@@ -38,6 +38,10 @@ WEIGHTS_NAME = "model.safetensors"
 # grasp side, category one-hot
 TARGET_DIM = 11 + len(CATEGORIES)
 HAND_DIM = 6  # grasp site position, and the target's centre in the grasp site's frame
+# One step of a "site" chunk: the grasp site's position from the target's centre, the first
+# two columns of its rotation (a continuous encoding, unlike a quaternion) and the hand joints.
+SITE_STEP_DIM = 3 + 6 + (ACTION_DIM - 7)
+ACTION_FRAMES = ("joint", "site")
 
 
 def target_state(env: Any) -> np.ndarray:
@@ -70,23 +74,48 @@ def target_state(env: Any) -> np.ndarray:
     )
 
 
+def site_poses(
+    model: Any, robot: Any, joints: np.ndarray, scratch: Any = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Grasp-site positions (T, 3) and rotations (T, 3, 3) of each row of joints (T, 22), by
+    forward kinematics on the scene's model in ``scratch`` (an MjData of ``model`` that is
+    overwritten; a new one when None)."""
+    import mujoco
+
+    data = mujoco.MjData(model) if scratch is None else scratch
+    rows = np.asarray(joints, np.float64).reshape(-1, PROPRIO_DIM)
+    pos, rot = np.empty((len(rows), 3)), np.empty((len(rows), 3, 3))
+    for t, q in enumerate(rows):
+        data.qpos[robot.qpos] = q
+        mujoco.mj_kinematics(model, data)
+        pos[t] = data.site_xpos[robot.grasp_site]
+        rot[t] = data.site_xmat[robot.grasp_site].reshape(3, 3)
+    return pos, rot
+
+
 def hand_features(
     model: Any, robot: Any, proprio: np.ndarray, centre: np.ndarray, scratch: Any = None
 ) -> np.ndarray:
     """(T, HAND_DIM): where the grasp site is, and where the target is seen from it, for each
-    row of joints, by forward kinematics on the scene's model in ``scratch`` (an MjData of
-    ``model`` that is overwritten; a new one when None)."""
-    import mujoco
+    row of joints (``site_poses``)."""
+    pos, rot = site_poses(model, robot, proprio, scratch)
+    seen = np.einsum("tji,tj->ti", rot, centre - pos)  # rot.T @ (centre - pos), per row
+    return np.concatenate([pos, seen], 1).astype(np.float32)
 
-    data = mujoco.MjData(model) if scratch is None else scratch
-    out = np.empty((len(proprio), HAND_DIM), np.float32)
-    for t, q in enumerate(np.asarray(proprio, np.float64).reshape(-1, PROPRIO_DIM)):
-        data.qpos[robot.qpos] = q
-        mujoco.mj_kinematics(model, data)
-        pos = data.site_xpos[robot.grasp_site]
-        rot = data.site_xmat[robot.grasp_site].reshape(3, 3)
-        out[t, :3], out[t, 3:] = pos, rot.T @ (centre - pos)
-    return out
+
+def site_targets(joints: np.ndarray, pos: np.ndarray, rot: np.ndarray, centre) -> np.ndarray:
+    """(T, SITE_STEP_DIM) "site" chunk rows of joint targets whose site poses are pos, rot."""
+    return np.concatenate(
+        [pos - centre, rot[:, :, 0], rot[:, :, 1], np.asarray(joints)[:, 7:ACTION_DIM]], 1
+    )
+
+
+def _rotation_from_columns(c: np.ndarray) -> np.ndarray:
+    """The rotation nearest two predicted columns (Gram-Schmidt)."""
+    a = c[:3] / np.linalg.norm(c[:3])
+    b = c[3:] - a * (a @ c[3:])
+    b /= np.linalg.norm(b)
+    return np.column_stack([a, b, np.cross(a, b)])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,6 +127,11 @@ class StatePolicyConfig(Config):
     # Also give the grasp site's position and the target seen from it (wrist-centric, as the
     # paper's cross-attention): the MLP need not learn the arm's kinematics from the joints.
     hand_relative: bool = False
+    # "joint": the chunk is the 22 joint targets minus the joints. "site": the grasp site's
+    # pose from the target (SITE_STEP_DIM), turned into joint targets by the expert's own
+    # differential IK with its shelf-clearance limit: the expert's waypoints are offsets from
+    # the target, simple in that frame, while its joints are a path-dependent IK branch.
+    action_frame: str = "joint"
     n_obs_steps: int = 1  # the agent reads it; this policy sees the latest frame only
 
     def validate(self) -> None:
@@ -106,10 +140,18 @@ class StatePolicyConfig(Config):
         check_range("hidden", self.hidden, 1)
         check_range("layers", self.layers, 1)
         check(self.n_obs_steps == 1, f"n_obs_steps={self.n_obs_steps}; this policy takes 1")
+        check(
+            self.action_frame in ACTION_FRAMES,
+            f"action_frame={self.action_frame!r}: expected one of {ACTION_FRAMES}",
+        )
 
     @property
     def in_dim(self) -> int:
         return TARGET_DIM + PROPRIO_DIM + TACTILE_DIM + HAND_DIM * self.hand_relative
+
+    @property
+    def step_dim(self) -> int:
+        return ACTION_DIM if self.action_frame == "joint" else SITE_STEP_DIM
 
 
 class StatePolicy(nn.Module):
@@ -122,19 +164,22 @@ class StatePolicy(nn.Module):
         blocks: list[nn.Module] = []
         for a, b in zip(dims[:-1], dims[1:], strict=True):
             blocks += [nn.Linear(a, b), nn.GELU()]
-        self.net = nn.Sequential(*blocks, nn.Linear(dims[-1], cfg.horizon * ACTION_DIM))
+        self.net = nn.Sequential(*blocks, nn.Linear(dims[-1], cfg.horizon * cfg.step_dim))
         # Gaussian normalisation of inputs and outputs, fitted by train_state_policy.
-        for name, n in (("x", cfg.in_dim), ("y", cfg.horizon * ACTION_DIM)):
+        for name, n in (("x", cfg.in_dim), ("y", cfg.horizon * cfg.step_dim)):
             self.register_buffer(f"{name}_mean", torch.zeros(n))
             self.register_buffer(f"{name}_std", torch.ones(n))
         self._target: np.ndarray | None = None
         self._env: Any = None
         self._scratch: Any = None  # MjData for the hand features' kinematics, one per reset
+        self._ik: Any = None  # "site" frame: the expert's ArmIK for this scene's shelf
+        self._command: np.ndarray | None = None  # "site" frame: the last command executed
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, cfg.in_dim) raw inputs -> (B, horizon, ACTION_DIM) chunk minus the joints."""
+        """(B, cfg.in_dim) raw inputs -> (B, horizon, step_dim) chunk: joint targets minus the
+        joints ("joint"), or site rows minus the hand joints in the hand columns ("site")."""
         y = self.net((x - self.x_mean) / self.x_std) * self.y_std + self.y_mean
-        return y.view(len(x), self.cfg.horizon, ACTION_DIM)
+        return y.view(len(x), self.cfg.horizon, self.cfg.step_dim)
 
     # -- the agent's controller interface ----------------------------------------------------
     def reset(self, env: Any) -> None:
@@ -149,6 +194,10 @@ class StatePolicy(nn.Module):
             import mujoco
 
             self._scratch = mujoco.MjData(u.model)
+        if self.cfg.action_frame == "site":
+            from spacedex.expert.ik import ArmIK
+
+            self._ik, self._command = ArmIK(u.world.scene.shelf_variant, u.cfg), None
 
     @torch.no_grad()
     def predict_chunk(self, obs: dict) -> np.ndarray:
@@ -162,8 +211,32 @@ class StatePolicy(nn.Module):
             hand = hand_features(u.model, u.world.robot, proprio, self._target[:3], self._scratch)
             parts.append(hand[0])
         x = torch.from_numpy(np.concatenate(parts))[None]
-        chunk = self(x)[0].numpy() + proprio[:ACTION_DIM]
-        return chunk.astype(np.float32)
+        chunk = self(x)[0].numpy()
+        if self.cfg.action_frame == "joint":
+            return (chunk + proprio[:ACTION_DIM]).astype(np.float32)
+        return self._site_to_joints(chunk, proprio)
+
+    def _site_to_joints(self, chunk: np.ndarray, proprio: np.ndarray) -> np.ndarray:
+        """Joint targets for a "site" chunk, as the expert makes its own: a few IK iterations
+        per step from the previous command, the arm rate-limited to its joint speed."""
+        from spacedex.expert.side_grasp import SideGraspConfig
+        from spacedex.sim.robot import N_ARM
+
+        expert = SideGraspConfig()
+        max_step = expert.max_joint_speed / self._env.cfg.control_hz
+        # Chain from the command the last chunk ended its executed part on: the measured joints
+        # lag it, and restarting from them every chunk would slow the arm.
+        q = (proprio if self._command is None else self._command).astype(np.float64).copy()
+        centre = self._target[:3]
+        out = np.empty((len(chunk), ACTION_DIM), np.float32)
+        for t, row in enumerate(chunk):
+            rot = _rotation_from_columns(row[3:9])
+            q_ik = self._ik.solve(q, centre + row[:3], rot, iterations=expert.ik_iterations).q
+            q[:N_ARM] += np.clip(q_ik[:N_ARM] - q[:N_ARM], -max_step, max_step)
+            q[N_ARM:] = proprio[N_ARM:ACTION_DIM] + row[9:]
+            out[t] = q
+        self._command = out[min(self.cfg.n_action_steps, len(out)) - 1].copy()
+        return out
 
     # -- checkpoints ---------------------------------------------------------------------------
     def save_pretrained(self, path: str | Path, extra: dict | None = None) -> Path:
@@ -200,9 +273,13 @@ def read_state_config(path: str | Path) -> dict | None:
 
 
 # -- training ----------------------------------------------------------------------------------
-def _episode_inputs(reader: Any, env: Any, i: int, hand_relative: bool) -> np.ndarray:
-    """(T, in_dim) inputs of episode ``i``: its goal state at the start, rebuilt from its seed,
-    then the joints, the tactile forces and (optionally) the hand features of each frame.
+def _episode_arrays(
+    reader: Any, env: Any, i: int, cfg: StatePolicyConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Inputs (T, in_dim) and chunks (T, horizon * step_dim) of episode ``i``. The inputs are
+    its goal state at the start, rebuilt from its seed, then the joints, the tactile forces and
+    (optionally) the hand features of each frame; actions past its end repeat its last, as in
+    SequenceDataset.
 
     The datasets do not store object poses; a scene is a pure function of its seed and split
     (docs/world.md), so resetting to it gives the pose the expert planned from.
@@ -217,29 +294,40 @@ def _episode_inputs(reader: Any, env: Any, i: int, hand_relative: bool) -> np.nd
             f"{reader.directory}: seed {meta['seed']} rebuilt with goal {u.goal!r}, the demo's "
             f"is {meta['object']!r}: the dataset was collected with another scene generator"
         )
+    from spacedex.data.sequence import window_indices
+
     s, e = reader.episode_range(i)
     proprio = reader.low_dim["proprio"][s:e]
+    action = np.asarray(reader.low_dim["action"][s:e])
     target = target_state(u)
     parts = [np.tile(target, (e - s, 1)), proprio, reader.low_dim["tactile"][s:e]]
-    if hand_relative:
+    if cfg.hand_relative:
         parts.append(hand_features(u.model, u.world.robot, proprio, target[:3]))
-    return np.concatenate(parts, 1)
+    if cfg.action_frame == "site":
+        steps = site_targets(action, *site_poses(u.model, u.world.robot, action), target[:3])
+    ys = []
+    for t in range(e - s):
+        _, rows, _ = window_indices(t, 0, e - s, 1, cfg.horizon)
+        if cfg.action_frame == "joint":
+            ys.append((action[rows] - proprio[t, :ACTION_DIM]).ravel())
+        else:
+            y = steps[rows].copy()
+            y[:, 9:] -= proprio[t, 7:ACTION_DIM]
+            ys.append(y.ravel())
+    return np.concatenate(parts, 1), np.asarray(ys)
 
 
 def training_arrays(
     data: str | Path | list,
-    horizon: int,
+    cfg: StatePolicyConfig,
     include_failures: bool = False,
     progress: bool = False,
-    hand_relative: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(inputs (N, in_dim), chunks minus joints (N, horizon * ACTION_DIM)) of every frame of
-    the successful demos of one or several datasets (and the failed ones, if asked); actions
-    past an episode's end repeat its last, as in SequenceDataset."""
+    """(inputs (N, in_dim), chunks (N, horizon * step_dim)) of every frame of the successful
+    demos of one or several datasets (and the failed ones, if asked)."""
     from tqdm import tqdm
 
     from spacedex.data.reader import DatasetReader
-    from spacedex.data.sequence import window_indices
     from spacedex.sim.config import SimConfig
     from spacedex.sim.env import TieredShelfGraspEnv
 
@@ -257,15 +345,12 @@ def training_arrays(
     xs, ys = [], []
     try:
         for r, i in tqdm(jobs, desc="scenes", unit="ep", leave=False, disable=not progress):
-            xs.append(_episode_inputs(r, env, i, hand_relative))
-            s, e = r.episode_range(i)
-            action, proprio = r.low_dim["action"], r.low_dim["proprio"]
-            for t in range(s, e):
-                _, rows, _ = window_indices(t, s, e, 1, horizon)
-                ys.append((action[rows] - proprio[t, :ACTION_DIM]).ravel())
+            x, y = _episode_arrays(r, env, i, cfg)
+            xs.append(x)
+            ys.append(y)
     finally:
         env.close()
-    return np.concatenate(xs).astype(np.float32), np.asarray(ys, np.float32)
+    return np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
 
 
 def train_state_policy(
@@ -287,9 +372,7 @@ def train_state_policy(
     torch.manual_seed(seed)
     policy = StatePolicy(cfg)
     t0 = time.perf_counter()
-    x, y = training_arrays(
-        data, policy.cfg.horizon, include_failures, progress, policy.cfg.hand_relative
-    )
+    x, y = training_arrays(data, policy.cfg, include_failures, progress)
     build_s = time.perf_counter() - t0
     x_t, y_t = torch.from_numpy(x), torch.from_numpy(y)
     for name, a in (("x", x_t), ("y", y_t)):
@@ -339,6 +422,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--hidden", type=int, default=512)
     p.add_argument("--layers", type=int, default=3)
     p.add_argument("--hand-relative", action="store_true", help="add the hand features")
+    p.add_argument(
+        "--action-frame", choices=ACTION_FRAMES, default="joint",
+        help="joint targets, or grasp-site poses from the target run through the expert's IK",
+    )  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--include-failures", action="store_true", help="also fit failed episodes")
     p.add_argument("--no-progress", action="store_true")
@@ -351,7 +438,12 @@ def main(argv: list[str] | None = None) -> int:
             a.batch_size,
             a.lr,
             a.seed,
-            StatePolicyConfig(hidden=a.hidden, layers=a.layers, hand_relative=a.hand_relative),
+            StatePolicyConfig(
+                hidden=a.hidden,
+                layers=a.layers,
+                hand_relative=a.hand_relative,
+                action_frame=a.action_frame,
+            ),
             a.include_failures,
             progress=not a.no_progress,
         )
