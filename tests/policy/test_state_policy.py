@@ -17,18 +17,16 @@ from spacedex.expert import collect as C
 from spacedex.expert.collect import start_first_subtask
 from spacedex.policy.state import (
     HAND_DIM,
-    SITE_STEP_DIM,
     TARGET_DIM,
     StatePolicy,
     StatePolicyConfig,
     hand_features,
     main,
-    site_poses,
-    site_targets,
     target_state,
     train_state_policy,
     training_arrays,
 )
+from spacedex.policy.site_frame import SITE_STEP_DIM, SiteFrame
 from spacedex.sim.config import SimConfig
 from spacedex.sim.env import TieredShelfGraspEnv
 
@@ -122,7 +120,7 @@ def test_hand_features_are_the_grasp_site_seen_live(env, demos, tmp_path) -> Non
     env.step(u.observe()["proprio"] + 0.05)  # anywhere but home
     proprio = u.data.qpos[u.world.robot.qpos]  # the observed joints carry sensor noise
     centre = target_state(env)[:3]
-    f = hand_features(u.model, u.world.robot, proprio, centre)[0]
+    f = hand_features(SiteFrame(u.cfg), proprio, centre)[0]
     site = u.world.robot.grasp_site
     live = copy.deepcopy(u.data)
     mujoco.mj_kinematics(u.model, live)  # after mj_step, xpos lags qpos by one substep
@@ -140,9 +138,10 @@ def test_hand_features_are_the_grasp_site_seen_live(env, demos, tmp_path) -> Non
     assert policy.predict_chunk(u.observe()).shape == (32, 22)
 
 
-def test_site_frame_labels_drive_the_arm_back_onto_the_demo(env, demos, tmp_path) -> None:
-    """A "site" chunk is the demo's own grasp-site poses; run through the IK it gives joint
-    targets whose site poses are those, and the policy fits, saves and loads in this frame."""
+def test_site_frame_policy_fits_saves_and_loads(env, demos, tmp_path) -> None:
+    """A "site" policy's labels are the demo's grasp-site poses from the target (the frame's
+    own round trip: tests/policy/test_site_frame.py); it trains, saves, loads and returns
+    joint targets."""
     cfg = StatePolicyConfig(hidden=32, layers=1, action_frame="site", n_action_steps=4)
     x, y = training_arrays(demos, cfg, include_failures=True)
     assert y.shape == (len(x), 32 * SITE_STEP_DIM)
@@ -150,22 +149,8 @@ def test_site_frame_labels_drive_the_arm_back_onto_the_demo(env, demos, tmp_path
     u = env.unwrapped
     centre = target_state(env)[:3]
     rows = y[5].reshape(32, SITE_STEP_DIM)
-    # The rotation columns are orthonormal, the positions a few cm-per-step path.
-    a, b = rows[:, 3:6], rows[:, 6:9]
-    np.testing.assert_allclose(np.linalg.norm(a, axis=1), 1, atol=1e-5)
-    np.testing.assert_allclose((a * b).sum(1), 0, atol=1e-5)
-    assert np.abs(np.diff(rows[:, :3], axis=0)).max() < 0.05
-    # Hand-coded chunk: hold the site where it is now; the IK keeps the arm there.
-    q = u.observe()["proprio"].astype(np.float64)
-    pos, rot = site_poses(u.model, u.world.robot, q[None])
-    still = np.tile(site_targets(q[None], pos, rot, centre), (32, 1))
-    still[:, 9:] = 0.0  # the hand keeps its joints
-    policy = StatePolicy(cfg)
-    policy.reset(env)
-    out = policy._site_to_joints(still.astype(np.float32), q.astype(np.float32))
-    moved, _ = site_poses(u.model, u.world.robot, out)
-    assert np.abs(moved - pos).max() < 2e-3
-    np.testing.assert_allclose(out[:, 7:], np.tile(q[7:], (32, 1)), atol=1e-6)
+    pos, _ = SiteFrame(u.cfg).poses(u.observe()["proprio"])  # at the first frame's joints
+    assert np.linalg.norm(rows[0, :3] - (pos - centre)) < 0.05  # a step's reach from there
     train_state_policy(demos, tmp_path / "s", steps=5, cfg=cfg, include_failures=True,
                        progress=False)  # fmt: skip
     again = StatePolicy.from_pretrained(tmp_path / "s")

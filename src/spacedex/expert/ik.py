@@ -103,7 +103,10 @@ class ArmIK:
         self.task.set_target(target)
         tasks = [self.task, self.posture]
         for _ in range(iterations):
-            v = mink.solve_ik(self.configuration, tasks, dt, "daqp", 1e-3, limits=self.limits)
+            try:
+                v = mink.solve_ik(self.configuration, tasks, dt, "daqp", 1e-3, limits=self.limits)
+            except mink.exceptions.NoSolutionFound:
+                break  # boxed in (already inside the shelf clearance): keep what was reached
             v[self.robot.qvel[N_ARM:]] = 0.0  # the hand keeps its shape during reaching
             self.configuration.integrate_inplace(v, dt)
             err = self.task.compute_error(self.configuration)

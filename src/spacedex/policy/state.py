@@ -30,6 +30,8 @@ from spacedex.config import Config, check, check_range
 from spacedex.data.schema import ACTION_DIM, CATEGORIES, PROPRIO_DIM, TACTILE_DIM
 from spacedex.errors import InputError, SpaceDexError
 from spacedex.io import atomic_directory, atomic_write_json
+from spacedex.policy.site_frame import SITE_ARM_DIM, SITE_STEP_DIM, SiteFrame
+from spacedex.sim.robot import N_ARM
 
 STATE_TYPE = "spacedex-state"
 CONFIG_NAME = "config.json"
@@ -38,9 +40,6 @@ WEIGHTS_NAME = "model.safetensors"
 # grasp side, category one-hot
 TARGET_DIM = 11 + len(CATEGORIES)
 HAND_DIM = 6  # grasp site position, and the target's centre in the grasp site's frame
-# One step of a "site" chunk: the grasp site's position from the target's centre, the first
-# two columns of its rotation (a continuous encoding, unlike a quaternion) and the hand joints.
-SITE_STEP_DIM = 3 + 6 + (ACTION_DIM - 7)
 ACTION_FRAMES = ("joint", "site")
 
 
@@ -74,48 +73,12 @@ def target_state(env: Any) -> np.ndarray:
     )
 
 
-def site_poses(
-    model: Any, robot: Any, joints: np.ndarray, scratch: Any = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Grasp-site positions (T, 3) and rotations (T, 3, 3) of each row of joints (T, 22), by
-    forward kinematics on the scene's model in ``scratch`` (an MjData of ``model`` that is
-    overwritten; a new one when None)."""
-    import mujoco
-
-    data = mujoco.MjData(model) if scratch is None else scratch
-    rows = np.asarray(joints, np.float64).reshape(-1, PROPRIO_DIM)
-    pos, rot = np.empty((len(rows), 3)), np.empty((len(rows), 3, 3))
-    for t, q in enumerate(rows):
-        data.qpos[robot.qpos] = q
-        mujoco.mj_kinematics(model, data)
-        pos[t] = data.site_xpos[robot.grasp_site]
-        rot[t] = data.site_xmat[robot.grasp_site].reshape(3, 3)
-    return pos, rot
-
-
-def hand_features(
-    model: Any, robot: Any, proprio: np.ndarray, centre: np.ndarray, scratch: Any = None
-) -> np.ndarray:
+def hand_features(frame: SiteFrame, proprio: np.ndarray, centre: np.ndarray) -> np.ndarray:
     """(T, HAND_DIM): where the grasp site is, and where the target is seen from it, for each
-    row of joints (``site_poses``)."""
-    pos, rot = site_poses(model, robot, proprio, scratch)
+    row of joints (``SiteFrame.poses``)."""
+    pos, rot = frame.poses(np.asarray(proprio).reshape(-1, PROPRIO_DIM))
     seen = np.einsum("tji,tj->ti", rot, centre - pos)  # rot.T @ (centre - pos), per row
     return np.concatenate([pos, seen], 1).astype(np.float32)
-
-
-def site_targets(joints: np.ndarray, pos: np.ndarray, rot: np.ndarray, centre) -> np.ndarray:
-    """(T, SITE_STEP_DIM) "site" chunk rows of joint targets whose site poses are pos, rot."""
-    return np.concatenate(
-        [pos - centre, rot[:, :, 0], rot[:, :, 1], np.asarray(joints)[:, 7:ACTION_DIM]], 1
-    )
-
-
-def _rotation_from_columns(c: np.ndarray) -> np.ndarray:
-    """The rotation nearest two predicted columns (Gram-Schmidt)."""
-    a = c[:3] / np.linalg.norm(c[:3])
-    b = c[3:] - a * (a @ c[3:])
-    b /= np.linalg.norm(b)
-    return np.column_stack([a, b, np.cross(a, b)])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,8 +134,7 @@ class StatePolicy(nn.Module):
             self.register_buffer(f"{name}_std", torch.ones(n))
         self._target: np.ndarray | None = None
         self._env: Any = None
-        self._scratch: Any = None  # MjData for the hand features' kinematics, one per reset
-        self._ik: Any = None  # "site" frame: the expert's ArmIK for this scene's shelf
+        self._frame: SiteFrame | None = None  # the scene's kinematics, one per reset
         self._command: np.ndarray | None = None  # "site" frame: the last command executed
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -189,15 +151,9 @@ class StatePolicy(nn.Module):
             raise InputError(
                 f"StatePolicy.reset needs the simulator env (privileged), got {type(env).__name__}"
             )
-        self._env, self._target = u, target_state(u)
-        if self.cfg.hand_relative:
-            import mujoco
-
-            self._scratch = mujoco.MjData(u.model)
-        if self.cfg.action_frame == "site":
-            from spacedex.expert.ik import ArmIK
-
-            self._ik, self._command = ArmIK(u.world.scene.shelf_variant, u.cfg), None
+        self._target, self._command = target_state(u), None
+        if self.cfg.hand_relative or self.cfg.action_frame == "site":
+            self._frame = SiteFrame(u.cfg, u.world.scene.shelf_variant)
 
     @torch.no_grad()
     def predict_chunk(self, obs: dict) -> np.ndarray:
@@ -207,35 +163,15 @@ class StatePolicy(nn.Module):
         tactile = np.asarray(obs["tactile"], np.float32).reshape(-1, TACTILE_DIM)[-1]
         parts = [self._target, proprio, tactile]
         if self.cfg.hand_relative:
-            u = self._env
-            hand = hand_features(u.model, u.world.robot, proprio, self._target[:3], self._scratch)
-            parts.append(hand[0])
+            parts.append(hand_features(self._frame, proprio, self._target[:3])[0])
         x = torch.from_numpy(np.concatenate(parts))[None]
         chunk = self(x)[0].numpy()
         if self.cfg.action_frame == "joint":
             return (chunk + proprio[:ACTION_DIM]).astype(np.float32)
-        return self._site_to_joints(chunk, proprio)
-
-    def _site_to_joints(self, chunk: np.ndarray, proprio: np.ndarray) -> np.ndarray:
-        """Joint targets for a "site" chunk, as the expert makes its own: a few IK iterations
-        per step from the previous command, the arm rate-limited to its joint speed."""
-        from spacedex.expert.side_grasp import SideGraspConfig
-        from spacedex.sim.robot import N_ARM
-
-        expert = SideGraspConfig()
-        max_step = expert.max_joint_speed / self._env.cfg.control_hz
-        # Chain from the command the last chunk ended its executed part on: the measured joints
+        # Chain from the command the last chunk's executed part ended on: the measured joints
         # lag it, and restarting from them every chunk would slow the arm.
-        q = (proprio if self._command is None else self._command).astype(np.float64).copy()
-        centre = self._target[:3]
-        out = np.empty((len(chunk), ACTION_DIM), np.float32)
-        for t, row in enumerate(chunk):
-            rot = _rotation_from_columns(row[3:9])
-            q_ik = self._ik.solve(q, centre + row[:3], rot, iterations=expert.ik_iterations).q
-            q[:N_ARM] += np.clip(q_ik[:N_ARM] - q[:N_ARM], -max_step, max_step)
-            q[N_ARM:] = proprio[N_ARM:ACTION_DIM] + row[9:]
-            out[t] = q
-        self._command = out[min(self.cfg.n_action_steps, len(out)) - 1].copy()
+        out = self._frame.decode(chunk, proprio, self._target[:3], self._command)
+        self._command = out[self.cfg.n_action_steps - 1].copy()
         return out
 
     # -- checkpoints ---------------------------------------------------------------------------
@@ -274,7 +210,7 @@ def read_state_config(path: str | Path) -> dict | None:
 
 # -- training ----------------------------------------------------------------------------------
 def _episode_arrays(
-    reader: Any, env: Any, i: int, cfg: StatePolicyConfig
+    reader: Any, env: Any, frame: SiteFrame, i: int, cfg: StatePolicyConfig
 ) -> tuple[np.ndarray, np.ndarray]:
     """Inputs (T, in_dim) and chunks (T, horizon * step_dim) of episode ``i``. The inputs are
     its goal state at the start, rebuilt from its seed, then the joints, the tactile forces and
@@ -302,19 +238,14 @@ def _episode_arrays(
     target = target_state(u)
     parts = [np.tile(target, (e - s, 1)), proprio, reader.low_dim["tactile"][s:e]]
     if cfg.hand_relative:
-        parts.append(hand_features(u.model, u.world.robot, proprio, target[:3]))
-    if cfg.action_frame == "site":
-        steps = site_targets(action, *site_poses(u.model, u.world.robot, action), target[:3])
-    ys = []
-    for t in range(e - s):
-        _, rows, _ = window_indices(t, 0, e - s, 1, cfg.horizon)
-        if cfg.action_frame == "joint":
-            ys.append((action[rows] - proprio[t, :ACTION_DIM]).ravel())
-        else:
-            y = steps[rows].copy()
-            y[:, 9:] -= proprio[t, 7:ACTION_DIM]
-            ys.append(y.ravel())
-    return np.concatenate(parts, 1), np.asarray(ys)
+        parts.append(hand_features(frame, proprio, target[:3]))
+    rows = np.stack([window_indices(t, 0, e - s, 1, cfg.horizon)[1] for t in range(e - s)])
+    if cfg.action_frame == "joint":
+        y = action[rows] - proprio[:, None, :ACTION_DIM]
+    else:  # FK once per frame (hand joints as they are), then windows of it
+        y = frame.encode(action[:, None], np.zeros_like(proprio), target[:3])[:, 0][rows]
+        y[..., SITE_ARM_DIM:] -= proprio[:, None, N_ARM:ACTION_DIM]
+    return np.concatenate(parts, 1), y.reshape(e - s, -1)
 
 
 def training_arrays(
@@ -342,10 +273,11 @@ def training_arrays(
         what = "episode" if include_failures else "successful demonstration"
         raise InputError(f"{data} holds no {what} to train on")
     env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False))
+    frame = SiteFrame(env.unwrapped.cfg)  # the site pose does not depend on the shelf
     xs, ys = [], []
     try:
         for r, i in tqdm(jobs, desc="scenes", unit="ep", leave=False, disable=not progress):
-            x, y = _episode_arrays(r, env, i, cfg)
+            x, y = _episode_arrays(r, env, frame, i, cfg)
             xs.append(x)
             ys.append(y)
     finally:

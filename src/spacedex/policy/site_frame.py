@@ -1,0 +1,107 @@
+"""The "site" action frame: a chunk as grasp-site poses and hand joints, executed through IK.
+
+A chunk row is the grasp site's position from an origin (3), the first two columns of its
+rotation (6; continuous, unlike a quaternion) and the hand joints minus the joints now (15):
+``SITE_STEP_DIM`` = 24. The scripted expert plans exactly this way (waypoints are offsets from
+the target; ``expert.side_grasp``), and the arm joints it ends up with are a path-dependent IK
+branch. Cloned in joint space, a few hundredths of a radian at the shoulder put the hand
+centimetres off; cloned in this frame, the IK restores the arm (docs/policy.md, "Action frame:
+the grasp site").
+
+``SiteFrame.encode`` turns joint-target chunks into rows by forward kinematics, for labels and
+statistics; ``SiteFrame.decode`` turns rows back into joint targets the way the expert makes
+its own: a few IK iterations per step from the previous command, the arm rate-limited to the
+expert's joint speed. Both run MuJoCo on the robot's own model (no scene objects): mink has
+the IK, and the FK is MuJoCo's.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from spacedex.sim.robot import N_ARM, N_HAND
+
+SITE_ARM_DIM = 3 + 6  # position, two rotation columns
+SITE_STEP_DIM = SITE_ARM_DIM + N_HAND
+N_JOINTS = N_ARM + N_HAND
+
+
+def rotation_from_columns(c: np.ndarray) -> np.ndarray:
+    """The rotation whose first two columns are nearest ``c`` (6,) (Gram-Schmidt)."""
+    a = c[:3] / np.linalg.norm(c[:3])
+    b = c[3:] - a * (a @ c[3:])
+    b /= np.linalg.norm(b)
+    return np.column_stack([a, b, np.cross(a, b)])
+
+
+class SiteFrame:
+    """Grasp-site kinematics of the robot for one scene: ``shelf_variant`` gives the IK its
+    shelf-clearance limit (as the expert's); None solves free, for a policy that has no shelf
+    model (the agent's shelf guard still acts on what it sends)."""
+
+    def __init__(self, sim_cfg: Any = None, shelf_variant: str | None = None) -> None:
+        import mujoco
+
+        from spacedex.expert.ik import ArmIK
+        from spacedex.expert.side_grasp import SideGraspConfig
+        from spacedex.sim.config import SimConfig
+
+        cfg = sim_cfg or SimConfig()
+        self.ik = ArmIK(shelf_variant, cfg)
+        self.model, self.robot = self.ik.model, self.ik.robot
+        self._data = mujoco.MjData(self.model)
+        expert = SideGraspConfig()
+        self.iterations = expert.ik_iterations
+        self.max_step = expert.max_joint_speed / cfg.control_hz
+
+    def poses(self, joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Grasp-site positions (..., 3) and rotations (..., 3, 3) of joints (..., 22)."""
+        import mujoco
+
+        joints = np.asarray(joints, np.float64)
+        rows = joints.reshape(-1, joints.shape[-1])
+        pos, rot = np.empty((len(rows), 3)), np.empty((len(rows), 3, 3))
+        d, site = self._data, self.robot.grasp_site
+        for t, q in enumerate(rows):
+            d.qpos[self.robot.qpos] = q[:N_JOINTS]
+            mujoco.mj_kinematics(self.model, d)
+            pos[t], rot[t] = d.site_xpos[site], d.site_xmat[site].reshape(3, 3)
+        lead = joints.shape[:-1]
+        return pos.reshape(*lead, 3), rot.reshape(*lead, 3, 3)
+
+    def encode(
+        self, actions: np.ndarray, proprio: np.ndarray, origin: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(..., H, 22) joint targets -> (..., H, SITE_STEP_DIM) rows, for joints ``proprio``
+        (..., 22) now; positions from ``origin`` (..., 3), default the grasp site now."""
+        actions, proprio = np.asarray(actions, np.float64), np.asarray(proprio, np.float64)
+        pos, rot = self.poses(actions[..., :N_JOINTS])
+        if origin is None:
+            origin = self.poses(proprio[..., :N_JOINTS])[0]
+        hand = actions[..., N_ARM:N_JOINTS] - proprio[..., None, N_ARM:N_JOINTS]
+        rel = pos - np.asarray(origin, np.float64)[..., None, :]
+        return np.concatenate([rel, rot[..., 0], rot[..., 1], hand], -1).astype(np.float32)
+
+    def decode(
+        self,
+        rows: np.ndarray,
+        proprio: np.ndarray,
+        origin: np.ndarray | None = None,
+        start: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """(H, SITE_STEP_DIM) rows -> (H, 22) joint targets, chained from ``start`` (the last
+        command; default the joints ``proprio`` now)."""
+        proprio = np.asarray(proprio, np.float64)[:N_JOINTS]
+        if origin is None:
+            origin = self.poses(proprio)[0]
+        q = (proprio if start is None else np.asarray(start, np.float64)[:N_JOINTS]).copy()
+        out = np.empty((len(rows), N_JOINTS), np.float32)
+        for t, row in enumerate(np.asarray(rows, np.float64)):
+            rot = rotation_from_columns(row[3:SITE_ARM_DIM])
+            q_ik = self.ik.solve(q, origin + row[:3], rot, iterations=self.iterations).q
+            q[:N_ARM] += np.clip(q_ik[:N_ARM] - q[:N_ARM], -self.max_step, self.max_step)
+            q[N_ARM:] = proprio[N_ARM:] + row[SITE_ARM_DIM:]
+            out[t] = q
+        return out
