@@ -15,6 +15,7 @@ from spacedex.errors import InputError
 from spacedex.evaluation.policies import load_eval_policy, policy_config
 from spacedex.expert import collect as C
 from spacedex.expert.collect import start_first_subtask
+from spacedex.policy.site_frame import SITE_STEP_DIM, SiteFrame
 from spacedex.policy.state import (
     HAND_DIM,
     TARGET_DIM,
@@ -26,7 +27,6 @@ from spacedex.policy.state import (
     train_state_policy,
     training_arrays,
 )
-from spacedex.policy.site_frame import SITE_STEP_DIM, SiteFrame
 from spacedex.sim.config import SimConfig
 from spacedex.sim.env import TieredShelfGraspEnv
 
