@@ -229,6 +229,23 @@ def test_relative_action_stats_match_the_windows(dataset_dir) -> None:
     assert (wider["action_delta.max"] >= stats["action_delta.max"]).all()
 
 
+def test_site_action_stats_match_what_a_site_policy_denoises(dataset_dir) -> None:
+    """action_site covers exactly the rows a site-frame policy makes of the windows."""
+    from spacedex.policy.site_frame import SITE_STEP_DIM, SiteFrame
+
+    horizon = 8
+    stats = load_stats(dataset_dir, horizon=horizon)
+    ds = SequenceDataset(dataset_dir, horizon=horizon)
+    frame = SiteFrame()
+    rows = np.concatenate(
+        [frame.encode(s["action"].numpy(), s["proprio"][-1].numpy()) for s in (ds[i] for i in range(len(ds)))]
+    )  # fmt: skip
+    assert stats["action_site.min"].shape == (SITE_STEP_DIM,)
+    assert torch.allclose(stats["action_site.min"], torch.from_numpy(rows.min(0)), atol=1e-5)
+    assert torch.allclose(stats["action_site.max"], torch.from_numpy(rows.max(0)), atol=1e-5)
+    assert torch.allclose(stats["action_site.mean"], torch.from_numpy(rows.mean(0)), atol=1e-4)
+
+
 def test_an_episode_record_can_name_its_training_view(tmp_path) -> None:
     with DatasetWriter(tmp_path / "d", image_size=32, control_hz=20.0) as w:
         w.add_episode(synthetic_episode(10, 32, seed=0, view=0), episode_meta(0))

@@ -37,6 +37,7 @@ def fake_stats(cfg: PolicyConfig, seed: int = 0) -> dict[str, torch.Tensor]:
         ("proprio", cfg.proprio_dim),
         ("tactile", cfg.tactile_dim),
         ("action_delta", cfg.action_dim),
+        ("action_site", cfg.chunk_dim),
     ):
         lo = -1 - torch.rand(n, generator=g)
         hi = 1 + torch.rand(n, generator=g)

@@ -308,6 +308,34 @@ def test_relative_chunks_are_the_absolute_model_plus_the_current_joints() -> Non
     assert np.allclose(a, b + obs["proprio"][None, :22], atol=1e-5)
 
 
+def test_site_frame_policy_denoises_site_rows_and_returns_joint_targets(tmp_path) -> None:
+    """A site-frame policy's model is 24 values wide; it trains on FK rows of the batch's joint
+    chunk, samples rows, and hands back joint targets through IK, near the joints it stands at
+    (the IK is rate-limited to the expert's joint speed), then round-trips its checkpoint."""
+    from spacedex.policy.site_frame import SITE_STEP_DIM
+
+    policy = make_tiny_policy(action_frame="site")
+    assert policy.cfg.chunk_dim == SITE_STEP_DIM and policy.head.psi.out_features == SITE_STEP_DIM
+    batch = make_batch(policy.cfg, 2)
+    rows = policy.target_chunk(batch)
+    assert rows.shape == (2, policy.cfg.horizon, SITE_STEP_DIM)
+    loss = policy.compute_loss(batch)["loss"]
+    assert torch.isfinite(loss)
+    loss.backward()
+    obs = make_obs(policy.cfg)
+    chunk = policy.predict_chunk(obs, seed=3)
+    assert chunk.shape == (policy.cfg.horizon, 22) and np.isfinite(chunk).all()
+    steps = np.arange(1, policy.cfg.horizon + 1)[:, None]
+    assert (np.abs(chunk[:, :7] - obs["proprio"][None, :7]) <= 0.1 * steps + 1e-5).all()
+    policy.save_pretrained(tmp_path / "site")
+    again = load_policy(tmp_path / "site")
+    assert np.allclose(again.predict_chunk(obs, seed=3), chunk, atol=1e-5)
+    with pytest.raises(InputError, match="action_site"):
+        SpaceDexPolicy(tiny_config(action_frame="site")).set_normalization({})
+    with pytest.raises(ValueError, match="n_arm=7"):
+        tiny_config(action_frame="site", n_arm=6, action_dim=21, proprio_dim=21)
+
+
 def test_checkpoints_without_an_action_frame_load_as_absolute(tmp_path) -> None:
     import json
 

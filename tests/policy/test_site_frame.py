@@ -73,3 +73,10 @@ def test_rotation_from_noisy_columns_is_a_rotation() -> None:
     r = rotation_from_columns(rng.normal(size=6))
     np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-9)
     assert np.linalg.det(r) == pytest.approx(1.0)
+
+
+def test_frame_sizes_are_the_robots() -> None:
+    from spacedex.policy import site_frame
+    from spacedex.sim import robot
+
+    assert (site_frame.N_ARM, site_frame.N_HAND) == (robot.N_ARM, robot.N_HAND)

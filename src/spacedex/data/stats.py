@@ -2,7 +2,8 @@
 
 Besides per-frame action, proprio and tactile ranges, ``action_delta`` covers what a policy
 with ``action_frame="relative"`` predicts: action[t + k] - proprio[t] for k < horizon, with
-the sequence sampler's clamping at episode ends.
+the sequence sampler's clamping at episode ends; ``action_site`` the same chunks as a
+``action_frame="site"`` policy denoises them (``spacedex.policy.site_frame``).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from spacedex.io import atomic_write_bytes
 
 STAT_KEYS = ("action", "proprio", "tactile")
 DELTA_KEY = "action_delta"
+SITE_KEY = "action_site"
 DEFAULT_HORIZON = 32
 
 
@@ -40,15 +42,37 @@ def _summary(key: str, x: np.ndarray) -> dict[str, torch.Tensor]:
     return {f"{key}.{n}": torch.from_numpy(v.astype(np.float32)) for n, v in values.items()}
 
 
+def _future_rows(reader: DatasetReader, rows: np.ndarray, horizon: int) -> np.ndarray:
+    """(N, H): min(t + k, end - 1) for each row t, within its episode."""
+    ends = reader.episode_ends[np.searchsorted(reader.episode_ends, rows, side="right")]
+    return np.minimum(rows[:, None] + np.arange(horizon)[None], ends[:, None] - 1)
+
+
 def action_deltas(reader: DatasetReader, rows: np.ndarray, horizon: int) -> np.ndarray:
     """(len(rows) * horizon, A): action[min(t + k, end - 1)] - proprio[t] within each episode."""
     low = reader.low_dim
-    ends = reader.episode_ends[np.searchsorted(reader.episode_ends, rows, side="right")]
-    k = np.arange(horizon)
-    future = np.minimum(rows[:, None] + k[None], ends[:, None] - 1)  # (N, H)
     n = low["action"].shape[1]
-    delta = low["action"][future] - low["proprio"][rows][:, None, :n]
+    delta = low["action"][_future_rows(reader, rows, horizon)] - low["proprio"][rows][:, None, :n]
     return delta.reshape(-1, n)
+
+
+def site_chunks(reader: DatasetReader, rows: np.ndarray, horizon: int) -> np.ndarray:
+    """(len(rows) * horizon, SITE_STEP_DIM): the chunks of ``action_deltas`` as site rows,
+    by forward kinematics once per frame (each frame's action and joints), then windows."""
+    from spacedex.policy.site_frame import N_ARM, SITE_ARM_DIM, SiteFrame
+
+    low, frame = reader.low_dim, SiteFrame()
+    action, proprio = np.asarray(low["action"]), np.asarray(low["proprio"])
+    used = np.unique(np.concatenate([rows, _future_rows(reader, rows, horizon).ravel()]))
+    pos, rot = frame.poses(action[used])
+    site = np.zeros((len(action), SITE_ARM_DIM))  # per frame: its action's site pose
+    site[used] = np.concatenate([pos, rot[..., 0], rot[..., 1]], -1)
+    now, _ = frame.poses(proprio[rows])
+    future = _future_rows(reader, rows, horizon)
+    out = site[future]
+    out[..., :3] -= now[:, None]
+    hand = action[future][..., N_ARM:] - proprio[rows][:, None, N_ARM : action.shape[1]]
+    return np.concatenate([out, hand], -1).reshape(len(rows) * horizon, -1)
 
 
 def compute_stats(reader: DatasetReader, horizon: int = DEFAULT_HORIZON) -> dict[str, torch.Tensor]:
@@ -61,6 +85,7 @@ def compute_stats(reader: DatasetReader, horizon: int = DEFAULT_HORIZON) -> dict
     for key in STAT_KEYS:
         out.update(_summary(key, reader.low_dim[key][rows]))
     out.update(_summary(DELTA_KEY, action_deltas(reader, rows, horizon)))
+    out.update(_summary(SITE_KEY, site_chunks(reader, rows, horizon)))
     return out
 
 
@@ -90,7 +115,8 @@ def load_stats(
         with safe_open(str(path), framework="pt") as f:
             meta = f.metadata() or {}
             fresh = meta.get("n_frames") == str(reader.n_frames)
-            if fresh and meta.get("horizon") == str(horizon):
+            complete = f"{SITE_KEY}.min" in f.keys()  # noqa: SIM118  (older files lack it)
+            if fresh and complete and meta.get("horizon") == str(horizon):
                 return {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
     stats = compute_stats(reader, horizon)
     save_stats(directory, stats, reader.n_frames, horizon)

@@ -254,9 +254,15 @@ def joint_limit_stats(env: Any, cfg: Any) -> dict[str, Any]:
     hi = np.asarray(u.world.robot.ctrl_high, np.float32)
     t_hi = np.full(cfg.tactile_dim, float(np.sqrt(3) * u.cfg.tactile_saturation_n), np.float32)
     out: dict[str, Any] = {}
+    n_arm = len(lo) - cfg.n_hand
+    # Site rows: a metre either way, unit rotation columns, the hand's own range.
+    site = np.concatenate([np.full(3, -1.0), np.full(6, -1.0), (lo - hi)[n_arm:]]).astype(
+        np.float32
+    )
     for key, a, b in (
         ("action", lo, hi),
         ("action_delta", lo - hi, hi - lo),
+        ("action_site", site, -site),
         ("proprio", lo, hi),
         ("tactile", np.zeros_like(t_hi), t_hi),
     ):

@@ -11,6 +11,7 @@ import dataclasses
 
 from spacedex.config import Config, check, check_choice, check_range, register_preset
 from spacedex.data.schema import FRONT_VIEW, HEAD_VIEWS
+from spacedex.policy.site_frame import N_ARM, N_HAND, SITE_ARM_DIM, SITE_STEP_DIM
 
 # Numbers per mask in spacedex.policy.vision.mask_geometry.
 MASK_GEOMETRY_DIM = 8
@@ -107,6 +108,8 @@ class PolicyConfig(Config):
     # to the joints now), so "hold still" is the zero chunk; "absolute": raw joint targets.
     # On 100 demos, an absolute model trained 2,000 steps sampled chunks further from its own
     # training demos than holding still (0.399 vs 0.356 rad; docs/policy.md, Action frame).
+    # "site": grasp-site poses from the site now and hand joints minus the joints now
+    # (spacedex.policy.site_frame), run through IK: the model denoises chunk_dim = 24 values.
     action_frame: str = "relative"
 
     # -- data selection (applied by spacedex.data.SequenceDataset) ------------------------
@@ -164,7 +167,12 @@ class PolicyConfig(Config):
         check_choice("prediction_type", self.prediction_type, ["epsilon", "sample"])
         check_choice("timestep_spacing", self.timestep_spacing, ["trailing", "leading", "linspace"])
         check_choice("normalization", self.normalization, ["minmax", "gaussian"])
-        check_choice("action_frame", self.action_frame, ["relative", "absolute"])
+        check_choice("action_frame", self.action_frame, ["relative", "absolute", "site"])
+        check(
+            self.action_frame != "site" or (self.n_arm, self.n_hand) == (N_ARM, N_HAND),
+            f"action_frame='site' needs the robot's own arm and hand (n_arm={N_ARM}, "
+            f"n_hand={N_HAND}), got n_arm={self.n_arm}, n_hand={self.n_hand}",
+        )
         check(
             self.action_frame == "absolute" or self.proprio_dim >= self.action_dim,
             f"action_frame='relative' needs proprio_dim={self.proprio_dim} >= "
@@ -188,6 +196,16 @@ class PolicyConfig(Config):
         if self.mask_geometry_token:
             per_step += MASK_GEOMETRY_DIM
         return self.n_obs_steps * per_step
+
+    @property
+    def chunk_dim(self) -> int:
+        """Values per step of the chunk the model denoises (action_dim but in the site frame)."""
+        return SITE_STEP_DIM if self.action_frame == "site" else self.action_dim
+
+    @property
+    def chunk_arm(self) -> int:
+        """The arm's share of chunk_dim: its joints, or the site pose's 9 values."""
+        return SITE_ARM_DIM if self.action_frame == "site" else self.n_arm
 
     @property
     def arm_width(self) -> int:

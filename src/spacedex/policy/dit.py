@@ -55,7 +55,7 @@ class DiT(nn.Module):
     def __init__(self, cfg: PolicyConfig) -> None:
         super().__init__()
         d = cfg.d_model
-        self.in_proj = nn.Linear(cfg.action_dim, d)
+        self.in_proj = nn.Linear(cfg.chunk_dim, d)
         self.pos_embed = nn.Parameter(torch.randn(1, cfg.horizon, d) * 0.02)
         self.time_proj = Timesteps(d, flip_sin_to_cos=True, downscale_freq_shift=0)
         self.time_embed = TimestepEmbedding(d, d)

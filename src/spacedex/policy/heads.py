@@ -11,8 +11,8 @@ from spacedex.policy.config import PolicyConfig
 
 
 class HeadOutput(NamedTuple):
-    pred: torch.Tensor  # (B, H_a, action_dim): the diffusion target (noise or sample)
-    aux_arm: torch.Tensor | None  # (B, H_a, n_arm) from h_arm alone
+    pred: torch.Tensor  # (B, H_a, chunk_dim): the diffusion target (noise or sample)
+    aux_arm: torch.Tensor | None  # (B, H_a, chunk_arm) from h_arm alone
     aux_hand: torch.Tensor | None  # (B, H_a, n_hand) from h_hand alone
 
 
@@ -32,9 +32,9 @@ class ArmHandHead(nn.Module):
         d, da, dh = cfg.d_model, cfg.arm_width, cfg.hand_width
         self.phi_arm = _two_layer(d, da)
         self.phi_hand = _two_layer(d, dh)
-        self.aux_arm = nn.Linear(da, cfg.n_arm)
+        self.aux_arm = nn.Linear(da, cfg.chunk_arm)
         self.aux_hand = nn.Linear(dh, cfg.n_hand)
-        self.psi = nn.Linear(d + da + dh, cfg.action_dim)
+        self.psi = nn.Linear(d + da + dh, cfg.chunk_dim)
 
     def forward(self, x: torch.Tensor, with_aux: bool = True) -> HeadOutput:
         h_arm, h_hand = self.phi_arm(x), self.phi_hand(x)
@@ -47,7 +47,7 @@ class ArmHandHead(nn.Module):
 class LinearHead(nn.Module):
     def __init__(self, cfg: PolicyConfig) -> None:
         super().__init__()
-        self.proj = nn.Linear(cfg.d_model, cfg.action_dim)
+        self.proj = nn.Linear(cfg.d_model, cfg.chunk_dim)
 
     def forward(self, x: torch.Tensor, with_aux: bool = True) -> HeadOutput:
         return HeadOutput(self.proj(x), None, None)

@@ -28,6 +28,7 @@ from spacedex.policy.dit import DiT
 from spacedex.policy.heads import make_head
 from spacedex.policy.inputs import prepare_observation
 from spacedex.policy.normalizer import Normalizer
+from spacedex.policy.site_frame import SiteFrame
 
 POLICY_TYPE = "spacedex"
 CONFIG_NAME = "config.json"
@@ -48,10 +49,13 @@ class SpaceDexPolicy(nn.Module):
         self.dit = DiT(cfg)
         self.head = make_head(cfg)
         self.normalizer = Normalizer(
-            {"action": cfg.action_dim, "proprio": cfg.proprio_dim, "tactile": cfg.tactile_dim},
+            {"action": cfg.chunk_dim, "proprio": cfg.proprio_dim, "tactile": cfg.tactile_dim},
             cfg.normalization,
         )
         self.scheduler = self.make_scheduler(cfg)
+        # "site" frame: the robot's grasp-site kinematics, built on first use. Free IK: the
+        # policy has no shelf model (set one, SiteFrame(sim_cfg, variant), to add its limit).
+        self.site_frame: SiteFrame | None = None
 
     @staticmethod
     def make_scheduler(cfg: PolicyConfig) -> DDIMScheduler:
@@ -67,20 +71,37 @@ class SpaceDexPolicy(nn.Module):
     # -- statistics -----------------------------------------------------------------------
     def set_normalization(self, stats: dict[str, torch.Tensor]) -> None:
         """Dataset statistics (``spacedex.data.load_stats``); a relative-frame policy normalises
-        its chunks with the ``action_delta`` entries."""
-        if self.cfg.action_frame == "relative":
-            names = [n for n in stats if n.startswith("action_delta.")]
+        its chunks with the ``action_delta`` entries, a site-frame one with ``action_site``."""
+        key = {"relative": "action_delta", "site": "action_site"}.get(self.cfg.action_frame)
+        if key is not None:
+            names = [n for n in stats if n.startswith(key + ".")]
             if not names:
                 raise InputError(
-                    "action_frame='relative' needs 'action_delta.*' statistics (spacedex.data."
-                    f"load_stats computes them); have {sorted(stats)}"
+                    f"action_frame={self.cfg.action_frame!r} needs '{key}.*' statistics "
+                    f"(spacedex.data.load_stats computes them); have {sorted(stats)}"
                 )
             stats = {**stats, **{"action." + n.split(".", 1)[1]: stats[n] for n in names}}
         self.normalizer.load_stats(stats)
 
+    def _frame(self) -> SiteFrame:
+        if self.site_frame is None:
+            self.site_frame = SiteFrame()
+        return self.site_frame
+
+    def target_chunk(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """(B, H_a, chunk_dim) what the model denoises, in physical units, from the batch's
+        joint-target chunk: relative to the joints, absolute, or site rows (by FK, on CPU)."""
+        action = batch["action"].float()
+        if self.cfg.action_frame != "site":
+            return action - self._anchor(batch)
+        proprio = batch["proprio"][:, -1].detach().cpu().numpy()
+        rows = self._frame().encode(action.detach().cpu().numpy(), proprio)
+        return torch.from_numpy(rows).to(action.device)
+
     def _anchor(self, batch: dict[str, torch.Tensor]) -> torch.Tensor | float:
-        """What the chunk is relative to: (B, 1, A) joints of the latest frame, or 0."""
-        if self.cfg.action_frame == "absolute":
+        """What the chunk is relative to: (B, 1, A) joints of the latest frame, or 0 (site rows
+        carry their own origin)."""
+        if self.cfg.action_frame in ("absolute", "site"):
             return 0.0
         return batch["proprio"][:, -1:, : self.cfg.action_dim].float()
 
@@ -112,7 +133,7 @@ class SpaceDexPolicy(nn.Module):
     def compute_loss(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Diffusion loss (+ lambda_ah * (arm aux + hand aux) with separation)."""
         cfg = self.cfg
-        actions = self.normalizer.normalize("action", batch["action"].float() - self._anchor(batch))
+        actions = self.normalizer.normalize("action", self.target_chunk(batch))
         b, device = actions.shape[0], actions.device
         cond = self.encode(batch, self._head_dropout(b, device))
         noise = torch.randn_like(actions)
@@ -124,8 +145,8 @@ class SpaceDexPolicy(nn.Module):
         losses = {"loss_main": main}
         loss = main
         if out.aux_arm is not None:
-            arm = F.mse_loss(out.aux_arm, target[..., : cfg.n_arm])
-            hand = F.mse_loss(out.aux_hand, target[..., cfg.n_arm : cfg.n_arm + cfg.n_hand])
+            arm = F.mse_loss(out.aux_arm, target[..., : cfg.chunk_arm])
+            hand = F.mse_loss(out.aux_hand, target[..., cfg.chunk_arm :])
             loss = loss + cfg.lambda_ah * (arm + hand)
             losses.update(loss_arm=arm, loss_hand=hand)
         losses["loss"] = loss
@@ -142,7 +163,8 @@ class SpaceDexPolicy(nn.Module):
         generator: torch.Generator | None = None,
         cache_kv: bool = True,
     ) -> torch.Tensor:
-        """DDIM sampling of (B, H_a, action_dim) actions in physical units.
+        """DDIM sampling of (B, H_a, chunk_dim) chunks in physical units (site rows in the site
+        frame; ``predict_chunk`` turns them into joint targets).
 
         The observation is encoded and each block's cross-attention K/V projected once per
         chunk (``cache_kv=False`` recomputes them every step; same result, slower).
@@ -153,9 +175,9 @@ class SpaceDexPolicy(nn.Module):
         b = cond.tokens.shape[0]
         device = cond.tokens.device
         gen_device = generator.device if generator is not None else device
-        x = torch.randn(
-            (b, cfg.horizon, cfg.action_dim), generator=generator, device=gen_device
-        ).to(device)
+        x = torch.randn((b, cfg.horizon, cfg.chunk_dim), generator=generator, device=gen_device).to(
+            device
+        )
         sched = DDIMScheduler.from_config(self.scheduler.config)
         sched.set_timesteps(cfg.num_inference_steps, device=device)
         for t in sched.timesteps:
@@ -188,6 +210,9 @@ class SpaceDexPolicy(nn.Module):
         finally:
             self.train(was_training)
         out = actions.float().cpu().numpy()
+        if self.cfg.action_frame == "site":
+            proprio = batch["proprio"][:, -1].cpu().numpy()
+            out = np.stack([self._frame().decode(r, p) for r, p in zip(out, proprio, strict=True)])
         return out if batched else out[0]
 
     # -- checkpoints ----------------------------------------------------------------------

@@ -21,11 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from spacedex.sim.robot import N_ARM, N_HAND
-
+N_ARM, N_HAND = 7, 15  # spacedex.sim.robot's, without importing MuJoCo with the config
+N_JOINTS = N_ARM + N_HAND
 SITE_ARM_DIM = 3 + 6  # position, two rotation columns
 SITE_STEP_DIM = SITE_ARM_DIM + N_HAND
-N_JOINTS = N_ARM + N_HAND
 
 
 def rotation_from_columns(c: np.ndarray) -> np.ndarray:
