@@ -705,7 +705,7 @@ class SpaceDexAgent:
         waypoints: list[np.ndarray] = []
         ik = self._arm_ik(robot)
         if ik is not None:
-            pos, rot = _grasp_site_pose(ik, np.asarray(robot.observe()["proprio"], np.float64))
+            pos, rot = ik.site_poses(np.asarray(robot.observe()["proprio"], np.float64))
             front_x = float(getattr(robot, "shelf_front_x", 0.38))
             out = np.array([min(pos[0], front_x - cfg.aside_pullout_x), pos[1], pos[2] + 0.01])
             # Out of the shelf, then aside, along straight lines with IK seeded step by step: a
@@ -731,7 +731,7 @@ class SpaceDexAgent:
         if ik is not None:
             # Back home along a line too: a joint blend from the release point swept the
             # fingertips into the front edges of the boards (unseen trials 3, 11, 13 and 24).
-            home_pos, home_rot = _grasp_site_pose(ik, home)
+            home_pos, home_rot = ik.site_poses(home)
             line = _line(release, home_pos, cfg.aside_step_m)
             path, _ = solve_path(ik, opened, line, home_rot, iterations=8)
             for q in path:
@@ -830,16 +830,3 @@ def _home(n: int) -> np.ndarray:
 
 def _open_hand(n: int) -> np.ndarray:
     return _home(n)[N_ARM:]
-
-
-def _grasp_site_pose(ik: Any, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Forward kinematics of the grasp site on the IK's kinematic model."""
-    import mujoco
-
-    full = np.zeros(ik.model.nq)
-    full[ik.robot.qpos] = q
-    data = ik.configuration.data
-    data.qpos[:] = full
-    mujoco.mj_kinematics(ik.model, data)
-    site = data.site("grasp_site")
-    return site.xpos.copy(), site.xmat.reshape(3, 3).copy()

@@ -122,6 +122,20 @@ class ArmIK:
             min_shelf_distance=self._shelf_distance(),
         )
 
+    def site_poses(self, joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Grasp-site positions (..., 3) and rotations (..., 3, 3) of joints (..., 22), by
+        forward kinematics on this kinematic model (its scratch data; ``solve`` resets it)."""
+        joints = np.asarray(joints, np.float64)
+        rows = joints.reshape(-1, joints.shape[-1])
+        pos, rot = np.empty((len(rows), 3)), np.empty((len(rows), 3, 3))
+        d, site, n = self.configuration.data, self.robot.grasp_site, len(self.robot.qpos)
+        for t, q in enumerate(rows):
+            d.qpos[self.robot.qpos] = q[:n]
+            mujoco.mj_kinematics(self.model, d)
+            pos[t], rot[t] = d.site_xpos[site], d.site_xmat[site].reshape(3, 3)
+        lead = joints.shape[:-1]
+        return pos.reshape(*lead, 3), rot.reshape(*lead, 3, 3)
+
     def shelf_distance_at(self, q: np.ndarray) -> float:
         """Smallest robot-shelf signed distance at joint positions ``q`` (22,)."""
         qq = np.zeros(self.model.nq)

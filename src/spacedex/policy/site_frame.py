@@ -11,8 +11,8 @@ the grasp site").
 ``SiteFrame.encode`` turns joint-target chunks into rows by forward kinematics, for labels and
 statistics; ``SiteFrame.decode`` turns rows back into joint targets the way the expert makes
 its own: a few IK iterations per step from the previous command, the arm rate-limited to the
-expert's joint speed. Both run MuJoCo on the robot's own model (no scene objects): mink has
-the IK, and the FK is MuJoCo's.
+expert's joint speed. Both run on ``expert.ik.ArmIK``'s kinematic model (no scene objects):
+mink has the IK, and the FK is MuJoCo's.
 """
 
 from __future__ import annotations
@@ -41,34 +41,19 @@ class SiteFrame:
     model (the agent's shelf guard still acts on what it sends)."""
 
     def __init__(self, sim_cfg: Any = None, shelf_variant: str | None = None) -> None:
-        import mujoco
-
         from spacedex.expert.ik import ArmIK
         from spacedex.expert.side_grasp import SideGraspConfig
         from spacedex.sim.config import SimConfig
 
         cfg = sim_cfg or SimConfig()
         self.ik = ArmIK(shelf_variant, cfg)
-        self.model, self.robot = self.ik.model, self.ik.robot
-        self._data = mujoco.MjData(self.model)
         expert = SideGraspConfig()
         self.iterations = expert.ik_iterations
         self.max_step = expert.max_joint_speed / cfg.control_hz
 
     def poses(self, joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Grasp-site positions (..., 3) and rotations (..., 3, 3) of joints (..., 22)."""
-        import mujoco
-
-        joints = np.asarray(joints, np.float64)
-        rows = joints.reshape(-1, joints.shape[-1])
-        pos, rot = np.empty((len(rows), 3)), np.empty((len(rows), 3, 3))
-        d, site = self._data, self.robot.grasp_site
-        for t, q in enumerate(rows):
-            d.qpos[self.robot.qpos] = q[:N_JOINTS]
-            mujoco.mj_kinematics(self.model, d)
-            pos[t], rot[t] = d.site_xpos[site], d.site_xmat[site].reshape(3, 3)
-        lead = joints.shape[:-1]
-        return pos.reshape(*lead, 3), rot.reshape(*lead, 3, 3)
+        return self.ik.site_poses(joints)
 
     def encode(
         self, actions: np.ndarray, proprio: np.ndarray, origin: np.ndarray | None = None
