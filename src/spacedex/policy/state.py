@@ -3,9 +3,11 @@
 The learned controllers of docs/reproduce.md fail closed loop even on seen scenes. This policy
 separates the two possible causes. It gets, instead of images and masks, the exact pose, size
 and shelf layer of the current goal, read from the simulator at ``reset`` (privileged, like the
-scripted expert), with the joints and the fingertip forces. An MLP regresses the whole chunk.
-If it grasps, the images are what the vision controllers fail to read; if it does not, cloning
-these demonstrations closed loop is the gap, whatever the encoder.
+scripted expert), with the joints and the fingertip forces. An MLP regresses the whole chunk,
+as joint targets or, with ``action_frame="site"``, as grasp-site poses from the target that
+the expert's IK turns into joint targets (``spacedex.policy.site_frame``). If it grasps, the
+images are what the vision controllers fail to read; if it does not, cloning these
+demonstrations closed loop is the gap, whatever the encoder.
 
 It is not the paper's controller and has no place on a real robot. Train it with
 ``spacedex train-state`` (below) and evaluate it like any checkpoint:
@@ -30,8 +32,7 @@ from spacedex.config import Config, check, check_range
 from spacedex.data.schema import ACTION_DIM, CATEGORIES, PROPRIO_DIM, TACTILE_DIM
 from spacedex.errors import InputError, SpaceDexError
 from spacedex.io import atomic_directory, atomic_write_json
-from spacedex.policy.site_frame import SITE_ARM_DIM, SITE_STEP_DIM, SiteFrame
-from spacedex.sim.robot import N_ARM
+from spacedex.policy.site_frame import N_ARM, SITE_ARM_DIM, SITE_STEP_DIM, SiteFrame
 
 STATE_TYPE = "spacedex-state"
 CONFIG_NAME = "config.json"
@@ -41,6 +42,10 @@ WEIGHTS_NAME = "model.safetensors"
 TARGET_DIM = 11 + len(CATEGORIES)
 HAND_DIM = 6  # grasp site position, and the target's centre in the grasp site's frame
 ACTION_FRAMES = ("joint", "site")
+# "state": the simulator's exact goal (target_state); "depth_point": only the 3-D point that a
+# head camera's depth and the goal's mask give (depth_target), what a robot would have.
+TARGET_INPUTS = {"state": TARGET_DIM, "depth_point": 3}
+DEPTH_SIZE = 64  # px: the depth and mask the point is measured on, at every reset
 
 
 def target_state(env: Any) -> np.ndarray:
@@ -73,12 +78,40 @@ def target_state(env: Any) -> np.ndarray:
     )
 
 
+def depth_target(env: Any, size: int = DEPTH_SIZE) -> np.ndarray:
+    """(3,) float32: the goal's point from the head view where its mask is largest, by
+    ``perception.depth.mask_point`` on a ``size``-pixel depth image and the segmentation mask."""
+    from spacedex.perception.depth import mask_point
+    from spacedex.sim.cameras import HEAD_CAMERAS, CameraRig
+
+    u = getattr(env, "unwrapped", env)
+    rig = CameraRig(u.model, size, u.world.seg_lookup)
+    try:
+        masks = [rig.segmentation(u.data, cam) == u.goal_index for cam in HEAD_CAMERAS]
+        best = int(np.argmax([m.sum() for m in masks]))
+        if not masks[best].any():
+            raise InputError(f"goal {u.goal!r} is hidden in every head view: no depth point")
+        cam = HEAD_CAMERAS[best]
+        depth = rig.depth(u.data, cam)
+    finally:
+        rig.close()
+    c = u.model.camera(cam)
+    pos, rot = u.data.cam(cam).xpos, u.data.cam(cam).xmat.reshape(3, 3)
+    return mask_point(depth, masks[best], float(c.fovy[0]), pos, rot).astype(np.float32)
+
+
 def hand_features(frame: SiteFrame, proprio: np.ndarray, centre: np.ndarray) -> np.ndarray:
     """(T, HAND_DIM): where the grasp site is, and where the target is seen from it, for each
     row of joints (``SiteFrame.poses``)."""
     pos, rot = frame.poses(np.asarray(proprio).reshape(-1, PROPRIO_DIM))
     seen = np.einsum("tji,tj->ti", rot, centre - pos)  # rot.T @ (centre - pos), per row
     return np.concatenate([pos, seen], 1).astype(np.float32)
+
+
+def goal_inputs(env: Any, cfg: StatePolicyConfig) -> np.ndarray:
+    """What the policy is told about its goal; its first three values are the point the
+    hand features and the site frame are taken from (the centre, or the depth point)."""
+    return depth_target(env) if cfg.target_inputs == "depth_point" else target_state(env)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,6 +128,7 @@ class StatePolicyConfig(Config):
     # differential IK with its shelf-clearance limit: the expert's waypoints are offsets from
     # the target, simple in that frame, while its joints are a path-dependent IK branch.
     action_frame: str = "joint"
+    target_inputs: str = "state"  # TARGET_INPUTS
     n_obs_steps: int = 1  # the agent reads it; this policy sees the latest frame only
 
     def validate(self) -> None:
@@ -107,10 +141,15 @@ class StatePolicyConfig(Config):
             self.action_frame in ACTION_FRAMES,
             f"action_frame={self.action_frame!r}: expected one of {ACTION_FRAMES}",
         )
+        check(
+            self.target_inputs in TARGET_INPUTS,
+            f"target_inputs={self.target_inputs!r}: expected one of {sorted(TARGET_INPUTS)}",
+        )
 
     @property
     def in_dim(self) -> int:
-        return TARGET_DIM + PROPRIO_DIM + TACTILE_DIM + HAND_DIM * self.hand_relative
+        target = TARGET_INPUTS[self.target_inputs]
+        return target + PROPRIO_DIM + TACTILE_DIM + HAND_DIM * self.hand_relative
 
     @property
     def step_dim(self) -> int:
@@ -118,7 +157,8 @@ class StatePolicyConfig(Config):
 
 
 class StatePolicy(nn.Module):
-    """MLP from (target state, joints, tactile) to the chunk relative to the joints."""
+    """MLP from (target state, joints, tactile) to the chunk: joint targets relative to the
+    joints, or grasp-site poses from the target (``action_frame``)."""
 
     def __init__(self, cfg: StatePolicyConfig | None = None) -> None:
         super().__init__()
@@ -133,7 +173,6 @@ class StatePolicy(nn.Module):
             self.register_buffer(f"{name}_mean", torch.zeros(n))
             self.register_buffer(f"{name}_std", torch.ones(n))
         self._target: np.ndarray | None = None
-        self._env: Any = None
         self._frame: SiteFrame | None = None  # the scene's kinematics, one per reset
         self._command: np.ndarray | None = None  # "site" frame: the last command executed
 
@@ -151,7 +190,7 @@ class StatePolicy(nn.Module):
             raise InputError(
                 f"StatePolicy.reset needs the simulator env (privileged), got {type(env).__name__}"
             )
-        self._target, self._command = target_state(u), None
+        self._target, self._command = goal_inputs(u, self.cfg), None
         if self.cfg.hand_relative or self.cfg.action_frame == "site":
             self._frame = SiteFrame(u.cfg, u.world.scene.shelf_variant)
 
@@ -235,7 +274,7 @@ def _episode_arrays(
     s, e = reader.episode_range(i)
     proprio = reader.low_dim["proprio"][s:e]
     action = np.asarray(reader.low_dim["action"][s:e])
-    target = target_state(u)
+    target = goal_inputs(u, cfg)
     parts = [np.tile(target, (e - s, 1)), proprio, reader.low_dim["tactile"][s:e]]
     if cfg.hand_relative:
         parts.append(hand_features(frame, proprio, target[:3]))
@@ -358,6 +397,10 @@ def main(argv: list[str] | None = None) -> int:
         "--action-frame", choices=ACTION_FRAMES, default="joint",
         help="joint targets, or grasp-site poses from the target run through the expert's IK",
     )  # fmt: skip
+    p.add_argument(
+        "--target-inputs", choices=sorted(TARGET_INPUTS), default="state",
+        help="the exact goal state, or only its point from head depth and mask",
+    )  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--include-failures", action="store_true", help="also fit failed episodes")
     p.add_argument("--no-progress", action="store_true")
@@ -375,6 +418,7 @@ def main(argv: list[str] | None = None) -> int:
                 layers=a.layers,
                 hand_relative=a.hand_relative,
                 action_frame=a.action_frame,
+                target_inputs=a.target_inputs,
             ),
             a.include_failures,
             progress=not a.no_progress,
