@@ -21,6 +21,7 @@ from spacedex.policy.state import (
     TARGET_DIM,
     StatePolicy,
     StatePolicyConfig,
+    depth_target,
     hand_features,
     main,
     target_state,
@@ -160,3 +161,25 @@ def test_site_frame_policy_fits_saves_and_loads(env, demos, tmp_path) -> None:
     assert chunk.shape == (32, 22) and np.isfinite(chunk).all()
     with pytest.raises(ValueError, match="action_frame='ee'"):
         StatePolicyConfig(action_frame="ee")
+
+
+def test_depth_point_lies_on_the_goals_visible_side(env, demos, tmp_path) -> None:
+    """The head camera's depth and the goal's mask place it within its own size of its centre,
+    on the side facing the cameras; a depth-point policy has 3 goal inputs and runs."""
+    for seed in (0, 1):
+        start_first_subtask(env, seed, "train")
+        s, p = target_state(env), depth_target(env)
+        half = np.array([s[3], s[4], s[5] / 2])
+        assert np.all(np.abs(p - s[:3]) <= half + 0.01)
+        assert p[0] < s[:3][0]  # the cameras stand in front of the shelf (-x)
+    cfg = StatePolicyConfig(hidden=16, layers=1, target_inputs="depth_point", hand_relative=True,
+                            action_frame="site")  # fmt: skip
+    x, _ = training_arrays(demos, cfg, include_failures=True)
+    assert x.shape[1] == cfg.in_dim == 3 + 27 + HAND_DIM
+    train_state_policy(demos, tmp_path / "d", steps=3, cfg=cfg, include_failures=True,
+                       progress=False)  # fmt: skip
+    policy = StatePolicy.from_pretrained(tmp_path / "d")
+    policy.reset(env)
+    assert policy.predict_chunk(env.unwrapped.observe()).shape == (32, 22)
+    with pytest.raises(ValueError, match="target_inputs='mask'"):
+        StatePolicyConfig(target_inputs="mask")

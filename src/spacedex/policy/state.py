@@ -42,9 +42,10 @@ WEIGHTS_NAME = "model.safetensors"
 TARGET_DIM = 11 + len(CATEGORIES)
 HAND_DIM = 6  # grasp site position, and the target's centre in the grasp site's frame
 ACTION_FRAMES = ("joint", "site")
-# "state": the simulator's exact goal (target_state); "depth_point": only the 3-D point that a
-# head camera's depth and the goal's mask give (depth_target), what a robot would have.
-TARGET_INPUTS = {"state": TARGET_DIM, "depth_point": 3}
+# "state": the simulator's exact goal (target_state); "centre": its exact centre alone;
+# "depth_point": only the 3-D point that a head camera's depth and the goal's mask give
+# (depth_target), what a robot would have.
+TARGET_INPUTS = {"state": TARGET_DIM, "centre": 3, "depth_point": 3}
 DEPTH_SIZE = 64  # px: the depth and mask the point is measured on, at every reset
 
 
@@ -111,7 +112,10 @@ def hand_features(frame: SiteFrame, proprio: np.ndarray, centre: np.ndarray) -> 
 def goal_inputs(env: Any, cfg: StatePolicyConfig) -> np.ndarray:
     """What the policy is told about its goal; its first three values are the point the
     hand features and the site frame are taken from (the centre, or the depth point)."""
-    return depth_target(env) if cfg.target_inputs == "depth_point" else target_state(env)
+    if cfg.target_inputs == "depth_point":
+        return depth_target(env)
+    state = target_state(env)
+    return state[:3] if cfg.target_inputs == "centre" else state
 
 
 @dataclasses.dataclass(frozen=True)
@@ -399,7 +403,7 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     p.add_argument(
         "--target-inputs", choices=sorted(TARGET_INPUTS), default="state",
-        help="the exact goal state, or only its point from head depth and mask",
+        help="the exact goal state, its centre alone, or its point from head depth and mask",
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--include-failures", action="store_true", help="also fit failed episodes")
