@@ -48,8 +48,11 @@ def main() -> None:
     policy.set_normalization(unit_stats(cfg))
     q = home_qpos().astype(np.float64)
     free, shelf = SiteFrame(), SiteFrame(shelf_variant="steel_lipped")
-    # A chunk that holds the hand where it is: every IK step does its full work.
-    rows = free.encode(np.tile(q, (cfg.horizon, 1)), q)
+    # A chunk that sweeps every arm joint 0.3 rad away from home: the IK has to track it (a
+    # chunk that holds still converges at once and would understate the cost).
+    ramp = np.tile(q, (cfg.horizon, 1))
+    ramp[:, :7] += np.linspace(0.0, 0.3, cfg.horizon)[:, None]
+    rows = free.encode(ramp, q)
     batch = _batch(cfg, 64, q)
     sample_batch = {k: v[:1] for k, v in batch.items() if k != "action"}
     opt = torch.optim.AdamW(policy.parameters(), lr=1e-4)
