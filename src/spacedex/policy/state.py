@@ -44,8 +44,9 @@ HAND_DIM = 6  # grasp site position, and the target's centre in the grasp site's
 ACTION_FRAMES = ("joint", "site")
 # "state": the simulator's exact goal (target_state); "centre": its exact centre alone;
 # "depth_point": only the 3-D point that a head camera's depth and the goal's mask give
-# (depth_target), what a robot would have.
-TARGET_INPUTS = {"state": TARGET_DIM, "centre": 3, "depth_point": 3}
+# (depth_target), what a robot would have; "depth_state": the state with that point for its
+# centre (how far the depth point's offset from the centre matters).
+TARGET_INPUTS = {"state": TARGET_DIM, "centre": 3, "depth_point": 3, "depth_state": TARGET_DIM}
 DEPTH_SIZE = 64  # px: the depth and mask the point is measured on, at every reset
 
 
@@ -115,6 +116,8 @@ def goal_inputs(env: Any, cfg: StatePolicyConfig) -> np.ndarray:
     if cfg.target_inputs == "depth_point":
         return depth_target(env)
     state = target_state(env)
+    if cfg.target_inputs == "depth_state":
+        state[:3] = depth_target(env)
     return state[:3] if cfg.target_inputs == "centre" else state
 
 
@@ -403,7 +406,8 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     p.add_argument(
         "--target-inputs", choices=sorted(TARGET_INPUTS), default="state",
-        help="the exact goal state, its centre alone, or its point from head depth and mask",
+        help="the exact goal state, its centre alone, its point from head depth and mask, or "
+        "the state with that point for its centre",
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--include-failures", action="store_true", help="also fit failed episodes")
