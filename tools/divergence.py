@@ -9,7 +9,8 @@ line per seed: the expert's phase start steps, the first step at which the polic
 is 2 / 5 cm from the expert's at the same step, the distance at each phase start, the largest
 arm-joint gap at the policy's last step, both outcomes; then one summary line of medians.
 Time-aligned: a policy that follows the path but lags shows up too, as it would against the
-shelf. docs/reproduce.md ("Eighth run") reports it.
+shelf. CHECKPOINT is anything ``spacedex eval --policy`` loads, the state reference included.
+docs/reproduce.md ("Eighth run") and docs/policy.md ("Action frame: the grasp site") report it.
 """
 
 from __future__ import annotations
@@ -21,10 +22,10 @@ import numpy as np
 import torch
 
 import spacedex  # noqa: F401  (headless GL before mujoco)
+from spacedex.evaluation.policies import load_eval_policy
 from spacedex.expert import dagger
 from spacedex.expert.collect import _env, _parse_seeds, start_first_subtask
 from spacedex.expert.side_grasp import SideGrasp
-from spacedex.policy import load_policy
 from spacedex.sim.robot import N_ARM
 
 
@@ -70,7 +71,7 @@ def main() -> None:
     a = p.parse_args()
     torch.set_num_threads(1)
     start, stop = _parse_seeds(a.seeds)
-    policy = load_policy(a.checkpoint).eval()
+    policy = load_eval_policy(a.checkpoint)
     env = _env(a.resolution, a.max_steps)
     rows = []
     for seed in range(start, stop):
