@@ -57,22 +57,13 @@ def action_deltas(reader: DatasetReader, rows: np.ndarray, horizon: int) -> np.n
 
 
 def site_chunks(reader: DatasetReader, rows: np.ndarray, horizon: int) -> np.ndarray:
-    """(len(rows) * horizon, SITE_STEP_DIM): the chunks of ``action_deltas`` as site rows,
-    by forward kinematics once per frame (each frame's action and joints), then windows."""
-    from spacedex.policy.site_frame import N_ARM, SITE_ARM_DIM, SiteFrame
+    """(len(rows) * horizon, SITE_STEP_DIM): the chunks of ``action_deltas`` as site rows."""
+    from spacedex.policy.site_frame import SiteFrame
 
-    low, frame = reader.low_dim, SiteFrame()
-    action, proprio = np.asarray(low["action"]), np.asarray(low["proprio"])
-    used = np.unique(np.concatenate([rows, _future_rows(reader, rows, horizon).ravel()]))
-    pos, rot = frame.poses(action[used])
-    site = np.zeros((len(action), SITE_ARM_DIM))  # per frame: its action's site pose
-    site[used] = np.concatenate([pos, rot[..., 0], rot[..., 1]], -1)
-    now, _ = frame.poses(proprio[rows])
-    future = _future_rows(reader, rows, horizon)
-    out = site[future]
-    out[..., :3] -= now[:, None]
-    hand = action[future][..., N_ARM:] - proprio[rows][:, None, N_ARM : action.shape[1]]
-    return np.concatenate([out, hand], -1).reshape(len(rows) * horizon, -1)
+    low = reader.low_dim
+    windows = _future_rows(reader, rows, horizon)
+    out = SiteFrame().encode_windows(low["action"], low["proprio"][rows], windows)
+    return out.reshape(len(rows) * horizon, -1)
 
 
 def compute_stats(reader: DatasetReader, horizon: int = DEFAULT_HORIZON) -> dict[str, torch.Tensor]:

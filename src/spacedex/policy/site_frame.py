@@ -59,14 +59,40 @@ class SiteFrame:
         self, actions: np.ndarray, proprio: np.ndarray, origin: np.ndarray | None = None
     ) -> np.ndarray:
         """(..., H, 22) joint targets -> (..., H, SITE_STEP_DIM) rows, for joints ``proprio``
-        (..., 22) now; positions from ``origin`` (..., 3), default the grasp site now."""
+        (..., 22) now; positions from ``origin`` (..., 3) or (3,), default the grasp site now."""
+        actions = np.asarray(actions, np.float64)
+        lead, h = actions.shape[:-2], actions.shape[-2]
+        m = int(np.prod(lead))
+        if origin is not None:
+            origin = np.broadcast_to(np.asarray(origin, np.float64), (*lead, 3)).reshape(m, 3)
+        rows = self.encode_windows(
+            actions.reshape(m * h, -1),
+            np.asarray(proprio, np.float64).reshape(m, -1),
+            np.arange(m * h).reshape(m, h),
+            origin,
+        )
+        return rows.reshape(*lead, h, SITE_STEP_DIM)
+
+    def encode_windows(
+        self,
+        actions: np.ndarray,
+        proprio: np.ndarray,
+        windows: np.ndarray,
+        origin: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """(M, H, SITE_STEP_DIM) rows of the chunks ``actions[windows]`` ((N, 22) joint targets,
+        (M, H) indices), for joints ``proprio`` (M, 22) now; positions from ``origin`` (M, 3) or
+        (3,), default the grasp site now. Forward kinematics runs once per action row used,
+        however many windows share it (a dataset's windows overlap H-fold)."""
         actions, proprio = np.asarray(actions, np.float64), np.asarray(proprio, np.float64)
-        pos, rot = self.poses(actions[..., :N_JOINTS])
+        used, inverse = np.unique(windows, return_inverse=True)
+        pos, rot = self.poses(actions[used, :N_JOINTS])
+        pose = np.concatenate([pos, rot[..., 0], rot[..., 1]], -1)[inverse.reshape(windows.shape)]
         if origin is None:
-            origin = self.poses(proprio[..., :N_JOINTS])[0]
-        hand = actions[..., N_ARM:N_JOINTS] - proprio[..., None, N_ARM:N_JOINTS]
-        rel = pos - np.asarray(origin, np.float64)[..., None, :]
-        return np.concatenate([rel, rot[..., 0], rot[..., 1], hand], -1).astype(np.float32)
+            origin = self.poses(proprio[:, :N_JOINTS])[0]
+        pose[..., :3] -= np.asarray(origin, np.float64)[..., None, :]
+        hand = actions[windows][..., N_ARM:N_JOINTS] - proprio[:, None, N_ARM:N_JOINTS]
+        return np.concatenate([pose, hand], -1).astype(np.float32)
 
     def decode(
         self,

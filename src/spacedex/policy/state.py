@@ -32,7 +32,7 @@ from spacedex.config import Config, check, check_range
 from spacedex.data.schema import ACTION_DIM, CATEGORIES, PROPRIO_DIM, TACTILE_DIM
 from spacedex.errors import InputError, SpaceDexError
 from spacedex.io import atomic_directory, atomic_write_json
-from spacedex.policy.site_frame import N_ARM, SITE_ARM_DIM, SITE_STEP_DIM, SiteFrame
+from spacedex.policy.site_frame import SITE_STEP_DIM, SiteFrame
 
 STATE_TYPE = "spacedex-state"
 CONFIG_NAME = "config.json"
@@ -288,9 +288,8 @@ def _episode_arrays(
     rows = np.stack([window_indices(t, 0, e - s, 1, cfg.horizon)[1] for t in range(e - s)])
     if cfg.action_frame == "joint":
         y = action[rows] - proprio[:, None, :ACTION_DIM]
-    else:  # FK once per frame (hand joints as they are), then windows of it
-        y = frame.encode(action[:, None], np.zeros_like(proprio), target[:3])[:, 0][rows]
-        y[..., SITE_ARM_DIM:] -= proprio[:, None, N_ARM:ACTION_DIM]
+    else:
+        y = frame.encode_windows(action, proprio, rows, target[:3])
     return np.concatenate(parts, 1), y.reshape(e - s, -1)
 
 
