@@ -151,7 +151,8 @@ class RobotInterface(Protocol):
     Optional capabilities, used when present: ``scene_truth()`` (the planner's sim back-end),
     ``segmentation(view)`` (the sim segmenter/tracker), ``set_goal(name, final)`` (tell the
     simulator which object the current sub-task is about, for its success bookkeeping),
-    ``shelf_variant`` (the shelf model used for place-aside IK) and ``policy_context`` (what a
+    ``shelf_variant`` (the shelf model used for place-aside IK), ``head_depth(view)`` (depth
+    and calibration of a head camera, for goal-vector policies) and ``policy_context`` (what a
     privileged policy's ``reset`` receives, e.g. the simulator).
     """
 
@@ -220,6 +221,13 @@ class SimRobot:
         if "head_seg" not in obs:
             raise InputError("the sim tracker needs SimConfig.render_segmentation=True")
         return obs["head_seg"][HEAD_VIEWS.index(view)]
+
+    def head_depth(self, view: str) -> tuple[np.ndarray, Any]:
+        """(depth (H, W) of head camera ``view``, its calibration) now."""
+        obs = self.observe()
+        if "head_depth" not in obs:
+            raise InputError("a goal-vector policy needs SimConfig.render_depth=True")
+        return obs["head_depth"][HEAD_VIEWS.index(view)], self.unwrapped.head_camera(view)
 
     def set_goal(self, name: str, final: bool) -> None:
         self.unwrapped.set_goal(name, terminate_on_success=final)
@@ -403,6 +411,10 @@ class SpaceDexAgent:
             else self.cfg.n_action_steps or int(getattr(pcfg, "n_action_steps", 16))
         )
         self.n_obs_steps = int(getattr(pcfg, "n_obs_steps", 1))
+        # A goal-vector policy is told, once per sub-task, what depth and the planner's mask
+        # say of its goal (spacedex.perception.goal).
+        self.needs_goal = bool(getattr(pcfg, "goal_vector", False))
+        self._goal: np.ndarray | None = None
         self._ik: Any | None = None
         self._ik_variant: str | None = None
         self._guards: dict[str, Any] = {}
@@ -523,6 +535,11 @@ class SpaceDexAgent:
         if tracker is None:
             res.outcome = "mask_lost"
             return
+        if self.needs_goal:
+            self._goal = self._measure_goal(tracker, task)
+            if self._goal is None:
+                res.outcome = "mask_lost"
+                return
         slip = SlipDetector(
             cfg.contact_force_n, cfg.hold_min_fingers, cfg.hold_min_steps, cfg.slip_drop_ratio
         )
@@ -583,6 +600,17 @@ class SpaceDexAgent:
             return None  # the box no longer covers the object (moved, hidden): nothing to track
         return feed
 
+    def _measure_goal(self, tracker: _MaskFeed, task: Any) -> np.ndarray | None:
+        """The goal vector of the tracker's first mask on the view's depth; None if empty."""
+        from spacedex.perception.goal import goal_vector
+
+        if not hasattr(self._robot, "head_depth"):
+            raise InputError("a goal-vector policy needs a robot with head_depth(view)")
+        depth, camera = self._robot.head_depth(task.view)
+        if not np.asarray(tracker.mask).any():
+            return None
+        return goal_vector(depth, tracker.mask, camera, task.object)
+
     def _predict(self, tracker: _MaskFeed, view_index: int, task: Any) -> np.ndarray:
         obs = self._robot.observe()
         head_mask = np.zeros(np.asarray(obs["head_rgb"]).shape[:3], np.uint8)
@@ -594,6 +622,8 @@ class SpaceDexAgent:
             "tactile": np.asarray(obs["tactile"], np.float32),
             "proprio": np.asarray(obs["proprio"], np.float32),
         }
+        if self.needs_goal:
+            frame["goal"] = self._goal
         self._frames.append(frame)
         if self.n_obs_steps > 1:
             frames = list(self._frames)

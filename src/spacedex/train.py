@@ -191,6 +191,21 @@ def train(
         stats = load_stats(data_dir, horizon=cfg.policy.horizon)
     set_seed(cfg.seed)  # the same seed on every process: identical initial weights
     dataset = SequenceDataset.from_config(data_dir, cfg.policy)
+    if cfg.policy.goal_vector:
+        from spacedex.data.goals import episode_goals
+        from spacedex.data.stats import goal_stats
+
+        # Every process measures the goals it trains on; the main one first, so that the
+        # others read its cache instead of rebuilding the scenes again.
+        with accelerator.main_process_first():
+            goals = episode_goals(
+                dataset.reader, dataset.episode_ids, dataset.views, progress and main_proc
+            )
+        dataset.set_goals(goals)
+        stats = {
+            **stats,
+            **goal_stats(dataset.reader, dataset.episode_ids, goals, cfg.policy.horizon),
+        }
     rgb_size = cfg.policy.image_size
     if 0 < dataset.image_nbytes(rgb_size) <= cfg.cache_images_gb * 1e9:
         dataset.cache_images(rgb_size)

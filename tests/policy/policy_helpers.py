@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy import PolicyConfig, SpaceDexPolicy, cpu_config
 
 
@@ -38,6 +39,8 @@ def fake_stats(cfg: PolicyConfig, seed: int = 0) -> dict[str, torch.Tensor]:
         ("tactile", cfg.tactile_dim),
         ("action_delta", cfg.action_dim),
         ("action_site", cfg.chunk_dim),
+        ("action_goal_site", cfg.chunk_dim),
+        ("goal", GOAL_DIM),
     ):
         lo = -1 - torch.rand(n, generator=g)
         hi = 1 + torch.rand(n, generator=g)
@@ -67,6 +70,11 @@ def make_obs(cfg: PolicyConfig, size: int = 32, batch: int | None = None, seed: 
         "proprio": rng.uniform(-1, 1, (*lead, cfg.proprio_dim)).astype(np.float32),
         "view": 1 if batch is None else np.ones(batch, dtype=np.int64),
     }
+    if cfg.goal_vector:  # a point 40-60 cm ahead, a few cm across, a one-hot category
+        goal = np.concatenate(
+            [rng.uniform(0.4, 0.6, (*lead, 7)), np.eye(4)[rng.integers(0, 4, lead)]], -1
+        )
+        obs["goal"] = goal.astype(np.float32)
     return obs
 
 
@@ -83,4 +91,7 @@ def make_batch(
         "tactile": torch.rand(b, t, cfg.tactile_dim, generator=g),
         "view": torch.randint(0, 3, (b,), generator=g),
         "action": torch.rand(b, cfg.horizon, cfg.action_dim, generator=g) * 2 - 1,
+        **(
+            {"goal": torch.rand(b, t, GOAL_DIM, generator=g) * 0.2 + 0.4} if cfg.goal_vector else {}
+        ),
     }

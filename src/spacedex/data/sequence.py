@@ -92,6 +92,18 @@ class SequenceDataset(Dataset):
         self._starts, self._ends = starts, ends
         self._low = r.low_dim  # actions / proprio / tactile in memory
         self._images: dict[str, np.ndarray] | None = None
+        self._goals: np.ndarray | None = None
+
+    def set_goals(self, goals: np.ndarray) -> None:
+        """Give every sample its episode's goal vector: (len(episode_ids), GOAL_DIM), row k for
+        kept episode k (``spacedex.data.goals.episode_goals``)."""
+        goals = np.asarray(goals, np.float32)
+        if goals.ndim != 2 or len(goals) != len(self.episode_ids):
+            raise InputError(
+                f"goals has shape {goals.shape}; expected ({len(self.episode_ids)}, GOAL_DIM), "
+                "one row per kept episode"
+            )
+        self._goals = goals
 
     def image_nbytes(self, rgb_size: int | None = None) -> int:
         """Bytes the images this dataset reads take decoded: one head view, its mask, the wrist
@@ -188,7 +200,7 @@ class SequenceDataset(Dataset):
             images = {key: a[base + lo - s : base + hi - s] for key, a in self._images.items()}
         else:
             images = self._read_images(ep, view, slice(lo, hi))
-        return {
+        sample = {
             **{key: torch.from_numpy(a[sel]) for key, a in images.items()},
             "proprio": torch.from_numpy(self._low["proprio"][obs_rows]),
             "tactile": torch.from_numpy(self._low["tactile"][obs_rows]),
@@ -198,3 +210,6 @@ class SequenceDataset(Dataset):
             "episode": torch.tensor(ep),
             "frame": torch.tensor(t - s),
         }
+        if self._goals is not None:  # measured at the episode's start, the same every step
+            sample["goal"] = torch.from_numpy(np.tile(self._goals[k], (self.n_obs_steps, 1)))
+        return sample

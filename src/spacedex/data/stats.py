@@ -24,6 +24,7 @@ from spacedex.io import atomic_write_bytes
 STAT_KEYS = ("action", "proprio", "tactile")
 DELTA_KEY = "action_delta"
 SITE_KEY = "action_site"
+GOAL_SITE_KEY = "action_goal_site"  # site rows from the goal point (goal_stats)
 DEFAULT_HORIZON = 32
 
 
@@ -56,14 +57,32 @@ def action_deltas(reader: DatasetReader, rows: np.ndarray, horizon: int) -> np.n
     return delta.reshape(-1, n)
 
 
-def site_chunks(reader: DatasetReader, rows: np.ndarray, horizon: int) -> np.ndarray:
-    """(len(rows) * horizon, SITE_STEP_DIM): the chunks of ``action_deltas`` as site rows."""
+def site_chunks(
+    reader: DatasetReader, rows: np.ndarray, horizon: int, origin: np.ndarray | None = None
+) -> np.ndarray:
+    """(len(rows) * horizon, SITE_STEP_DIM): the chunks of ``action_deltas`` as site rows,
+    positions from ``origin`` (len(rows), 3), default the grasp site at each row."""
     from spacedex.policy.site_frame import SiteFrame
 
     low = reader.low_dim
     windows = _future_rows(reader, rows, horizon)
-    out = SiteFrame().encode_windows(low["action"], low["proprio"][rows], windows)
+    out = SiteFrame().encode_windows(low["action"], low["proprio"][rows], windows, origin)
     return out.reshape(len(rows) * horizon, -1)
+
+
+def goal_stats(
+    reader: DatasetReader, episodes: np.ndarray, goals: np.ndarray, horizon: int
+) -> dict[str, torch.Tensor]:
+    """``goal.*`` over the episodes' goal vectors (``spacedex.data.goals``), and
+    ``action_goal_site.*`` over their chunks as site rows with positions from the goal point,
+    as a site-frame goal-vector policy denoises them."""
+    ranges = [reader.episode_range(int(e)) for e in episodes]
+    rows = np.concatenate([np.arange(s, e) for s, e in ranges])
+    origin = np.repeat(np.asarray(goals, np.float64)[:, :3], [e - s for s, e in ranges], axis=0)
+    return {
+        **_summary("goal", np.asarray(goals)),
+        **_summary(GOAL_SITE_KEY, site_chunks(reader, rows, horizon, origin)),
+    }
 
 
 def compute_stats(reader: DatasetReader, horizon: int = DEFAULT_HORIZON) -> dict[str, torch.Tensor]:

@@ -259,10 +259,15 @@ def joint_limit_stats(env: Any, cfg: Any) -> dict[str, Any]:
     site = np.concatenate([np.full(3, -1.0), np.full(6, -1.0), (lo - hi)[n_arm:]]).astype(
         np.float32
     )
+    # Goal vectors: two metres around the robot, sizes up to 20 cm, 0/1 categories.
+    goal_hi = np.array([2, 2, 2, 0.2, 0.2, 2, 2, 1, 1, 1, 1], np.float32)
+    goal_lo = np.array([-2, -2, 0, 0, 0, 0, 0, 0, 0, 0, 0], np.float32)
     for key, a, b in (
         ("action", lo, hi),
         ("action_delta", lo - hi, hi - lo),
         ("action_site", site, -site),
+        ("action_goal_site", site, -site),
+        ("goal", goal_lo, goal_hi),
         ("proprio", lo, hi),
         ("tactile", np.zeros_like(t_hi), t_hi),
     ):

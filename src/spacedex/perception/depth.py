@@ -1,5 +1,6 @@
-"""A masked object's 3-D point from one depth image: what an RGB-D head camera and the planner's
-mask give a controller about where the target is, without the simulator's state.
+"""A masked object's 3-D point and visible size from one depth image: what an RGB-D head camera
+and the planner's mask give a controller about where the target is, without the simulator's
+state.
 
 Pinhole back-projection in MuJoCo's camera convention (x right, y up, looking along -z;
 ``mujoco.Renderer`` depth is the distance along the optical axis, image row 0 at the top). The
@@ -15,10 +16,10 @@ import numpy as np
 from spacedex.errors import InputError
 
 
-def mask_point(
+def mask_points(
     depth: np.ndarray, mask: np.ndarray, fovy_deg: float, cam_pos: np.ndarray, cam_rot: np.ndarray
 ) -> np.ndarray:
-    """(3,) world point of the ``mask`` pixels of ``depth`` (H, W) seen by a camera at
+    """(N, 3) world points of the ``mask`` pixels of ``depth`` (H, W) seen by a camera at
     ``cam_pos`` (3,) with axes ``cam_rot`` (3, 3) (columns: right, up, backwards)."""
     depth, mask = np.asarray(depth, np.float64), np.asarray(mask).astype(bool)
     if depth.shape != mask.shape or depth.ndim != 2:
@@ -32,5 +33,27 @@ def mask_point(
     cam = np.stack(
         [(cols + 0.5 - w / 2) / focal * z, -(rows + 0.5 - h / 2) / focal * z, -z], axis=1
     )
-    world = cam @ np.asarray(cam_rot, np.float64).T + np.asarray(cam_pos, np.float64)
-    return np.median(world, axis=0)
+    return cam @ np.asarray(cam_rot, np.float64).T + np.asarray(cam_pos, np.float64)
+
+
+def mask_point(
+    depth: np.ndarray, mask: np.ndarray, fovy_deg: float, cam_pos: np.ndarray, cam_rot: np.ndarray
+) -> np.ndarray:
+    """(3,) the per-axis median of ``mask_points``: where the object is."""
+    return np.median(mask_points(depth, mask, fovy_deg, cam_pos, cam_rot), axis=0)
+
+
+# Of the masked points, the spread between these percentiles is the object's visible size:
+# robust to the few pixels that land on the board or the wall behind it.
+SPREAD_PERCENTILES = (10.0, 90.0)
+GOAL_GEOMETRY = ("x", "y", "z", "half_x", "half_y", "top_z", "bottom_z")
+
+
+def mask_geometry_3d(points: np.ndarray) -> np.ndarray:
+    """(7,) the ``GOAL_GEOMETRY`` of an object's visible surface points (N, 3): their median,
+    half their spread in x and y, and the spread's top and bottom in z (world frame)."""
+    points = np.asarray(points, np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
+        raise InputError(f"points must be a non-empty (N, 3) array, got shape {points.shape}")
+    lo, hi = np.percentile(points, SPREAD_PERCENTILES, axis=0)
+    return np.array([*np.median(points, axis=0), *((hi[:2] - lo[:2]) / 2), hi[2], lo[2]])

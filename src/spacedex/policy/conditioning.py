@@ -3,10 +3,11 @@
 Token layout for each observation step (concatenated over the n_obs_steps steps):
 
     [ f'_wrist (P) | f_head (P) | mask geometry (1, only with mask_geometry_token) | proprio (1)
-      | tactile (1, only with use_tactile) ]
+      | tactile (1, only with use_tactile) | goal (1, only with goal_vector) ]
 
 The mask geometry token is typed as a head token: it comes from the external camera, so it is
-weighted and dropped with that camera's patches.
+weighted and dropped with that camera's patches. The goal token is typed as proprio: it is
+measured once per sub-task and kept when the camera's images are dropped, like the joints.
 
 With ``conditioning="wrist_xattn"`` the wrist tokens are first refined by
 f'_wrist = f_wrist + Attn(Q=f_wrist, K=V=f_ctx), f_ctx = head + proprio + tactile tokens. With
@@ -27,6 +28,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy.attention import Attention
 from spacedex.policy.config import MASK_GEOMETRY_DIM, PolicyConfig
 from spacedex.policy.vision import VisionEncoder, mask_geometry
@@ -70,6 +72,7 @@ class ObservationEncoder(nn.Module):
         self.proprio_proj = _mlp(cfg.proprio_dim, d)
         self.tactile_proj = _mlp(cfg.tactile_dim, d) if cfg.use_tactile else None
         self.geometry_proj = _mlp(MASK_GEOMETRY_DIM, d) if cfg.mask_geometry_token else None
+        self.goal_proj = _mlp(GOAL_DIM, d) if cfg.goal_vector else None
         self.type_embed = nn.Embedding(4, d)
         self.view_embed = nn.Embedding(cfg.n_head_views, d) if cfg.view_embedding else None
         self.step_embed = nn.Parameter(torch.zeros(cfg.n_obs_steps, d))
@@ -83,6 +86,8 @@ class ObservationEncoder(nn.Module):
         types.append(TOKEN_PROPRIO)
         if cfg.use_tactile:
             types.append(TOKEN_TACTILE)
+        if cfg.goal_vector:
+            types.append(TOKEN_PROPRIO)
         self.register_buffer("token_types", torch.tensor(types), persistent=False)
         log_w = torch.zeros(4)
         log_w[TOKEN_WRIST] = math.log(cfg.w_wrist)
@@ -95,7 +100,8 @@ class ObservationEncoder(nn.Module):
 
     def forward(self, obs: dict[str, torch.Tensor], head_keep: torch.Tensor) -> ObsEncoding:
         """obs: head_rgb/wrist_rgb (B, T, H, W, 3) uint8, head_mask (B, T, H, W) uint8,
-        proprio (B, T, P) and tactile (B, T, 5) normalised, view (B,) long.
+        proprio (B, T, P), tactile (B, T, 5) and goal (B, T, GOAL_DIM, goal_vector only)
+        normalised, view (B,) long.
         head_keep: (B,) bool, False where the external camera is dropped."""
         cfg = self.cfg
         b, t = obs["proprio"].shape[:2]
@@ -111,6 +117,8 @@ class ObservationEncoder(nn.Module):
         parts = [f_wrist, f_head, self.proprio_proj(flat(obs["proprio"]))[:, None, :]]
         if self.tactile_proj is not None:
             parts.append(self.tactile_proj(flat(obs["tactile"]))[:, None, :])
+        if self.goal_proj is not None:
+            parts.append(self.goal_proj(flat(obs["goal"]))[:, None, :])
         x = torch.cat(parts, dim=1)  # (B*T, S1, D)
         x = x + self.type_embed(self.token_types)[None]
         x = x.view(b, t, -1, cfg.d_model) + self.step_embed[-t:, None, :]
@@ -135,11 +143,14 @@ class ObservationEncoder(nn.Module):
     def _lowdim(
         self, obs: dict[str, torch.Tensor], geometry: torch.Tensor | None, head_keep: torch.Tensor
     ) -> torch.Tensor:
-        """(B, lowdim_dim): the steps' proprio [, tactile] [, mask geometry], flattened."""
+        """(B, lowdim_dim): the steps' proprio [, tactile] [, mask geometry] [, goal],
+        flattened."""
         parts = [obs["proprio"]]
         if self.cfg.use_tactile:
             parts.append(obs["tactile"])
         if geometry is not None:
             b, t = obs["proprio"].shape[:2]
             parts.append(geometry.view(b, t, -1) * head_keep[:, None, None])
+        if self.goal_proj is not None:
+            parts.append(obs["goal"])
         return torch.cat(parts, dim=-1).flatten(1)

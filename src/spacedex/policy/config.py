@@ -11,6 +11,7 @@ import dataclasses
 
 from spacedex.config import Config, check, check_choice, check_range, register_preset
 from spacedex.data.schema import FRONT_VIEW, HEAD_VIEWS
+from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy.site_frame import N_ARM, N_HAND, SITE_ARM_DIM, SITE_STEP_DIM
 
 # Numbers per mask in spacedex.policy.vision.mask_geometry.
@@ -59,6 +60,10 @@ class PolicyConfig(Config):
     # presets: on the cpu preset it did not raise closed-loop success (docs/policy.md,
     # "Reading the target's position").
     mask_geometry_token: bool = False
+    # Tell the controller its goal as numbers (spacedex.perception.goal): the masked object's
+    # depth point, visible size and category, measured once per sub-task, as one low-dim
+    # token; in the site frame the chunk's positions are then taken from that point.
+    goal_vector: bool = False
     wrist_layers: int = 3  # extra transformer layers on the wrist DINOv2 tokens
     head_view: str = "selected"  # "selected": obs["view"]; "front": always the front camera
     view_embedding: bool = True
@@ -195,6 +200,8 @@ class PolicyConfig(Config):
         per_step = self.proprio_dim + (self.tactile_dim if self.use_tactile else 0)
         if self.mask_geometry_token:
             per_step += MASK_GEOMETRY_DIM
+        if self.goal_vector:
+            per_step += GOAL_DIM
         return self.n_obs_steps * per_step
 
     @property

@@ -8,6 +8,8 @@ Deployment observation (contract with the env and the agent), one frame::
     tactile   (5,)         float   (ignored, and optional, when the policy has use_tactile=False)
     proprio   (22,)        float
     view      int                  selected head view (ignored by head_view="front" policies)
+    goal      (GOAL_DIM,)  float   the goal vector of spacedex.perception.goal (goal_vector
+                                   policies only), measured at the sub-task's start
 
 With n_obs_steps = T > 1 every array gains a leading T axis (oldest first); a batch adds a
 leading B axis before that, and ``view`` becomes (B,). Keys the policy does not use are ignored.
@@ -22,6 +24,7 @@ import numpy as np
 import torch
 
 from spacedex.errors import InputError
+from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy.config import FRONT_VIEW, PolicyConfig
 
 
@@ -36,6 +39,8 @@ def _spec(cfg: PolicyConfig) -> dict[str, tuple[int, ...]]:
     }
     if cfg.use_tactile:
         spec["tactile"] = (cfg.tactile_dim,)
+    if cfg.goal_vector:
+        spec["goal"] = (GOAL_DIM,)
     return spec
 
 

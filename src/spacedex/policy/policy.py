@@ -22,6 +22,7 @@ from torch import nn
 
 from spacedex.errors import InputError
 from spacedex.io import atomic_directory, atomic_write_json
+from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy.conditioning import ObsEncoding, ObservationEncoder
 from spacedex.policy.config import PolicyConfig
 from spacedex.policy.dit import DiT
@@ -48,10 +49,10 @@ class SpaceDexPolicy(nn.Module):
         self.obs_encoder = ObservationEncoder(cfg, load_pretrained)
         self.dit = DiT(cfg)
         self.head = make_head(cfg)
-        self.normalizer = Normalizer(
-            {"action": cfg.chunk_dim, "proprio": cfg.proprio_dim, "tactile": cfg.tactile_dim},
-            cfg.normalization,
-        )
+        dims = {"action": cfg.chunk_dim, "proprio": cfg.proprio_dim, "tactile": cfg.tactile_dim}
+        if cfg.goal_vector:
+            dims["goal"] = GOAL_DIM
+        self.normalizer = Normalizer(dims, cfg.normalization)
         self.scheduler = self.make_scheduler(cfg)
         # "site" frame: the robot's grasp-site kinematics, built on first use. Free IK: the
         # policy has no shelf model (set one, SiteFrame(sim_cfg, variant), to add its limit).
@@ -71,13 +72,22 @@ class SpaceDexPolicy(nn.Module):
     # -- statistics -----------------------------------------------------------------------
     def set_normalization(self, stats: dict[str, torch.Tensor]) -> None:
         """Dataset statistics (``spacedex.data.load_stats``); a relative-frame policy normalises
-        its chunks with the ``action_delta`` entries, a site-frame one with ``action_site``."""
-        key = {"relative": "action_delta", "site": "action_site"}.get(self.cfg.action_frame)
+        its chunks with the ``action_delta`` entries, a site-frame one with ``action_site``, or
+        ``action_goal_site`` with a goal vector (``spacedex.data.stats.goal_stats`` adds those
+        and the ``goal`` entries)."""
+        cfg = self.cfg
+        site = "action_goal_site" if cfg.goal_vector else "action_site"
+        key = {"relative": "action_delta", "site": site}.get(cfg.action_frame)
+        if cfg.goal_vector and not any(n.startswith("goal.") for n in stats):
+            raise InputError(
+                "goal_vector=true needs 'goal.*' statistics (spacedex.data.stats.goal_stats); "
+                f"have {sorted(stats)}"
+            )
         if key is not None:
             names = [n for n in stats if n.startswith(key + ".")]
             if not names:
                 raise InputError(
-                    f"action_frame={self.cfg.action_frame!r} needs '{key}.*' statistics "
+                    f"action_frame={cfg.action_frame!r} needs '{key}.*' statistics "
                     f"(spacedex.data.load_stats computes them); have {sorted(stats)}"
                 )
             stats = {**stats, **{"action." + n.split(".", 1)[1]: stats[n] for n in names}}
@@ -95,8 +105,15 @@ class SpaceDexPolicy(nn.Module):
         if self.cfg.action_frame != "site":
             return action - self._anchor(batch)
         proprio = batch["proprio"][:, -1].detach().cpu().numpy()
-        rows = self._frame().encode(action.detach().cpu().numpy(), proprio)
+        rows = self._frame().encode(action.detach().cpu().numpy(), proprio, self._origin(batch))
         return torch.from_numpy(rows).to(action.device)
+
+    def _origin(self, batch: dict[str, torch.Tensor]) -> np.ndarray | None:
+        """(B, 3) where site rows' positions are taken from: the goal point, or None (the grasp
+        site now)."""
+        if not self.cfg.goal_vector:
+            return None
+        return batch["goal"][:, -1, :3].detach().cpu().double().numpy()
 
     def _anchor(self, batch: dict[str, torch.Tensor]) -> torch.Tensor | float:
         """What the chunk is relative to: (B, 1, A) joints of the latest frame, or 0 (site rows
@@ -122,6 +139,8 @@ class SpaceDexPolicy(nn.Module):
             "proprio": n.normalize("proprio", batch["proprio"].float()),
             "tactile": n.normalize("tactile", batch["tactile"].float()),
         }
+        if self.cfg.goal_vector:
+            obs["goal"] = n.normalize("goal", batch["goal"].float())
         return self.obs_encoder(obs, head_keep)
 
     def _head_dropout(self, b: int, device: torch.device) -> torch.Tensor:
@@ -212,7 +231,14 @@ class SpaceDexPolicy(nn.Module):
         out = actions.float().cpu().numpy()
         if self.cfg.action_frame == "site":
             proprio = batch["proprio"][:, -1].cpu().numpy()
-            out = np.stack([self._frame().decode(r, p) for r, p in zip(out, proprio, strict=True)])
+            origin = self._origin(batch)
+            origins = [None] * len(out) if origin is None else list(origin)
+            out = np.stack(
+                [
+                    self._frame().decode(r, p, o)
+                    for r, p, o in zip(out, proprio, origins, strict=True)
+                ]
+            )
         return out if batched else out[0]
 
     # -- checkpoints ----------------------------------------------------------------------

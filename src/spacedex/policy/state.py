@@ -32,6 +32,7 @@ from spacedex.config import Config, check, check_range
 from spacedex.data.schema import ACTION_DIM, CATEGORIES, PROPRIO_DIM, TACTILE_DIM
 from spacedex.errors import InputError, SpaceDexError
 from spacedex.io import atomic_directory, atomic_write_json
+from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy.site_frame import SITE_STEP_DIM, SiteFrame
 
 STATE_TYPE = "spacedex-state"
@@ -45,8 +46,16 @@ ACTION_FRAMES = ("joint", "site")
 # "state": the simulator's exact goal (target_state); "centre": its exact centre alone;
 # "depth_point": only the 3-D point that a head camera's depth and the goal's mask give
 # (depth_target), what a robot would have; "depth_state": the state with that point for its
-# centre (how far the depth point's offset from the centre matters).
-TARGET_INPUTS = {"state": TARGET_DIM, "centre": 3, "depth_point": 3, "depth_state": TARGET_DIM}
+# centre (how far the depth point's offset from the centre matters); "perceived": the goal
+# vector of perception.goal (depth point and visible size, category from the name), all a
+# robot has without the simulator's state.
+TARGET_INPUTS = {
+    "state": TARGET_DIM,
+    "centre": 3,
+    "depth_point": 3,
+    "depth_state": TARGET_DIM,
+    "perceived": GOAL_DIM,
+}
 DEPTH_SIZE = 64  # px: the depth and mask the point is measured on, at every reset
 
 
@@ -80,10 +89,10 @@ def target_state(env: Any) -> np.ndarray:
     )
 
 
-def depth_target(env: Any, size: int = DEPTH_SIZE) -> np.ndarray:
-    """(3,) float32: the goal's point from the head view where its mask is largest, by
-    ``perception.depth.mask_point`` on a ``size``-pixel depth image and the segmentation mask."""
-    from spacedex.perception.depth import mask_point
+def perceived_goal(env: Any, size: int = DEPTH_SIZE) -> np.ndarray:
+    """(GOAL_DIM,) float32: the goal's ``perception.goal.goal_vector`` in the head view where
+    its mask is largest, on a ``size``-pixel depth image and the segmentation mask."""
+    from spacedex.perception.goal import goal_vector
     from spacedex.sim.cameras import HEAD_CAMERAS, CameraRig
 
     u = getattr(env, "unwrapped", env)
@@ -97,9 +106,12 @@ def depth_target(env: Any, size: int = DEPTH_SIZE) -> np.ndarray:
         depth = rig.depth(u.data, cam)
     finally:
         rig.close()
-    c = u.model.camera(cam)
-    pos, rot = u.data.cam(cam).xpos, u.data.cam(cam).xmat.reshape(3, 3)
-    return mask_point(depth, masks[best], float(c.fovy[0]), pos, rot).astype(np.float32)
+    return goal_vector(depth, masks[best], u.head_camera(cam), u.goal)
+
+
+def depth_target(env: Any, size: int = DEPTH_SIZE) -> np.ndarray:
+    """(3,) float32: the goal's point (``perception.depth.mask_point``) of ``perceived_goal``."""
+    return perceived_goal(env, size)[:3]
 
 
 def hand_features(frame: SiteFrame, proprio: np.ndarray, centre: np.ndarray) -> np.ndarray:
@@ -115,6 +127,8 @@ def goal_inputs(env: Any, cfg: StatePolicyConfig) -> np.ndarray:
     hand features and the site frame are taken from (the centre, or the depth point)."""
     if cfg.target_inputs == "depth_point":
         return depth_target(env)
+    if cfg.target_inputs == "perceived":
+        return perceived_goal(env)
     state = target_state(env)
     if cfg.target_inputs == "depth_state":
         state[:3] = depth_target(env)
@@ -405,8 +419,8 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     p.add_argument(
         "--target-inputs", choices=sorted(TARGET_INPUTS), default="state",
-        help="the exact goal state, its centre alone, its point from head depth and mask, or "
-        "the state with that point for its centre",
+        help="the exact goal state, its centre alone, its point from head depth and mask, "
+        "the state with that point for its centre, or the perceived goal vector",
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--include-failures", action="store_true", help="also fit failed episodes")

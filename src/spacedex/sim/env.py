@@ -474,6 +474,17 @@ class TieredShelfGraspEnv(gym.Env):
             }
         return self._visibility
 
+    def head_camera(self, view: str):
+        """The calibration of head camera ``view`` now (``perception.goal.HeadCamera``)."""
+        from spacedex.perception.goal import HeadCamera
+
+        if view not in HEAD_CAMERAS:
+            raise InputError(f"unknown head view {view!r}; expected one of {list(HEAD_CAMERAS)}")
+        cam = self.data.cam(view)
+        return HeadCamera(
+            float(self.model.camera(view).fovy[0]), cam.xpos.copy(), cam.xmat.reshape(3, 3).copy()
+        )
+
     def scene_truth(self):
         """Ground truth for the planner's ``sim`` back-ends: objects, per-view renders, blockers."""
         from spacedex.perception.scene_truth import (

@@ -316,6 +316,24 @@ def objects_for(split: str, category: str | None = None) -> tuple[ObjectSpec, ..
     return tuple(o for o in REGISTRY if o.split == split and category in (None, o.category))
 
 
+# The last word of a shape's name is what the object is (box, can, apple): a VLM that names an
+# object knows this much, so the controller may be told the category that word implies.
+_CATEGORY_OF_WORD = {s.name.split()[-1]: _CATEGORY_OF_KIND[s.kind] for s in _SHAPES}
+
+
+def category_of_name(name: str) -> str:
+    """The category an object name implies ("red soda can" -> "cylinder"), by its last word
+    that names a kind of object; plurals and a trailing number are tolerated."""
+    for word in reversed(name.lower().split()):
+        for w in (word, word[:-1] if word.endswith("s") else word):
+            if w in _CATEGORY_OF_WORD:
+                return _CATEGORY_OF_WORD[w]
+    raise InputError(
+        f"object name {name!r} names no known kind; expected a word among "
+        f"{sorted(_CATEGORY_OF_WORD)}"
+    )
+
+
 # -- MuJoCo builders --------------------------------------------------------------------------
 
 _GEOM_TYPES = {
