@@ -296,3 +296,34 @@ def test_the_shelf_guard_needs_a_robot_that_names_its_shelf(env, policy):
     robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
     with pytest.raises(InputError, match="shelf_variant"):
         SpaceDexAgent(policy, AgentConfig(planner="cpu", shelf_guard=True)).run(robot, seed=0)
+
+
+def test_a_goal_vector_policy_is_told_each_subtasks_goal(env):
+    """Measured once per sub-task from depth and the tracked mask: the blocker's, then the
+    target's point (near its centre) and category."""
+    from spacedex.data.schema import CATEGORIES
+
+    goal_policy = load_eval_policy("random:cpu", {**TINY, "goal_vector": True}, env)
+    seen: list[tuple[str, np.ndarray]] = []
+
+    class Spy:
+        cfg = goal_policy.cfg
+
+        def predict_chunk(self, obs, seed=None):
+            seen.append((env.unwrapped.goal, obs["goal"].copy()))
+            return goal_policy.predict_chunk(obs, seed=seed)
+
+    robot = SimRobot(env)
+    robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+    u = env.unwrapped
+    start = {o.name: (u.data.xipos[b].copy(), o) for o, b in
+             zip(u.world.scene.objects, u.world.object_body_ids, strict=True)}  # fmt: skip
+    SpaceDexAgent(Spy(), AgentConfig(planner="cpu", remove_max_steps=4)).run(robot, seed=1)
+    names = list(dict.fromkeys(name for name, _ in seen))
+    assert len(names) >= 2  # a blocker, then the target
+    for name in names:
+        goals = np.array([g for n, g in seen if n == name])
+        assert np.ptp(goals, axis=0).max() == 0  # one measurement per sub-task
+        centre, obj = start[name]
+        assert np.linalg.norm(goals[0][:3] - centre) < 0.08
+        assert goals[0][7 + CATEGORIES.index(obj.category)] == 1

@@ -15,6 +15,7 @@ from spacedex.errors import InputError
 from spacedex.evaluation.policies import load_eval_policy, policy_config
 from spacedex.expert import collect as C
 from spacedex.expert.collect import start_first_subtask
+from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy.site_frame import SITE_STEP_DIM, SiteFrame
 from spacedex.policy.state import (
     HAND_DIM,
@@ -181,5 +182,8 @@ def test_depth_point_lies_on_the_goals_visible_side(env, demos, tmp_path) -> Non
     policy = StatePolicy.from_pretrained(tmp_path / "d")
     policy.reset(env)
     assert policy.predict_chunk(env.unwrapped.observe()).shape == (32, 22)
+    perceived = StatePolicyConfig(hidden=16, layers=1, target_inputs="perceived")
+    x, _ = training_arrays(demos, perceived, include_failures=True)
+    assert x.shape[1] == perceived.in_dim == GOAL_DIM + 27
     with pytest.raises(ValueError, match="target_inputs='mask'"):
         StatePolicyConfig(target_inputs="mask")

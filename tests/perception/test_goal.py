@@ -1,0 +1,56 @@
+"""The goal vector: a box's visible size from depth, the category from a name, clear errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from spacedex.errors import InputError
+from spacedex.perception.depth import mask_geometry_3d
+from spacedex.perception.goal import GOAL_DIM, GOAL_FIELDS, HeadCamera, goal_vector
+from spacedex.sim.objects import REGISTRY, category_of_name
+
+# Looking along +x from the origin, image up = +z (MuJoCo camera axes: right, up, backwards).
+ALONG_X = HeadCamera(90.0, np.zeros(3), np.column_stack([[0, -1, 0], [0, 0, 1], [-1, 0, 0]]))
+
+
+def test_a_flat_face_gives_its_point_and_size() -> None:
+    """A face 1 m ahead covering pixels 16..48 of 64 (90 deg): 1 m wide and tall, centred."""
+    depth = np.full((64, 64), 1.0)
+    mask = np.zeros((64, 64), bool)
+    mask[16:48, 16:48] = True
+    g = goal_vector(depth, mask, ALONG_X, "red soda can")
+    assert g.shape == (GOAL_DIM,) == (len(GOAL_FIELDS),) and g.dtype == np.float32
+    x, y, z, half_x, half_y, top, bottom = g[:7]
+    np.testing.assert_allclose([x, y, z, half_x], [1.0, 0.0, 0.0, 0.0], atol=0.02)
+    # The 10-90 % spread of 32 evenly spaced pixel rows spans 0.8 of the face's 0.97 m.
+    assert 0.35 < half_y < 0.45 and 0.35 < top < 0.45 and -0.45 < bottom < -0.35
+    np.testing.assert_array_equal(g[7:], [0, 1, 0, 0])  # cylinder
+
+
+def test_stray_pixels_do_not_change_the_size() -> None:
+    rng = np.random.default_rng(0)
+    points = rng.uniform([-0.03, -0.04, 0.0], [0.03, 0.04, 0.1], (400, 3))
+    clean = mask_geometry_3d(points)
+    wall = np.tile([[0.5, 0.0, 0.05]], (10, 1))  # 2.5 % of the pixels on the wall behind
+    assert np.abs(mask_geometry_3d(np.vstack([points, wall])) - clean).max() < 0.01
+    with pytest.raises(InputError, match=r"\(N, 3\)"):
+        mask_geometry_3d(np.zeros((0, 3)))
+
+
+def test_every_object_name_gives_its_category() -> None:
+    assert all(category_of_name(o.name) == o.category for o in REGISTRY)
+    assert category_of_name("the orange soda cans") == "cylinder"  # kind word wins, plurals
+    assert category_of_name("Orange") == "spherical"
+    with pytest.raises(InputError, match="names no known kind"):
+        category_of_name("blue thing")
+
+
+def test_bad_depth_is_refused() -> None:
+    mask = np.ones((8, 8), bool)
+    depth = np.ones((8, 8))
+    depth[2, 2] = np.nan
+    with pytest.raises(InputError, match="non-finite"):
+        goal_vector(depth, mask, ALONG_X, "cuboid")
+    with pytest.raises(InputError, match="empty"):
+        goal_vector(np.ones((8, 8)), ~mask, ALONG_X, "cuboid")

@@ -1,0 +1,129 @@
+"""Goal-vector policies: the goal measured on rebuilt scenes and cached, each sample told its
+episode's goal, site rows from the goal point, and a tiny model that trains and acts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from policy_helpers import make_obs, make_tiny_policy
+
+from spacedex.data import goals as G
+from spacedex.data.reader import DatasetReader
+from spacedex.data.schema import CATEGORIES
+from spacedex.data.sequence import SequenceDataset
+from spacedex.data.stats import goal_stats
+from spacedex.errors import InputError
+from spacedex.expert import collect as C
+from spacedex.expert.collect import start_first_subtask
+from spacedex.perception.goal import GOAL_DIM
+from spacedex.policy.site_frame import SiteFrame
+from spacedex.policy.state import perceived_goal, target_state
+from spacedex.sim.config import SimConfig
+from spacedex.sim.env import TieredShelfGraspEnv
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False))
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    """Two short expert attempts at 32 px (kept although they do not finish: 12 steps)."""
+    out = tmp_path_factory.mktemp("goal") / "demos"
+    C.collect(
+        C.CollectConfig(
+            out=out, episodes=2, resolution=32, max_steps=12, keep_failures=True,
+            recovery_fraction=0.0,
+        ),
+        progress=False,
+    )  # fmt: skip
+    return out
+
+
+def test_the_perceived_goal_sits_on_its_board(env) -> None:
+    """Depth and mask alone: the point within the goal's size of its centre, the visible
+    bottom on its board, the top below its height over the board, the category right."""
+    for seed in (0, 1, 2):
+        start_first_subtask(env, seed, "train")
+        s, g = target_state(env), perceived_goal(env)
+        half = np.array([s[3], s[4], s[5] / 2])
+        assert np.all(np.abs(g[:3] - s[:3]) <= half + 0.01)
+        board, height = s[6], s[5]
+        assert abs(g[6] - board) < 0.03 and board < g[5] <= board + height + 0.01
+        assert 0 < g[4] <= s[4] + 0.01  # half width, visible part only
+        np.testing.assert_array_equal(g[7:], s[-len(CATEGORIES) :])
+    with pytest.raises(InputError, match="unknown head view"):
+        env.unwrapped.head_camera("back")
+
+
+def test_episode_goals_are_measured_once_per_episode_and_view(demos, monkeypatch) -> None:
+    reader = DatasetReader(demos)
+    episodes, views = np.array([0, 1]), np.array([1, 1])
+    first = G.episode_goals(reader, episodes, views)
+    assert first.shape == (2, GOAL_DIM) and (demos / G.GOALS_NAME).is_file()
+
+    def no_rebuild(size):
+        raise AssertionError("rebuilt a scene that was cached")
+
+    monkeypatch.setattr(G, "_rebuild_env", no_rebuild)
+    np.testing.assert_array_equal(G.episode_goals(reader, episodes, views), first)
+    with pytest.raises(AssertionError, match="rebuilt"):
+        G.episode_goals(reader, np.array([0]), np.array([2]))  # another view: measured anew
+
+
+def test_samples_carry_their_episodes_goal_and_stats_use_its_point(demos) -> None:
+    ds = SequenceDataset(demos, horizon=8, include_failures=True)
+    goals = G.episode_goals(ds.reader, ds.episode_ids, ds.views)
+    with pytest.raises(InputError, match="one row per kept episode"):
+        ds.set_goals(goals[:1])
+    ds.set_goals(goals)
+    last = ds.episode_samples(1)[-1]
+    np.testing.assert_array_equal(ds[last]["goal"].numpy(), goals[1:2])
+    stats = goal_stats(ds.reader, ds.episode_ids, goals, horizon=8)
+    assert {"goal.min", "goal.max", "action_goal_site.min"} <= set(stats)
+    # Site rows from the goal point: the first row of episode 0's first window, by hand.
+    low = ds.reader.low_dim
+    pos, _ = SiteFrame().poses(low["action"][0])
+    want = pos - goals[0, :3]
+    lo, hi = stats["action_goal_site.min"][:3].numpy(), stats["action_goal_site.max"][:3].numpy()
+    assert np.all(want >= lo - 1e-5) and np.all(want <= hi + 1e-5)
+
+
+def test_a_goal_vector_policy_needs_its_goal_and_moves_with_it() -> None:
+    policy = make_tiny_policy(goal_vector=True, action_frame="site")
+    obs = make_obs(policy.cfg)
+    chunk = policy.predict_chunk(obs, seed=0)
+    assert chunk.shape == (8, 22) and np.isfinite(chunk).all()
+    with pytest.raises(InputError, match="'goal'"):
+        policy.predict_chunk({k: v for k, v in obs.items() if k != "goal"}, seed=0)
+    # The chunk it learns is the demo's site path from the goal point: shift the point, and
+    # every target position shifts the other way.
+    b = {k: torch.as_tensor(v)[None, None] for k, v in obs.items() if k != "view"}
+    b["action"] = torch.as_tensor(obs["proprio"])[None, None].repeat(1, 8, 1)
+    b["proprio"] = b["proprio"]
+    moved = {**b, "goal": b["goal"] + torch.tensor([0.1, -0.2, 0.05] + [0.0] * 8)}
+    d = policy.target_chunk(moved) - policy.target_chunk(b)
+    np.testing.assert_allclose(d[..., :3].numpy(), np.broadcast_to([-0.1, 0.2, -0.05], (1, 8, 3)),
+                               atol=1e-5)  # fmt: skip
+    assert torch.count_nonzero(d[..., 3:]) == 0
+
+
+def test_training_measures_the_goals_and_saves_a_policy_that_acts(demos, tmp_path) -> None:
+    from spacedex.config import parse_overrides
+    from spacedex.policy import load_policy
+    from spacedex.train import build_config, train
+
+    sizes = dict(image_size=28, vision_width=32, vision_layers=1, vision_heads=2, mask_channels=8,
+                 d_model=32, xattn_heads=2, dit_layers=1, dit_heads=2, wrist_layers=1, horizon=8,
+                 n_action_steps=4, num_inference_steps=2, goal_vector="true",
+                 action_frame="site", include_failures="true", adaln_lowdim="true")  # fmt: skip
+    sets = [f"policy.{k}={v}" for k, v in sizes.items()] + ["batch_size=4", "num_threads=1"]
+    cfg = build_config("cpu", parse_overrides(sets), max_steps=2)
+    train(cfg, demos, tmp_path / "run", progress=False)
+    policy = load_policy(tmp_path / "run")
+    assert policy.cfg.goal_vector and (demos / "goal_vectors.json").is_file()
+    assert policy.predict_chunk(make_obs(policy.cfg), seed=1).shape == (8, 22)
