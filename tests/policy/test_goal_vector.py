@@ -66,7 +66,7 @@ def test_episode_goals_are_measured_once_per_episode_and_view(demos, monkeypatch
     first = G.episode_goals(reader, episodes, views)
     assert first.shape == (2, GOAL_DIM) and (demos / G.GOALS_NAME).is_file()
 
-    def no_rebuild(size):
+    def no_rebuild():
         raise AssertionError("rebuilt a scene that was cached")
 
     monkeypatch.setattr(G, "_rebuild_env", no_rebuild)
@@ -127,3 +127,23 @@ def test_training_measures_the_goals_and_saves_a_policy_that_acts(demos, tmp_pat
     policy = load_policy(tmp_path / "run")
     assert policy.cfg.goal_vector and (demos / "goal_vectors.json").is_file()
     assert policy.predict_chunk(make_obs(policy.cfg), seed=1).shape == (8, 22)
+
+
+def test_demo_style_rollouts_tell_the_policy_its_goal(env) -> None:
+    """``dagger.rollout`` measures the goal once, on the view it runs the policy on."""
+    from spacedex.expert.dagger import rollout
+
+    policy = make_tiny_policy(goal_vector=True, action_frame="site")
+    seen = []
+    inner = policy.predict_chunk
+
+    def spy(obs, seed=None):
+        seen.append(obs["goal"])
+        return inner(obs, seed=seed)
+
+    policy.predict_chunk = spy
+    record, _ = rollout(env, policy, 0, "train", max_steps=6)
+    assert record["policy_steps"] == 6 and len(seen) == 2
+    np.testing.assert_array_equal(seen[0], seen[1])
+    start_first_subtask(env, 0, "train")
+    assert np.linalg.norm(seen[0][:3] - target_state(env)[:3]) < 0.06

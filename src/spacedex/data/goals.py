@@ -39,7 +39,7 @@ def episode_goals(
     its view ``views[k]`` (an index of HEAD_CAMERAS)."""
     from tqdm import tqdm
 
-    from spacedex.perception.goal import GOAL_DIM, goal_vector
+    from spacedex.perception.goal import GOAL_DIM
 
     r = reader if isinstance(reader, DatasetReader) else DatasetReader(reader)
     path = r.directory / GOALS_NAME
@@ -47,36 +47,54 @@ def episode_goals(
     key = lambda e, v: f"{int(e)}/{int(v)}"  # noqa: E731
     todo = [(e, v) for e, v in zip(episodes, views, strict=True) if key(e, v) not in known]
     if todo:
-        env = _rebuild_env(r.image_size)
+        env = _rebuild_env()
         try:
             for e, v in tqdm(todo, desc="goal vectors", unit="ep", disable=not progress):
-                depth, camera, name = _first_frame_depth(env, r, int(e), int(v))
+                _rebuild_first_frame(env, r, int(e))
                 mask = r.read("head_mask", (r.episode_range(int(e))[0], int(v)), int(e))
-                known[key(e, v)] = goal_vector(depth, mask, camera, name).tolist()
+                known[key(e, v)] = measure_goal(env, int(v), r.image_size, mask).tolist()
         finally:
             env.close()
         atomic_write_json(path, {"goal_fields": GOAL_DIM, "goals": known})
     return np.asarray([known[key(e, v)] for e, v in zip(episodes, views, strict=True)], np.float32)
 
 
-def _rebuild_env(image_size: int):
+def measure_goal(env, view: int, size: int, mask: np.ndarray | None = None) -> np.ndarray:
+    """(GOAL_DIM,) the goal vector of ``env``'s current goal in head view ``view`` (an index
+    of HEAD_CAMERAS) on a ``size``-pixel depth image, with ``mask`` (default: the goal's
+    segmentation at that size)."""
+    from spacedex.perception.goal import goal_vector
+    from spacedex.sim.cameras import CameraRig
+    from spacedex.sim.config import HEAD_CAMERAS
+
+    u = getattr(env, "unwrapped", env)
+    cam = HEAD_CAMERAS[view]
+    rig = CameraRig(u.model, size, u.world.seg_lookup)
+    try:
+        depth = rig.depth(u.data, cam)
+        if mask is None:
+            mask = rig.segmentation(u.data, cam) == u.goal_index
+    finally:
+        rig.close()
+    return goal_vector(depth, mask, u.head_camera(cam), u.goal)
+
+
+def _rebuild_env():
     from spacedex.sim.config import SimConfig
     from spacedex.sim.env import TieredShelfGraspEnv
 
-    return TieredShelfGraspEnv(SimConfig(image_size=image_size, render_segmentation=False))
+    # Its own observations are not used: measure_goal renders at the dataset's size.
+    return TieredShelfGraspEnv(SimConfig(image_size=16, render_depth=False))
 
 
-def _first_frame_depth(env, reader: DatasetReader, episode: int, view: int):
-    """(depth (H, W), HeadCamera, goal name) of ``episode``'s rebuilt first frame."""
+def _rebuild_first_frame(env, reader: DatasetReader, episode: int) -> None:
+    """Reset ``env`` to ``episode``'s first frame (its scene, its first sub-task as the goal)."""
     from spacedex.expert.collect import start_first_subtask
-    from spacedex.sim.config import HEAD_CAMERAS
 
     meta = reader.episodes[episode]
-    obs = start_first_subtask(env, int(meta["seed"]), meta.get("split", "train"))
-    u = env.unwrapped
-    if u.goal != meta["object"]:
+    start_first_subtask(env, int(meta["seed"]), meta.get("split", "train"))
+    if env.unwrapped.goal != meta["object"]:
         raise InputError(
-            f"{reader.directory}: seed {meta['seed']} rebuilt with goal {u.goal!r}, episode "
-            f"{episode}'s is {meta['object']!r}: collected with another scene generator"
+            f"{reader.directory}: seed {meta['seed']} rebuilt with goal {env.unwrapped.goal!r}, "
+            f"episode {episode}'s is {meta['object']!r}: collected with another scene generator"
         )
-    return obs["head_depth"][view], u.head_camera(HEAD_CAMERAS[view]), u.goal

@@ -82,6 +82,11 @@ def rollout(env, policy, seed: int, split: str, max_steps: int) -> tuple[dict, l
         policy.reset(env)  # a privileged policy reads its goal here (spacedex.policy.state)
     takes_seed = "seed" in inspect.signature(policy.predict_chunk).parameters
     view = largest_mask_view(obs["head_mask"])  # the dataset's view rule
+    goal = None
+    if getattr(policy.cfg, "goal_vector", False):  # measured at the start, as for training
+        from spacedex.data.goals import measure_goal
+
+        goal = measure_goal(env, view, obs["head_mask"].shape[-1], obs["head_mask"][view])
     n_exec, n_obs = int(policy.cfg.n_action_steps), int(policy.cfg.n_obs_steps)
     history: collections.deque = collections.deque(maxlen=n_obs)
     snaps: list = []
@@ -93,6 +98,8 @@ def rollout(env, policy, seed: int, split: str, max_steps: int) -> tuple[dict, l
         frames = [history[0]] * (n_obs - len(history)) + list(history)
         pobs = {k: np.stack([f[k] for f in frames]) for k in frames[0]} if n_obs > 1 else frames[0]
         pobs = {**pobs, "view": view, "instruction": obs["instruction"]}
+        if goal is not None:
+            pobs["goal"] = np.tile(goal, (n_obs, 1)) if n_obs > 1 else goal
         if takes_seed:
             chunk = policy.predict_chunk(pobs, seed=(seed * 7919 + len(snaps)) % (2**31 - 1))
         else:

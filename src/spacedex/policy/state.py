@@ -92,21 +92,19 @@ def target_state(env: Any) -> np.ndarray:
 def perceived_goal(env: Any, size: int = DEPTH_SIZE) -> np.ndarray:
     """(GOAL_DIM,) float32: the goal's ``perception.goal.goal_vector`` in the head view where
     its mask is largest, on a ``size``-pixel depth image and the segmentation mask."""
-    from spacedex.perception.goal import goal_vector
+    from spacedex.data.goals import measure_goal
     from spacedex.sim.cameras import HEAD_CAMERAS, CameraRig
 
     u = getattr(env, "unwrapped", env)
     rig = CameraRig(u.model, size, u.world.seg_lookup)
     try:
         masks = [rig.segmentation(u.data, cam) == u.goal_index for cam in HEAD_CAMERAS]
-        best = int(np.argmax([m.sum() for m in masks]))
-        if not masks[best].any():
-            raise InputError(f"goal {u.goal!r} is hidden in every head view: no depth point")
-        cam = HEAD_CAMERAS[best]
-        depth = rig.depth(u.data, cam)
     finally:
         rig.close()
-    return goal_vector(depth, masks[best], u.head_camera(cam), u.goal)
+    best = int(np.argmax([m.sum() for m in masks]))
+    if not masks[best].any():
+        raise InputError(f"goal {u.goal!r} is hidden in every head view: no depth point")
+    return measure_goal(u, best, size, masks[best])
 
 
 def depth_target(env: Any, size: int = DEPTH_SIZE) -> np.ndarray:
