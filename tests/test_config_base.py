@@ -49,3 +49,19 @@ def test_parse_overrides_reads_json_values():
     }
     with pytest.raises(ConfigError, match="key=value"):
         parse_overrides(["oops"])
+
+
+def test_pinned_settings_refuse_a_changed_value_and_default_a_new_key(tmp_path):
+    import json
+
+    from spacedex.errors import InputError
+    from spacedex.io import pin_settings
+
+    path = tmp_path / "job.json"
+    pin_settings(path, {"size": 128})  # first run: written
+    pin_settings(path, {"size": 128, "noise": 0.0}, defaults={"noise": 0.0})  # added later
+    assert json.loads(path.read_text()) == {"size": 128}
+    with pytest.raises(InputError, match=r"noise: 0.0 stored, 0.1 asked"):
+        pin_settings(path, {"size": 128, "noise": 0.1}, defaults={"noise": 0.0})
+    with pytest.raises(InputError, match=r"noise: None stored"):
+        pin_settings(path, {"size": 128, "noise": 0.0})  # no default: a new key is a change

@@ -82,11 +82,14 @@ def read_jsonl(path: str | os.PathLike) -> list[dict]:
     return out
 
 
-def pin_settings(path: str | os.PathLike, settings: dict, keys=None) -> None:
+def pin_settings(
+    path: str | os.PathLike, settings: dict, keys=None, defaults: dict | None = None
+) -> None:
     """Write ``settings`` to ``path`` on a job's first run; on a resume, refuse other values.
 
-    ``keys`` limits the comparison (default: every key of ``settings``). The error names each
-    differing key with its stored and asked value.
+    ``keys`` limits the comparison (default: every key of ``settings``). A key the stored file
+    lacks (a setting added after the job began) counts as its value in ``defaults``. The error
+    names each differing key with its stored and asked value.
     """
     from spacedex.errors import InputError
 
@@ -99,6 +102,7 @@ def pin_settings(path: str | os.PathLike, settings: dict, keys=None) -> None:
     except (OSError, json.JSONDecodeError) as e:
         raise InputError(f"{path} cannot be read ({e}); delete it to start over") from e
     keys = list(settings) if keys is None else list(keys)
+    stored = {**(defaults or {}), **stored}
     diff = {k: (stored.get(k), settings[k]) for k in keys if stored.get(k) != settings[k]}
     if diff:
         text = ", ".join(f"{k}: {a!r} stored, {b!r} asked" for k, (a, b) in diff.items())

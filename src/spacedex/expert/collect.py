@@ -53,6 +53,8 @@ RESUME_KEYS = (
     "expert", "split", "resolution", "max_steps", "recovery_fraction", "keep_failures",
     "action_noise",
 )  # fmt: skip
+# What a resume assumes for settings that datasets collected before them do not record.
+RESUME_DEFAULTS = {"action_noise": 0.0}
 NOISE_CORRELATION = 0.9  # per control step: the noise wanders over ~10 steps, like a drift
 
 
@@ -299,7 +301,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     log_path = cfg.out / LOG_NAME
     control_hz = SimConfig().control_hz
     with DatasetWriter(cfg.out, cfg.resolution, control_hz) as writer:
-        pin_settings(cfg.out / CONFIG_NAME, cfg.settings(), RESUME_KEYS)
+        pin_settings(cfg.out / CONFIG_NAME, cfg.settings(), RESUME_KEYS, RESUME_DEFAULTS)
         stored = writer.root.attrs["episodes"][: writer.n_episodes]
         logged = {int(r["seed"]) for r in read_jsonl(log_path)}
         # The log line follows the commit: a kill between the two leaves a stored, unlogged
