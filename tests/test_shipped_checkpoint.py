@@ -31,14 +31,17 @@ def test_shipped_checkpoint_is_the_cpu_preset_with_a_model_card(shipped) -> None
     preset = cpu_config()
     for field in SHAPE_FIELDS:
         assert getattr(shipped.cfg, field) == getattr(preset, field), field
-    assert shipped.cfg.action_frame == "relative"
+    # Grasp-site chunks from the goal point it is told (docs/policy.md, "The goal as numbers").
+    assert shipped.cfg.action_frame == "site" and shipped.cfg.goal_vector
     assert bool(shipped.normalizer.fitted)
     card = (SHIPPED_CHECKPOINT / "README.md").read_text()
-    for needed in ("spacedex reproduce", "## Evaluation", "Wall time", "demo_outcome.json"):
+    for needed in ("spacedex train", "## Evaluation", "Wall time", "demo_outcome.json"):
         assert needed in card
 
 
-def test_shipped_checkpoint_produces_a_chunk_near_the_current_joints(shipped) -> None:
+def test_shipped_checkpoint_produces_a_chunk_the_arm_can_follow(shipped) -> None:
+    from spacedex.data.goals import measure_goal
+    from spacedex.policy.site_frame import SiteFrame
     from spacedex.sim.config import SimConfig
     from spacedex.sim.env import TieredShelfGraspEnv
 
@@ -47,19 +50,21 @@ def test_shipped_checkpoint_produces_a_chunk_near_the_current_joints(shipped) ->
     env = TieredShelfGraspEnv(SimConfig(image_size=64, render_depth=False))
     try:
         obs, _ = env.reset(seed=spec.scene_seed, options=spec.reset_options())
-        obs = {**obs, "view": 1}
+        obs = {**obs, "view": 1, "goal": measure_goal(env, 1, 64)}
         chunk = shipped.predict_chunk(obs, seed=0)
         again = shipped.predict_chunk(obs, seed=0)
     finally:
         env.close()
     assert chunk.shape == (shipped.cfg.horizon, len(JOINTS)) and np.isfinite(chunk).all()
     assert np.array_equal(chunk, again)
-    # Relative frame with sample clipping: every target lies within the demonstrated range of
-    # offsets from the joints the arm stands at.
+    # Decoded by the expert's IK recipe: the arm moves at most its rate limit per step, from
+    # the joints it stands at; the hand stays within its demonstrated range of the joints.
+    arm = np.vstack([obs["proprio"][None, :7], chunk[:, :7]])
+    assert np.abs(np.diff(arm, axis=0)).max() <= SiteFrame().max_step + 1e-5
+    hand = chunk[:, 7:] - obs["proprio"][None, 7:]
     stats = shipped.normalizer.stats()
-    delta = chunk - obs["proprio"][None, : len(JOINTS)]
-    assert (delta >= stats["action.min"].numpy() - 1e-4).all()
-    assert (delta <= stats["action.max"].numpy() + 1e-4).all()
+    assert (hand >= stats["action.min"].numpy()[9:] - 1e-4).all()
+    assert (hand <= stats["action.max"].numpy()[9:] + 1e-4).all()
 
 
 @pytest.mark.slow
