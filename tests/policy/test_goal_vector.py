@@ -3,6 +3,8 @@ episode's goal, site rows from the goal point, and a tiny model that trains and 
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -147,3 +149,26 @@ def test_demo_style_rollouts_tell_the_policy_its_goal(env) -> None:
     np.testing.assert_array_equal(seen[0], seen[1])
     start_first_subtask(env, 0, "train")
     assert np.linalg.norm(seen[0][:3] - target_state(env)[:3]) < 0.06
+
+
+def test_a_killed_goal_measurement_keeps_what_it_measured(demos, monkeypatch, tmp_path) -> None:
+    import shutil
+
+    data = tmp_path / "copy"
+    shutil.copytree(demos, data)
+    (data / G.GOALS_NAME).unlink(missing_ok=True)
+    monkeypatch.setattr(G, "SAVE_EVERY", 1)
+    real, calls = G.measure_goal, []
+
+    def dies_second(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(G, "measure_goal", dies_second)
+    with pytest.raises(KeyboardInterrupt):
+        G.episode_goals(data, np.array([0, 1]), np.array([1, 1]))
+    assert len(json.loads((data / G.GOALS_NAME).read_text())["goals"]) == 1
+    monkeypatch.setattr(G, "measure_goal", real)
+    assert G.episode_goals(data, np.array([0, 1]), np.array([1, 1])).shape == (2, GOAL_DIM)

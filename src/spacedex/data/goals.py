@@ -4,7 +4,7 @@ A dataset stores images, masks and joints, not depth. A scene is a pure function
 and split (docs/world.md), so the goal vector of an episode's first frame is measured on the
 rebuilt scene: the depth image of the episode's training view, the mask stored in the dataset
 for that view (what the policy sees), and the goal's name. The vectors are kept in
-``DIR/goal_vectors.json`` by (episode, view) and only missing ones are measured.
+``DIR/goal_vectors.json`` by (episode, view, seed) and only missing ones are measured.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from spacedex.errors import InputError
 from spacedex.io import atomic_write_json
 
 GOALS_NAME = "goal_vectors.json"
+SAVE_EVERY = 50  # episodes measured between writes of the cache
 
 
 def _load(path: Path) -> dict[str, list[float]]:
@@ -44,18 +45,24 @@ def episode_goals(
     r = reader if isinstance(reader, DatasetReader) else DatasetReader(reader)
     path = r.directory / GOALS_NAME
     known = _load(path)
-    key = lambda e, v: f"{int(e)}/{int(v)}"  # noqa: E731
+
+    def key(e: int, v: int) -> str:  # the seed too: a recollected dataset misses the cache
+        return f"{int(e)}/{int(v)}/{r.episodes[int(e)]['seed']}"
+
     todo = [(e, v) for e, v in zip(episodes, views, strict=True) if key(e, v) not in known]
     if todo:
         env = _rebuild_env()
         try:
-            for e, v in tqdm(todo, desc="goal vectors", unit="ep", disable=not progress):
+            for i, (e, v) in enumerate(
+                tqdm(todo, desc="goal vectors", unit="ep", disable=not progress), 1
+            ):
                 _rebuild_first_frame(env, r, int(e))
                 mask = r.read("head_mask", (r.episode_range(int(e))[0], int(v)), int(e))
                 known[key(e, v)] = measure_goal(env, int(v), r.image_size, mask).tolist()
+                if i % SAVE_EVERY == 0 or i == len(todo):  # a killed run keeps what it measured
+                    atomic_write_json(path, {"goal_fields": GOAL_DIM, "goals": known})
         finally:
             env.close()
-        atomic_write_json(path, {"goal_fields": GOAL_DIM, "goals": known})
     return np.asarray([known[key(e, v)] for e, v in zip(episodes, views, strict=True)], np.float32)
 
 
