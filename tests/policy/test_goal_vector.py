@@ -16,34 +16,10 @@ from spacedex.data.schema import CATEGORIES
 from spacedex.data.sequence import SequenceDataset
 from spacedex.data.stats import goal_stats
 from spacedex.errors import InputError
-from spacedex.expert import collect as C
 from spacedex.expert.collect import start_first_subtask
 from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy.site_frame import SiteFrame
 from spacedex.policy.state import perceived_goal, target_state
-from spacedex.sim.config import SimConfig
-from spacedex.sim.env import TieredShelfGraspEnv
-
-
-@pytest.fixture(scope="module")
-def env():
-    e = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False))
-    yield e
-    e.close()
-
-
-@pytest.fixture(scope="module")
-def demos(tmp_path_factory):
-    """Two short expert attempts at 32 px (kept although they do not finish: 12 steps)."""
-    out = tmp_path_factory.mktemp("goal") / "demos"
-    C.collect(
-        C.CollectConfig(
-            out=out, episodes=2, resolution=32, max_steps=12, keep_failures=True,
-            recovery_fraction=0.0,
-        ),
-        progress=False,
-    )  # fmt: skip
-    return out
 
 
 def test_the_perceived_goal_sits_on_its_board(env) -> None:

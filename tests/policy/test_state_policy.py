@@ -13,7 +13,6 @@ import torch
 
 from spacedex.errors import InputError
 from spacedex.evaluation.policies import load_eval_policy, policy_config
-from spacedex.expert import collect as C
 from spacedex.expert.collect import start_first_subtask
 from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy.site_frame import SITE_STEP_DIM, SiteFrame
@@ -29,29 +28,6 @@ from spacedex.policy.state import (
     train_state_policy,
     training_arrays,
 )
-from spacedex.sim.config import SimConfig
-from spacedex.sim.env import TieredShelfGraspEnv
-
-
-@pytest.fixture(scope="module")
-def env():
-    e = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False))
-    yield e
-    e.close()
-
-
-@pytest.fixture(scope="module")
-def demos(tmp_path_factory):
-    """Two short expert attempts (kept although they do not finish: 15 steps)."""
-    out = tmp_path_factory.mktemp("state") / "demos"
-    C.collect(
-        C.CollectConfig(
-            out=out, episodes=2, resolution=32, max_steps=15, keep_failures=True,
-            recovery_fraction=0.0,
-        ),
-        progress=False,
-    )  # fmt: skip
-    return out
 
 
 def test_target_state_is_the_goal_on_its_layer(env) -> None:

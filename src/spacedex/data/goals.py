@@ -56,7 +56,7 @@ def episode_goals(
             for i, (e, v) in enumerate(
                 tqdm(todo, desc="goal vectors", unit="ep", disable=not progress), 1
             ):
-                _rebuild_first_frame(env, r, int(e))
+                rebuild_first_frame(env, r, int(e))
                 mask = r.read("head_mask", (r.episode_range(int(e))[0], int(v)), int(e))
                 known[key(e, v)] = measure_goal(env, int(v), r.image_size, mask).tolist()
                 if i % SAVE_EVERY == 0 or i == len(todo):  # a killed run keeps what it measured
@@ -66,18 +66,24 @@ def episode_goals(
     return np.asarray([known[key(e, v)] for e, v in zip(episodes, views, strict=True)], np.float32)
 
 
-def measure_goal(env, view: int, size: int, mask: np.ndarray | None = None) -> np.ndarray:
+def measure_goal(env, view: int | None, size: int, mask: np.ndarray | None = None) -> np.ndarray:
     """(GOAL_DIM,) the goal vector of ``env``'s current goal in head view ``view`` (an index
-    of HEAD_CAMERAS) on a ``size``-pixel depth image, with ``mask`` (default: the goal's
-    segmentation at that size)."""
+    of HEAD_CAMERAS; None: the view where the goal's mask is largest) on a ``size``-pixel depth
+    image, with ``mask`` (default: the goal's segmentation at that size)."""
     from spacedex.perception.goal import goal_vector
     from spacedex.sim.cameras import CameraRig
     from spacedex.sim.config import HEAD_CAMERAS
 
     u = getattr(env, "unwrapped", env)
-    cam = HEAD_CAMERAS[view]
     rig = CameraRig(u.model, size, u.world.seg_lookup)
     try:
+        if view is None:
+            masks = [rig.segmentation(u.data, c) == u.goal_index for c in HEAD_CAMERAS]
+            view = int(np.argmax([m.sum() for m in masks]))
+            if not masks[view].any():
+                raise InputError(f"goal {u.goal!r} is hidden in every head view: no depth point")
+            mask = masks[view] if mask is None else mask
+        cam = HEAD_CAMERAS[view]
         depth = rig.depth(u.data, cam)
         if mask is None:
             mask = rig.segmentation(u.data, cam) == u.goal_index
@@ -94,8 +100,11 @@ def _rebuild_env():
     return TieredShelfGraspEnv(SimConfig(image_size=16, render_depth=False))
 
 
-def _rebuild_first_frame(env, reader: DatasetReader, episode: int) -> None:
-    """Reset ``env`` to ``episode``'s first frame (its scene, its first sub-task as the goal)."""
+def rebuild_first_frame(env, reader: DatasetReader, episode: int) -> None:
+    """Reset ``env`` to ``episode``'s first frame (its scene, its first sub-task as the goal).
+
+    The datasets do not store object poses; a scene is a pure function of its seed and split
+    (docs/world.md), so the reset gives the pose the expert planned from."""
     from spacedex.expert.collect import start_first_subtask
 
     meta = reader.episodes[episode]

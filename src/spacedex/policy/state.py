@@ -93,18 +93,8 @@ def perceived_goal(env: Any, size: int = DEPTH_SIZE) -> np.ndarray:
     """(GOAL_DIM,) float32: the goal's ``perception.goal.goal_vector`` in the head view where
     its mask is largest, on a ``size``-pixel depth image and the segmentation mask."""
     from spacedex.data.goals import measure_goal
-    from spacedex.sim.cameras import HEAD_CAMERAS, CameraRig
 
-    u = getattr(env, "unwrapped", env)
-    rig = CameraRig(u.model, size, u.world.seg_lookup)
-    try:
-        masks = [rig.segmentation(u.data, cam) == u.goal_index for cam in HEAD_CAMERAS]
-    finally:
-        rig.close()
-    best = int(np.argmax([m.sum() for m in masks]))
-    if not masks[best].any():
-        raise InputError(f"goal {u.goal!r} is hidden in every head view: no depth point")
-    return measure_goal(u, best, size, masks[best])
+    return measure_goal(env, None, size)
 
 
 def depth_target(env: Any, size: int = DEPTH_SIZE) -> np.ndarray:
@@ -273,22 +263,13 @@ def _episode_arrays(
     """Inputs (T, in_dim) and chunks (T, horizon * step_dim) of episode ``i``. The inputs are
     its goal state at the start, rebuilt from its seed, then the joints, the tactile forces and
     (optionally) the hand features of each frame; actions past its end repeat its last, as in
-    SequenceDataset.
-
-    The datasets do not store object poses; a scene is a pure function of its seed and split
-    (docs/world.md), so resetting to it gives the pose the expert planned from.
+    SequenceDataset (the scene by ``spacedex.data.goals.rebuild_first_frame``).
     """
-    from spacedex.expert.collect import start_first_subtask
-
-    meta = reader.episodes[i]
-    start_first_subtask(env, int(meta["seed"]), meta.get("split", "train"))
-    u = env.unwrapped
-    if u.goal != meta["object"]:
-        raise InputError(
-            f"{reader.directory}: seed {meta['seed']} rebuilt with goal {u.goal!r}, the demo's "
-            f"is {meta['object']!r}: the dataset was collected with another scene generator"
-        )
+    from spacedex.data.goals import rebuild_first_frame
     from spacedex.data.sequence import window_indices
+
+    rebuild_first_frame(env, reader, i)
+    u = env.unwrapped
 
     s, e = reader.episode_range(i)
     proprio = reader.low_dim["proprio"][s:e]
