@@ -340,8 +340,11 @@ def train(
 
 # Training defaults of a preset family, under the TrainConfig ones (the paper's). The small
 # `cpu` models learn fastest per CPU-second at a larger batch and a higher learning rate
-# (docs/policy.md, "The cpu preset's sizes").
-FAMILY_DEFAULTS: dict[str, dict[str, Any]] = {"cpu": {"lr": 1e-3, "batch_size": 64}}
+# (docs/policy.md, "The cpu preset's sizes"); 7,000 steps of 64 is the shipped checkpoint's
+# run, about 33 min on 2 cores.
+FAMILY_DEFAULTS: dict[str, dict[str, Any]] = {
+    "cpu": {"lr": 1e-3, "batch_size": 64, "max_steps": 7000, "warmup_steps": 700}
+}
 
 
 def build_config(preset: str, overrides: dict[str, Any], max_steps: int | None) -> TrainConfig:

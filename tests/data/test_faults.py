@@ -90,7 +90,8 @@ def test_other_resolution_or_robot_is_refused(dataset_dir) -> None:
     assert len(SequenceDataset(dataset_dir, horizon=4, image_size=32)) > 0
     with pytest.raises(InputError, match="22-D proprio/actions.*action_dim=21"):
         SequenceDataset.from_config(
-            dataset_dir, cpu_config(n_hand=14, action_dim=21, proprio_dim=21)
+            dataset_dir,
+            cpu_config(n_hand=14, action_dim=21, proprio_dim=21, action_frame="relative"),
         )
     # A dataset whose stored robot differs from this build is refused for training too.
     root = zarr.open_group(str(_zarr(dataset_dir)), mode="r+")

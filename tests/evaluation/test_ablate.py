@@ -11,7 +11,9 @@ import pytest
 from eval_helpers import tiny_eval_config
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "policy"))
 from data_helpers import write_synthetic_dataset  # noqa: E402
+from policy_helpers import PLAIN_SETS  # noqa: E402
 
 import spacedex.evaluation.runner as runner  # noqa: E402
 import spacedex.train as train_mod  # noqa: E402
@@ -32,6 +34,7 @@ TINY_TRAIN = [
     "policy.xattn_heads=2", "policy.dit_layers=1", "policy.dit_heads=2", "policy.wrist_layers=1",
     "policy.horizon=8", "policy.n_action_steps=4", "policy.num_inference_steps=2",
     "warmup_steps=1", "batch_size=4", "log_every=1", "checkpoint_every=2", "num_threads=2",
+    *PLAIN_SETS,
 ]  # fmt: skip
 
 

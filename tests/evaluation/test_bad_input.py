@@ -40,7 +40,8 @@ def no_trials(monkeypatch):
 @pytest.mark.parametrize(
     ("kw", "needle"),
     [
-        ({"action_dim": 23, "n_hand": 16, "proprio_dim": 23}, "action_dim=23 but the environment has 22"),
+        # Joint-space chunks: the site frame refuses another hand when it is configured.
+        ({"action_dim": 23, "n_hand": 16, "proprio_dim": 23, "action_frame": "relative"}, "action_dim=23 but the environment has 22"),
         ({"n_head_views": 2}, "n_head_views=2 but the environment has 3"),
         ({"tactile_dim": 4}, "tactile_dim=4 but the environment reports 5"),
     ],
@@ -55,7 +56,8 @@ def test_mismatched_checkpoint_refused_before_any_trial(tmp_path, no_trials, kw,
 
 
 def test_random_policy_with_mismatched_overrides_refused(tmp_path, no_trials):
-    cfg = tiny_eval_config(policy_overrides={**TINY_POLICY, "action_dim": 21, "n_hand": 14})
+    over = {**TINY_POLICY, "action_dim": 21, "n_hand": 14, "action_frame": "relative"}
+    cfg = tiny_eval_config(policy_overrides=over)
     with pytest.raises(InputError, match="action_dim=21"):
         evaluate(cfg, tmp_path / "ev", progress=False)
 

@@ -8,6 +8,12 @@ import torch
 from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy import PolicyConfig, SpaceDexPolicy, cpu_config
 
+# The paper's inputs and joint-space chunks instead of the cpu preset's goal vector and site
+# frame: synthetic datasets have no scene to measure a goal from. Tests of those switches set
+# them on again.
+PLAIN_INPUTS = dict(goal_vector=False, action_frame="relative", adaln_lowdim=False)
+PLAIN_SETS = [f"policy.{k}={str(v).lower()}" for k, v in PLAIN_INPUTS.items()]
+
 
 def tiny_config(**kw) -> PolicyConfig:
     base = dict(
@@ -26,6 +32,7 @@ def tiny_config(**kw) -> PolicyConfig:
         horizon=8,
         n_action_steps=4,
         num_inference_steps=4,
+        **PLAIN_INPUTS,
     )
     return cpu_config(**{**base, **kw})
 

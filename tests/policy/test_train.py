@@ -10,7 +10,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data"))
 from data_helpers import write_synthetic_dataset  # noqa: E402
-from policy_helpers import make_obs  # noqa: E402
+from policy_helpers import PLAIN_SETS, make_obs  # noqa: E402
 
 from spacedex.errors import ConfigError  # noqa: E402
 from spacedex.io import read_jsonl  # noqa: E402
@@ -36,6 +36,7 @@ TINY = [
     "log_every=1",
     "checkpoint_every=5",
     "num_threads=2",
+    *PLAIN_SETS,
 ]
 
 

@@ -62,7 +62,8 @@ class PolicyConfig(Config):
     mask_geometry_token: bool = False
     # Tell the controller its goal as numbers (spacedex.perception.goal): the masked object's
     # depth point, visible size and category, measured once per sub-task, as one low-dim
-    # token; in the site frame the chunk's positions are then taken from that point.
+    # token; in the site frame the chunk's positions are then taken from that point. Not in
+    # the paper; on in the cpu preset.
     goal_vector: bool = False
     wrist_layers: int = 3  # extra transformer layers on the wrist DINOv2 tokens
     head_view: str = "selected"  # "selected": obs["view"]; "front": always the front camera
@@ -80,8 +81,8 @@ class PolicyConfig(Config):
     # -- denoiser (DiT) -------------------------------------------------------------------
     # Also drive every block's adaLN with an MLP of the low-dimensional observation (proprio,
     # tactile, mask geometry), added to the timestep embedding: diffusion_policy's FiLM
-    # "global conditioning". Off in both presets: in the paper they reach the DiT by
-    # cross-attention only, and on the cpu preset it did not raise closed-loop success.
+    # "global conditioning". Off in the paper preset, where they reach the DiT by
+    # cross-attention only; on in the cpu preset, with the goal vector.
     adaln_lowdim: bool = False
     dit_layers: int = 12
     dit_heads: int = 12
@@ -273,6 +274,12 @@ def cpu_config(**kw) -> PolicyConfig:
         # One wrist refiner layer instead of the paper's 3 buys ~15 % train throughput on CPU.
         wrist_layers=1,
         share_wrist_backbone=True,
+        # The recipe of the shipped checkpoint: the goal as numbers, grasp-site chunks from
+        # the goal point, low-dim adaLN. From scratch on 120 demos this took the DiT from 2/40
+        # to 9/40 unseen-100 trials (docs/policy.md, "The goal as numbers").
+        goal_vector=True,
+        action_frame="site",
+        adaln_lowdim=True,
     )
     return PolicyConfig(**{**base, **kw})
 
