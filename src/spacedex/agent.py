@@ -118,6 +118,12 @@ class AgentConfig(Config):
         check(len(self.aside_release) == 3, f"aside_release={self.aside_release} must be (x, y, z)")
 
 
+def takes_seed(policy: Any) -> bool:
+    """Whether ``policy.predict_chunk`` accepts ``seed=`` (a diffusion policy's initial noise);
+    scripted and state policies are deterministic and do not."""
+    return "seed" in inspect.signature(policy.predict_chunk).parameters
+
+
 # -- the robot interface -----------------------------------------------------------------------
 
 
@@ -400,7 +406,7 @@ class SpaceDexAgent:
             planner_cfg = planner_cfg or get_preset("planner", self.cfg.planner)
             planner = TierAwarePlanner(planner_cfg)
         self.planner = planner
-        self._takes_seed = "seed" in inspect.signature(policy.predict_chunk).parameters
+        self._takes_seed = takes_seed(policy)
         # A policy with act(obs) advances its own state each step (the scripted expert's
         # predict_chunk is a side-effect-free look-ahead): step it with act, one action a time.
         self.stepwise = callable(getattr(policy, "act", None))

@@ -76,6 +76,49 @@ def test_fits_the_demos_and_round_trips(demos, tmp_path, env) -> None:
     np.testing.assert_allclose(again.predict_chunk(obs), chunk, atol=1e-6)
 
 
+def test_a_killed_run_resumes_to_the_same_weights(demos, tmp_path, monkeypatch) -> None:
+    import spacedex.policy.state as state_mod
+
+    cfg = StatePolicyConfig(hidden=32, layers=1)
+    kw = dict(steps=7, batch_size=8, cfg=cfg, include_failures=True, progress=False)
+    monkeypatch.setattr(state_mod, "RESUME_EVERY", 2)
+    whole = train_state_policy(demos, tmp_path / "a", **kw)
+    assert not (tmp_path / ".a.train-state").exists()  # removed once the checkpoint is written
+    step, calls = torch.optim.AdamW.step, []
+
+    def killed_at_the_sixth_step(self, *a, **k):
+        calls.append(1)
+        if len(calls) == 6:
+            raise KeyboardInterrupt
+        return step(self, *a, **k)
+
+    monkeypatch.setattr(torch.optim.AdamW, "step", killed_at_the_sixth_step)
+    with pytest.raises(KeyboardInterrupt):
+        train_state_policy(demos, tmp_path / "b", **kw)
+    monkeypatch.setattr(torch.optim.AdamW, "step", step)
+    assert not (tmp_path / "b").exists() and (tmp_path / ".b.train-state" / "resume.pt").is_file()
+
+    def no_rebuild(*a, **k):  # the scene arrays come from the cache
+        raise AssertionError("scenes rebuilt on resume")
+
+    rebuild = state_mod._episode_arrays
+    monkeypatch.setattr(state_mod, "_episode_arrays", no_rebuild)
+    resumed = train_state_policy(demos, tmp_path / "b", **kw)
+    monkeypatch.setattr(state_mod, "_episode_arrays", rebuild)
+    assert resumed["resumed_at_step"] == 4 and resumed["final_loss"] == whole["final_loss"]
+    a, b = StatePolicy.from_pretrained(tmp_path / "a"), StatePolicy.from_pretrained(tmp_path / "b")
+    for k, v in a.state_dict().items():
+        torch.testing.assert_close(b.state_dict()[k], v, rtol=0, atol=0)
+    # Other settings on the same output are refused, naming the saved ones.
+    monkeypatch.setattr(torch.optim.AdamW, "step", killed_at_the_sixth_step)
+    calls.clear()
+    with pytest.raises(KeyboardInterrupt):
+        train_state_policy(demos, tmp_path / "c", **kw)
+    monkeypatch.setattr(torch.optim.AdamW, "step", step)
+    with pytest.raises(InputError, match="holds a run with other settings"):
+        train_state_policy(demos, tmp_path / "c", **{**kw, "lr": 3e-4})
+
+
 def test_misuse_is_refused(demos, tmp_path, capsys) -> None:
     policy = StatePolicy(StatePolicyConfig(hidden=8, layers=1))
     with pytest.raises(InputError, match="before predict_chunk"):

@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
-import inspect
 import json
 import shutil
 import sys
@@ -33,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from spacedex.agent import takes_seed
 from spacedex.data.schema import largest_mask_view
 from spacedex.errors import InputError, run_job
 from spacedex.expert.collect import FRAME_KEYS, _env, _parse_seeds, start_first_subtask
@@ -80,7 +80,7 @@ def rollout(env, policy, seed: int, split: str, max_steps: int) -> tuple[dict, l
     u = env.unwrapped
     if callable(getattr(policy, "reset", None)):
         policy.reset(env)  # a privileged policy reads its goal here (spacedex.policy.state)
-    takes_seed = "seed" in inspect.signature(policy.predict_chunk).parameters
+    seeded = takes_seed(policy)
     view = largest_mask_view(obs["head_mask"])  # the dataset's view rule
     goal = None
     if getattr(policy.cfg, "goal_vector", False):  # measured at the start, as for training
@@ -100,7 +100,7 @@ def rollout(env, policy, seed: int, split: str, max_steps: int) -> tuple[dict, l
         pobs = {**pobs, "view": view, "instruction": obs["instruction"]}
         if goal is not None:
             pobs["goal"] = np.tile(goal, (n_obs, 1)) if n_obs > 1 else goal
-        if takes_seed:
+        if seeded:
             chunk = policy.predict_chunk(pobs, seed=(seed * 7919 + len(snaps)) % (2**31 - 1))
         else:
             chunk = policy.predict_chunk(pobs)

@@ -155,7 +155,7 @@ class SideGrasp:
         cfg, w, d = self.cfg, env.world, env.data
         goal = w.scene.objects[env.goal_index]
         centre = d.xipos[w.object_body_ids[env.goal_index]].copy()
-        half_x, half_y = _half_extents(goal.category, goal.extents, goal.yaw)
+        half_x, half_y = half_extents(goal.category, goal.extents, goal.yaw)
         board = w.shelf.layer(goal.layer).board_top_z
         floor = board + get_variant(w.scene.shelf_variant).lip_height  # what the hand passes over
         hand = home_qpos()[N_ARM:].copy()
@@ -381,7 +381,7 @@ class SideGrasp:
         return point
 
 
-def _half_extents(category: str, extents, yaw: float) -> tuple[float, float]:
+def half_extents(category: str, extents, yaw: float) -> tuple[float, float]:
     """Half sizes along world x and y of the object's footprint (round objects ignore yaw)."""
     ex, ey = extents[0] / 2, extents[1] / 2
     if category in ("cylinder", "spherical"):

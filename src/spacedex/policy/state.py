@@ -18,9 +18,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import io
 import json
+import shutil
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +34,7 @@ from torch import nn
 from spacedex.config import Config, check, check_range
 from spacedex.data.schema import ACTION_DIM, CATEGORIES, PROPRIO_DIM, TACTILE_DIM
 from spacedex.errors import InputError, SpaceDexError
-from spacedex.io import atomic_directory, atomic_write_json
+from spacedex.io import atomic_directory, atomic_write_bytes, atomic_write_json
 from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy.site_frame import SITE_STEP_DIM, SiteFrame
 
@@ -61,7 +64,7 @@ DEPTH_SIZE = 64  # px: the depth and mask the point is measured on, at every res
 
 def target_state(env: Any) -> np.ndarray:
     """What the expert plans from, for the env's current goal: (TARGET_DIM,) float32."""
-    from spacedex.expert.side_grasp import _half_extents
+    from spacedex.expert.side_grasp import half_extents
     from spacedex.sim.scene import grasp_side
     from spacedex.sim.shelf import get_variant
 
@@ -69,7 +72,7 @@ def target_state(env: Any) -> np.ndarray:
     w, d = env.world, env.data
     goal = w.scene.objects[env.goal_index]
     centre = d.xipos[w.object_body_ids[env.goal_index]]
-    half_x, half_y = _half_extents(goal.category, goal.extents, goal.yaw)
+    half_x, half_y = half_extents(goal.category, goal.extents, goal.yaw)
     layer = w.shelf.layer(goal.layer)
     variant = get_variant(w.scene.shelf_variant)
     return np.array(
@@ -323,6 +326,36 @@ def training_arrays(
     return np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
 
 
+RESUME_EVERY = 1000  # training steps between saves of the resume state
+
+
+def _work_dir(out: Path) -> Path:
+    # Beside the checkpoint, which is swapped in whole at the end (io.atomic_directory).
+    return out.with_name(f".{out.name}.train-state")
+
+
+def _save_torch(path: Path, obj: Any) -> None:
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _cached_arrays(
+    work: Path, key: dict, build: Callable[[], tuple[np.ndarray, np.ndarray]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The training arrays, from ``work/arrays.pt`` when it was built for ``key``: rebuilding
+    every demo's scene is most of a run's time (159 s of 593 s for 600 demos)."""
+    path = work / "arrays.pt"
+    if path.is_file():
+        saved = torch.load(path, weights_only=True)
+        if saved["key"] == json.dumps(key, sort_keys=True):
+            return saved["x"].numpy(), saved["y"].numpy()
+    x, y = build()
+    _save_torch(path, {"key": json.dumps(key, sort_keys=True), "x": torch.from_numpy(x),
+                       "y": torch.from_numpy(y)})  # fmt: skip
+    return x, y
+
+
 def train_state_policy(
     data: str | Path | list,
     out: str | Path,
@@ -334,15 +367,30 @@ def train_state_policy(
     include_failures: bool = False,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Fit a StatePolicy by MSE on normalised chunks (AdamW, cosine decay); writes ``out``."""
+    """Fit a StatePolicy by MSE on normalised chunks (AdamW, cosine decay); writes ``out``.
+
+    Resumable: the scene arrays and, every ``RESUME_EVERY`` steps, the optimiser state are kept
+    beside ``out`` until it is written, so a rerun with the same arguments after a kill
+    continues where the last save left off, to the same weights as an uninterrupted run."""
     from tqdm import tqdm
+
+    from spacedex.data.reader import DatasetReader
 
     check_range("steps", steps, 1)
     check_range("batch_size", batch_size, 1)
     torch.manual_seed(seed)
     policy = StatePolicy(cfg)
+    out = Path(out)
+    work = _work_dir(out)
+    paths = [str(d) for d in data] if isinstance(data, list | tuple) else [str(data)]
+    data_key = {"data": paths, "episodes": [len(DatasetReader(d).episodes) for d in paths],
+                "cfg": policy.cfg.to_dict(), "include_failures": include_failures}  # fmt: skip
+    run_key = json.dumps({**data_key, "steps": steps, "batch_size": batch_size, "lr": lr,
+                          "seed": seed}, sort_keys=True)  # fmt: skip
     t0 = time.perf_counter()
-    x, y = training_arrays(data, policy.cfg, include_failures, progress)
+    x, y = _cached_arrays(
+        work, data_key, lambda: training_arrays(data, policy.cfg, include_failures, progress)
+    )
     build_s = time.perf_counter() - t0
     x_t, y_t = torch.from_numpy(x), torch.from_numpy(y)
     for name, a in (("x", x_t), ("y", y_t)):
@@ -352,9 +400,24 @@ def train_state_policy(
     opt = torch.optim.AdamW(policy.net.parameters(), lr=lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
     gen = torch.Generator().manual_seed(seed)
-    losses = []
+    losses: list[float] = []
+    start = 0
+    resume = work / "resume.pt"
+    if resume.is_file():
+        saved = torch.load(resume, weights_only=False)
+        if saved["key"] != run_key:
+            raise InputError(
+                f"{resume} holds a run with other settings ({saved['key']}); rerun with those, "
+                f"or remove {work} to start again"
+            )
+        policy.net.load_state_dict(saved["net"])
+        opt.load_state_dict(saved["opt"])
+        sched.load_state_dict(saved["sched"])
+        gen.set_state(saved["gen"])
+        losses, start = list(saved["losses"]), int(saved["step"])
     t1 = time.perf_counter()
-    for _ in tqdm(range(steps), desc="train-state", disable=not progress):
+    for step in tqdm(range(start, steps), desc="train-state", initial=start, total=steps,
+                     disable=not progress):  # fmt: skip
         idx = torch.randint(len(x_t), (batch_size,), generator=gen)
         pred = policy.net((x_t[idx] - policy.x_mean) / policy.x_std)
         loss = nn.functional.mse_loss(pred, y_n[idx])
@@ -363,6 +426,10 @@ def train_state_policy(
         opt.step()
         sched.step()
         losses.append(loss.item())
+        if (step + 1) % RESUME_EVERY == 0 and step + 1 < steps:
+            _save_torch(resume, {"key": run_key, "step": step + 1, "losses": losses,
+                                 "net": policy.net.state_dict(), "opt": opt.state_dict(),
+                                 "sched": sched.state_dict(), "gen": gen.get_state()})  # fmt: skip
     summary = {
         "data": [str(d) for d in data] if isinstance(data, list | tuple) else str(data),
         "frames": len(x),
@@ -374,8 +441,10 @@ def train_state_policy(
         "final_loss": round(float(np.mean(losses[-200:])), 6),
         "scene_rebuild_s": round(build_s, 1),
         "train_s": round(time.perf_counter() - t1, 1),
+        "resumed_at_step": start,
     }
     policy.eval().save_pretrained(out, extra={"training": summary})
+    shutil.rmtree(work, ignore_errors=True)
     return summary
 
 
