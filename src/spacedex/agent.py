@@ -749,7 +749,7 @@ class SpaceDexAgent:
             # into the boards. Sideways at the held height first, then up or down outside the
             # shelf: rising or dropping in front of it, the fingertips (10 cm ahead of the grasp
             # site, which the arm cannot pull further back) caught the board above's front edge.
-            release = _release_point(cfg.aside_release, pos)
+            release = release_point(cfg.aside_release, pos)
             beside = np.array([release[0], release[1], out[2]])
             q_seed, start = q_now, pos
             for point in (out, beside, release):
@@ -846,7 +846,7 @@ def _line(start: np.ndarray, end: np.ndarray, step_m: float) -> np.ndarray:
     return start + (end - start) * (np.arange(1, n + 1) / n)[:, None]
 
 
-def _release_point(release: Sequence[float], held: np.ndarray) -> np.ndarray:
+def release_point(release: Sequence[float], held: np.ndarray) -> np.ndarray:
     """``release`` on the side of the shelf the held object is on: carried across the shelf's
     front from the far half, the arm's IK path stalled mid-way in front of the boards (unseen
     trials 3 and 13: 11 of 24 blocked trials failed while placing aside)."""

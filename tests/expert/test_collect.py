@@ -89,6 +89,7 @@ def test_bad_arguments_and_changed_settings_are_refused(tmp_path, capsys) -> Non
         (["--episodes", "1", "--workers", "0"], "--workers 0"),
         (["--episodes", "1", "--seeds", "5:2"], "--seeds"),
         (["--episodes", "1", "--action-noise", "-0.1"], "--action-noise -0.1"),
+        (["--episodes", "1", "--cleared-fraction", "1.5"], "--cleared-fraction 1.5"),
     ]:
         assert C.main(["--out", str(tmp_path / "x"), *argv]) == 2
         err = capsys.readouterr().err
@@ -100,6 +101,72 @@ def test_bad_arguments_and_changed_settings_are_refused(tmp_path, capsys) -> Non
         C.collect(_cfg(tmp_path / "d", 2, max_steps=5, resolution=48), progress=False)
     with pytest.raises(InputError, match="action_noise: 0.0 stored, 0.01 asked"):
         C.collect(_cfg(tmp_path / "d", 2, max_steps=5, action_noise=0.01), progress=False)
+    with pytest.raises(InputError, match="cleared_fraction: 0.0 stored, 0.5 asked"):
+        C.collect(_cfg(tmp_path / "d", 2, max_steps=5, cleared_fraction=0.5), progress=False)
+
+
+# Train seeds 2 and 4 are blocked: a rigid blocker in 2, a deformable one (flex shell) in 4.
+BLOCKED_SEEDS = (2, 4)
+
+
+@pytest.mark.parametrize("seed", BLOCKED_SEEDS)
+def test_a_cleared_start_has_the_blockers_where_the_agent_drops_them(seed) -> None:
+    from spacedex.agent import AgentConfig
+
+    env = C._env(32, 12)
+    u = env.unwrapped
+    C.start_first_subtask(env, seed, "train")
+    blockers = u.world.scene.subtasks[:-1]
+    assert blockers and u.goal != u.world.scene.objects[0].name  # plain: a blocker first
+    ids = [u.world.object_body_ids[u.world.object_bodies.index(b)] for b in blockers]
+    target_before = u.data.xipos[u.world.object_body_ids[0]].copy()
+    obs = C.start_first_subtask(env, seed, "train", cleared=True)
+    assert u.goal_index == 0  # the target
+    np.testing.assert_allclose(u.data.xipos[u.world.object_body_ids[0]], target_before, atol=1e-4)
+    release = np.asarray(AgentConfig().aside_release)
+    lowest_board = float(np.min(u._board_top))
+    for i in ids:
+        pos = u.data.xipos[i]
+        assert abs(pos[0] - release[0]) < 0.05 and abs(abs(pos[1]) - abs(release[1])) < 0.05
+        assert pos[2] < lowest_board  # dropped off the shelf, at rest below its boards
+    assert obs["head_mask"].any()  # the target's mask
+    # Removed blockers lying off the shelf do not count as knocked off.
+    _, _, term, _, info = env.step(np.asarray(obs["proprio"], np.float64))
+    assert not term and info["failure"] is None
+    again = u.data.qpos.copy()
+    C.start_first_subtask(env, seed, "train", cleared=True)
+    env.step(np.asarray(obs["proprio"], np.float64))
+    np.testing.assert_array_equal(u.data.qpos, again)  # deterministic
+    # put_aside refuses the goal itself.
+    with pytest.raises(InputError, match="is the current goal"):
+        u.put_aside(u.goal, release)
+
+
+def test_cleared_demos_are_flagged_and_rebuild_to_their_first_frame(tmp_path) -> None:
+    from spacedex.data.goals import _rebuild_env, rebuild_first_frame
+
+    out = tmp_path / "c"
+    C.collect(_cfg(out, 2, seed_start=1, seed_stop=3, cleared_fraction=1.0), progress=False)
+    r = DatasetReader(out)
+    assert [(m["seed"], m["cleared"]) for m in r.episodes] == [(1, False), (2, True)]
+    assert r.episodes[1]["object"] == "teal milk carton"  # the target, not its blocker
+    env = _rebuild_env()
+    try:
+        rebuild_first_frame(env, r, 1)
+        size = r.image_size
+        from spacedex.sim.cameras import CameraRig
+        from spacedex.sim.config import HEAD_CAMERAS
+
+        u = env.unwrapped
+        rig = CameraRig(u.model, size, u.world.seg_lookup)
+        try:
+            masks = np.stack([rig.segmentation(u.data, c) == u.goal_index for c in HEAD_CAMERAS])
+        finally:
+            rig.close()
+        stored = r.read("head_mask", r.episode_range(1)[0], 1)
+        assert np.array_equal(masks, stored.astype(bool))
+    finally:
+        env.close()
 
 
 def test_action_noise_moves_the_arm_but_stores_the_experts_targets() -> None:

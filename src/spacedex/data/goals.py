@@ -101,14 +101,17 @@ def _rebuild_env():
 
 
 def rebuild_first_frame(env, reader: DatasetReader, episode: int) -> None:
-    """Reset ``env`` to ``episode``'s first frame (its scene, its first sub-task as the goal).
+    """Reset ``env`` to ``episode``'s first frame (its scene, its first sub-task as the goal, or
+    the target with the blockers put aside for a ``cleared`` demo).
 
     The datasets do not store object poses; a scene is a pure function of its seed and split
     (docs/world.md), so the reset gives the pose the expert planned from."""
     from spacedex.expert.collect import start_first_subtask
 
     meta = reader.episodes[episode]
-    start_first_subtask(env, int(meta["seed"]), meta.get("split", "train"))
+    start_first_subtask(
+        env, int(meta["seed"]), meta.get("split", "train"), meta.get("cleared", False)
+    )
     if env.unwrapped.goal != meta["object"]:
         raise InputError(
             f"{reader.directory}: seed {meta['seed']} rebuilt with goal {env.unwrapped.goal!r}, "

@@ -26,7 +26,7 @@ ACTION_DIM = 22
 
 IMAGE_KEYS = ("head_rgb", "head_mask", "wrist_rgb")
 # Episode records may carry these optional fields (set by ``spacedex collect``).
-OPTIONAL_EPISODE_FIELDS = ("split", "failure", "steps")
+OPTIONAL_EPISODE_FIELDS = ("split", "failure", "steps", "cleared")
 
 
 def robot_layout() -> dict[str, Any]:
@@ -82,6 +82,8 @@ _EPISODE_FIELDS: dict[str, tuple[tuple[type, ...], bool]] = {
     "perturbation": ((str, type(None)), True),
     "perturbation_step": ((int, type(None)), True),
     "view": ((int,), False),  # the head view to train on, when not the largest mask's
+    # The demo starts with the target's blockers already put aside (the grasp after removal).
+    "cleared": ((bool,), False),
 }
 
 

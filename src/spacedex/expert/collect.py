@@ -12,6 +12,11 @@ About ``--recovery-fraction`` of the seeds (deterministic per seed) carry one pe
 are *executed*, while the expert's own targets are *stored* (DART, Laskey et al. 2017). A cloned
 controller drifts off the expert's path; these demos show the expert's answer from beside it.
 
+``--cleared-fraction F`` (default 0): about F of the seeds (deterministic per seed) whose target
+is blocked are demonstrated as the target's grasp after the removal, starting where the agent
+leaves a scene once its blockers are placed aside (``start_first_subtask(cleared=True)``),
+instead of as the first blocker's removal. Their records carry ``cleared: true``.
+
 Every attempt, stored or not, is logged to ``DIR/collection_log.jsonl``. Episodes are committed
 one at a time, in seed order, through ``spacedex.data.DatasetWriter`` (a killed run keeps every
 complete episode). Re-running with the same arguments resumes: logged or stored seeds are not
@@ -31,6 +36,7 @@ import json
 import sys
 import time
 import traceback
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -46,15 +52,15 @@ EXPERT_NAME = "side_grasp"
 FRAME_KEYS = ("head_rgb", "head_mask", "wrist_rgb", "tactile_raw", "tactile", "proprio")
 META_KEYS = (
     "instruction", "object", "category", "layer", "shelf_variant", "seed", "success",
-    "perturbation", "perturbation_step", "split", "failure", "steps",
+    "perturbation", "perturbation_step", "split", "failure", "steps", "cleared",
 )  # fmt: skip
 # Settings that change an episode's content: a resume must use the same values.
 RESUME_KEYS = (
     "expert", "split", "resolution", "max_steps", "recovery_fraction", "keep_failures",
-    "action_noise",
+    "action_noise", "cleared_fraction",
 )  # fmt: skip
 # What a resume assumes for settings that datasets collected before them do not record.
-RESUME_DEFAULTS = {"action_noise": 0.0}
+RESUME_DEFAULTS = {"action_noise": 0.0, "cleared_fraction": 0.0}
 NOISE_CORRELATION = 0.9  # per control step: the noise wanders over ~10 steps, like a drift
 
 
@@ -71,6 +77,7 @@ class CollectConfig:
     keep_failures: bool = False
     max_steps: int = 300
     action_noise: float = 0.0
+    cleared_fraction: float = 0.0
 
     def settings(self) -> dict[str, Any]:
         return {
@@ -81,6 +88,7 @@ class CollectConfig:
             "recovery_fraction": self.recovery_fraction,
             "keep_failures": self.keep_failures,
             "action_noise": self.action_noise,
+            "cleared_fraction": self.cleared_fraction,
         }
 
 
@@ -112,6 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=int, default=300, help="control steps per episode")
     p.add_argument("--action-noise", type=float, default=0.0,
                    help="std (rad) of the noise on the executed arm targets (DART); 0: none")  # fmt: skip
+    p.add_argument("--cleared-fraction", type=float, default=0.0,
+                   help="share of blocked scenes demonstrated as the target's grasp after the "
+                   "blockers were put aside, instead of the first blocker's removal")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -139,10 +150,12 @@ def parse_args(argv: list[str]) -> tuple[CollectConfig, bool]:
         raise InputError(f"--max-steps {a.max_steps}: expected a positive integer")
     if not 0.0 <= a.action_noise <= 0.2:
         raise InputError(f"--action-noise {a.action_noise}: expected 0 .. 0.2 rad")
+    if not 0.0 <= a.cleared_fraction <= 1.0:
+        raise InputError(f"--cleared-fraction {a.cleared_fraction}: expected a number in [0, 1]")
     start, stop = _parse_seeds(a.seeds)
     cfg = CollectConfig(
         Path(a.out), a.episodes, a.split, start, stop, a.recovery_fraction, a.resolution,
-        a.workers, a.keep_failures, a.max_steps, a.action_noise,
+        a.workers, a.keep_failures, a.max_steps, a.action_noise, a.cleared_fraction,
     )  # fmt: skip
     return cfg, not a.no_progress
 
@@ -156,15 +169,33 @@ def make_expert(seed: int, perturbation: str | None):
     return RecoveryWrapper(expert, perturbation, rng_seed=seed) if perturbation else expert
 
 
-def start_first_subtask(env, seed: int, split: str) -> dict:
+def start_first_subtask(env, seed: int, split: str, cleared: bool = False) -> dict:
     """Reset to scene ``seed`` with its first sub-task as the goal; the observation.
 
     One demonstration is one grasp: the scene's first sub-task by ground truth, a blocker when
-    the target is blocked, as the agent runs the controller once per sub-task.
+    the target is blocked, as the agent runs the controller once per sub-task. ``cleared``
+    starts a blocked scene where the agent leaves it after the last removal: every blocker
+    dropped where the agent releases it (``AgentConfig.aside_release``), the arm at home and
+    the target the goal. The target is not nudged as a real removal may nudge it.
     """
+    from spacedex.agent import AgentConfig, release_point
+
     env.reset(seed=seed, options={"split": split})
-    env.unwrapped.set_goal(env.unwrapped.world.scene.subtasks[0])
-    return env.unwrapped.observe()
+    u = env.unwrapped
+    subtasks = u.world.scene.subtasks
+    if not cleared:
+        u.set_goal(subtasks[0])
+        return u.observe()
+    release = AgentConfig().aside_release
+    for body in subtasks[:-1]:
+        held = u.data.xipos[u.world.object_body_ids[u.world.object_bodies.index(body)]]
+        u.put_aside(body, release_point(release, held))
+    return u.observe()
+
+
+def choose_cleared(seed: int, fraction: float) -> bool:
+    """Deterministic per seed, independent of the recovery draw: about ``fraction`` of seeds."""
+    return (zlib.crc32(f"cleared-{seed}".encode()) % 10_000) / 10_000 < fraction
 
 
 class ArmNoise:
@@ -191,6 +222,7 @@ def run_episode(
     recovery_fraction: float,
     perturbation: str | None = "auto",
     action_noise: float = 0.0,
+    cleared_fraction: float = 0.0,
 ) -> tuple[dict, dict | None]:
     """One expert attempt. Returns (log record, frames or None when the expert raised).
 
@@ -198,6 +230,7 @@ def run_episode(
     kind or None forces it (tests). A perturbation whose trigger phase is never reached (the
     episode ended first) is recorded as none: it is not a recovery demo. ``action_noise`` > 0
     executes the expert's arm targets plus :class:`ArmNoise` and stores the targets without it.
+    ``cleared_fraction`` of the seeds start cleared (:func:`start_first_subtask`) when blocked.
     """
     from spacedex.expert.recovery import choose_perturbation
     from spacedex.sim.robot import N_ARM
@@ -206,7 +239,8 @@ def run_episode(
         choose_perturbation(seed, recovery_fraction) if perturbation == "auto" else perturbation
     )
     t0 = time.perf_counter()
-    obs = start_first_subtask(env, seed, split)
+    cleared = choose_cleared(seed, cleared_fraction)
+    obs = start_first_subtask(env, seed, split, cleared)
     scene = env.unwrapped.world.scene
     goal = scene.objects[env.unwrapped.goal_index]
     record: dict[str, Any] = {
@@ -216,6 +250,7 @@ def run_episode(
         "layer": int(goal.layer),
         "scene_target": scene.target,
         "subtask": "grasp" if goal.body == scene.objects[0].body else "remove",
+        "cleared": cleared and len(scene.subtasks) > 1,
         "shelf_variant": scene.shelf_variant,
         "seed": int(seed),
         "split": split,
@@ -275,9 +310,10 @@ def _env(resolution: int, max_steps: int):
     return env
 
 
-def _attempt(job: tuple[int, str, float, int, int, float]) -> tuple[dict, dict | None]:
-    seed, split, frac, resolution, max_steps, noise = job
-    return run_episode(_env(resolution, max_steps), seed, split, frac, action_noise=noise)
+def _attempt(job: tuple[int, str, float, int, int, float, float]) -> tuple[dict, dict | None]:
+    seed, split, frac, resolution, max_steps, noise, cleared = job
+    env = _env(resolution, max_steps)
+    return run_episode(env, seed, split, frac, action_noise=noise, cleared_fraction=cleared)
 
 
 # -- the collection loop ----------------------------------------------------------------------
@@ -329,7 +365,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
                 if seed is None:
                     return False
                 job = (seed, cfg.split, cfg.recovery_fraction, cfg.resolution, cfg.max_steps,
-                       cfg.action_noise)  # fmt: skip
+                       cfg.action_noise, cfg.cleared_fraction)  # fmt: skip
                 pending.append(pool.apply_async(_attempt, (job,)) if pool else job)
                 return True
 

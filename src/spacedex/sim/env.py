@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import string
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -240,6 +241,30 @@ class TieredShelfGraspEnv(gym.Env):
         self._goal_rest_z = float(self.data.xipos[self.world.object_body_ids[index]][2])
         self._terminate_on_success = terminate_on_success
         self._held_for, self._lifted, self._dropped, self._touched = 0.0, False, False, False
+
+    def put_aside(self, body_or_name: str, point: Sequence[float]) -> None:
+        """Take an object off the shelf as if a robot had carried it away: its body is moved
+        to ``point`` (orientation kept, at rest), dropped there with the robot holding still
+        for the reset's settling time, and no longer counted as knocked off. For demos that
+        start where a removal left the scene (``spacedex collect --cleared-fraction``)."""
+        index = self._object_index(body_or_name)
+        if index == self._goal:
+            raise InputError(f"{body_or_name!r} is the current goal; set another goal first")
+        m, d = self.model, self.data
+        name = self.world.object_bodies[index]
+        point = np.asarray(point, np.float64)
+        joint = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{name}/joint")
+        if m.jnt_type[joint] == mujoco.mjtJoint.mjJNT_FREE:
+            d.qpos[m.jnt_qposadr[joint] : m.jnt_qposadr[joint] + 3] = point
+        else:  # a deformable's holder slides along x, y, z in world coordinates (objects.py)
+            for axis, value in zip("xyz", point, strict=True):
+                j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{name}/{axis}")
+                d.qpos[m.jnt_qposadr[j]] = value
+        root = m.body_rootid[self.world.object_body_ids[index]]
+        d.qvel[m.body_rootid[m.dof_bodyid] == root] = 0.0  # the whole object at rest
+        self._handled.add(index)
+        mujoco.mj_forward(m, d)
+        mujoco.mj_step(m, d, nstep=round(_SETTLE_S / self.cfg.physics_dt))
 
     def observe(self) -> dict[str, Any]:
         """The observation now, without stepping (after ``set_goal`` its mask is the new goal's)."""
