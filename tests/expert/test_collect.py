@@ -101,8 +101,6 @@ def test_bad_arguments_and_changed_settings_are_refused(tmp_path, capsys) -> Non
         C.collect(_cfg(tmp_path / "d", 2, max_steps=5, resolution=48), progress=False)
     with pytest.raises(InputError, match="action_noise: 0.0 stored, 0.01 asked"):
         C.collect(_cfg(tmp_path / "d", 2, max_steps=5, action_noise=0.01), progress=False)
-    with pytest.raises(InputError, match="cleared_fraction: 0.0 stored, 0.5 asked"):
-        C.collect(_cfg(tmp_path / "d", 2, max_steps=5, cleared_fraction=0.5), progress=False)
 
 
 # Train seeds 2 and 4 are blocked: a rigid blocker in 2, a deformable one (flex shell) in 4.
@@ -142,28 +140,31 @@ def test_a_cleared_start_has_the_blockers_where_the_agent_drops_them(seed) -> No
         u.put_aside(u.goal, release)
 
 
-def test_cleared_demos_are_flagged_and_rebuild_to_their_first_frame(tmp_path) -> None:
+def test_cleared_demos_extend_a_dataset_and_rebuild_to_their_first_frame(tmp_path) -> None:
     from spacedex.data.goals import _rebuild_env, rebuild_first_frame
+    from spacedex.sim.cameras import CameraRig
+    from spacedex.sim.config import HEAD_CAMERAS
 
     out = tmp_path / "c"
-    C.collect(_cfg(out, 2, seed_start=1, seed_stop=3, cleared_fraction=1.0), progress=False)
+    C.collect(_cfg(out, 1, seed_start=2, seed_stop=5), progress=False)
+    summary = C.collect(
+        _cfg(out, 3, seed_start=2, seed_stop=5, cleared_fraction=1.0), progress=False
+    )
+    assert summary["cleared_episodes"] == 1
     r = DatasetReader(out)
-    assert [(m["seed"], m["cleared"]) for m in r.episodes] == [(1, False), (2, True)]
-    assert r.episodes[1]["object"] == "teal milk carton"  # the target, not its blocker
+    # Seed 2 was collected plain (its blocker's removal); 3 is not blocked; 4 starts cleared.
+    assert [(m["seed"], m["cleared"]) for m in r.episodes] == [(2, False), (3, False), (4, True)]
     env = _rebuild_env()
     try:
-        rebuild_first_frame(env, r, 1)
-        size = r.image_size
-        from spacedex.sim.cameras import CameraRig
-        from spacedex.sim.config import HEAD_CAMERAS
-
+        rebuild_first_frame(env, r, 2)
         u = env.unwrapped
-        rig = CameraRig(u.model, size, u.world.seg_lookup)
+        assert u.goal == r.episodes[2]["object"] == u.world.scene.objects[0].name  # the target
+        rig = CameraRig(u.model, r.image_size, u.world.seg_lookup)
         try:
             masks = np.stack([rig.segmentation(u.data, c) == u.goal_index for c in HEAD_CAMERAS])
         finally:
             rig.close()
-        stored = r.read("head_mask", r.episode_range(1)[0], 1)
+        stored = r.read("head_mask", r.episode_range(2)[0], 2)
         assert np.array_equal(masks, stored.astype(bool))
     finally:
         env.close()

@@ -15,7 +15,9 @@ controller drifts off the expert's path; these demos show the expert's answer fr
 ``--cleared-fraction F`` (default 0): about F of the seeds (deterministic per seed) whose target
 is blocked are demonstrated as the target's grasp after the removal, starting where the agent
 leaves a scene once its blockers are placed aside (``start_first_subtask(cleared=True)``),
-instead of as the first blocker's removal. Their records carry ``cleared: true``.
+instead of as the first blocker's removal. Their records carry ``cleared: true``, so unlike the
+settings above it may change between runs on one directory: a dataset can be extended with
+cleared demos.
 
 Every attempt, stored or not, is logged to ``DIR/collection_log.jsonl``. Episodes are committed
 one at a time, in seed order, through ``spacedex.data.DatasetWriter`` (a killed run keeps every
@@ -57,10 +59,10 @@ META_KEYS = (
 # Settings that change an episode's content: a resume must use the same values.
 RESUME_KEYS = (
     "expert", "split", "resolution", "max_steps", "recovery_fraction", "keep_failures",
-    "action_noise", "cleared_fraction",
+    "action_noise",
 )  # fmt: skip
 # What a resume assumes for settings that datasets collected before them do not record.
-RESUME_DEFAULTS = {"action_noise": 0.0, "cleared_fraction": 0.0}
+RESUME_DEFAULTS = {"action_noise": 0.0}
 NOISE_CORRELATION = 0.9  # per control step: the noise wanders over ~10 steps, like a drift
 
 
@@ -88,7 +90,6 @@ class CollectConfig:
             "recovery_fraction": self.recovery_fraction,
             "keep_failures": self.keep_failures,
             "action_noise": self.action_noise,
-            "cleared_fraction": self.cleared_fraction,
         }
 
 
@@ -429,6 +430,7 @@ def summarize(
         "training_episodes": sum(bool(m["success"]) for m in episodes),
         "failed_episodes_stored": sum(not m["success"] for m in episodes),
         "recovery_episodes": sum(m.get("perturbation") is not None for m in episodes),
+        "cleared_episodes": sum(bool(m.get("cleared")) for m in episodes),
         "frames": n_frames,
         "attempts": len(log),
         "attempts_this_run": attempts_now,
@@ -439,6 +441,7 @@ def summarize(
         "failures": dict(collections.Counter(r.get("failure") for r in log if not r["success"])),
         "resolution": cfg.resolution,
         "action_noise": cfg.action_noise,
+        "cleared_fraction": cfg.cleared_fraction,
         "workers": cfg.workers,
         "wall_s": round(wall_s, 2),
     }
