@@ -131,6 +131,28 @@ def _fake_run(tmp_path, name, ids, outcomes):
     return d
 
 
+def test_occluded_trials_are_split_by_the_subtask_they_ended_in():
+    from spacedex.evaluation.report import blocked_stages
+
+    def rec(success, *outcomes, occluded=True):
+        subs = [{"outcome": o} for o in outcomes]
+        return {"success": success, "occluded": occluded, "subtasks": subs}
+
+    recs = [
+        rec(True, "done", "success"),
+        rec(False, "not_removed", "skipped"),
+        rec(False, "done", "failed", "skipped"),  # the second of two blockers
+        rec(False, "done", "failed"),
+        rec(False, "failed"),  # the planner saw no blocker
+        rec(False),  # no plan
+        rec(False, "failed", occluded=False),  # not counted
+    ]
+    assert blocked_stages(recs) == {
+        "success": 1, "no plan": 1, "removing a blocker": 2, "target after removal": 1,
+        "target, no removal planned": 1,
+    }  # fmt: skip
+
+
 def test_compare_paired_significance_and_refuses_mismatched_seeds(tmp_path):
     ids = [f"unseen/{i}/cuboid/L1/oak_plain" for i in range(30)]
     a = _fake_run(tmp_path, "base", ids, [i < 10 for i in range(30)])

@@ -49,6 +49,33 @@ def collision_contacts(records: Sequence[dict]) -> dict[str, int]:
     return dict(pairs.most_common())
 
 
+# Where an occluded trial ended: the agent runs one sub-task per planned blocker, then the target.
+BLOCKED_STAGES = (
+    "success", "no plan", "removing a blocker", "target after removal", "target, no removal planned",
+)  # fmt: skip
+
+
+def blocked_stages(records: Sequence[dict]) -> dict[str, int]:
+    """Occluded trials by the sub-task they ended in (a removal, or the target's grasp)."""
+    out = dict.fromkeys(BLOCKED_STAGES, 0)
+    for r in records:
+        if not r.get("occluded"):
+            continue
+        subs = r.get("subtasks") or []
+        if r["success"]:
+            stage = "success"
+        elif not subs:
+            stage = "no plan"
+        elif any(s["outcome"] != "done" for s in subs[:-1]):
+            stage = "removing a blocker"
+        elif len(subs) > 1:
+            stage = "target after removal"
+        else:
+            stage = "target, no removal planned"
+        out[stage] += 1
+    return out
+
+
 def build_summary(
     records: Sequence[dict], method: str, seed_set: str, planned: Sequence[str]
 ) -> dict[str, Any]:
@@ -73,6 +100,7 @@ def build_summary(
             "occluded": rate(r["success"] for r in recs if r["occluded"]).to_dict(),
             "unoccluded": rate(r["success"] for r in recs if r["occluded"] is False).to_dict(),
         },
+        "occluded_ended_in": blocked_stages(recs),
         "failures": {c: failures.get(c, 0) for c in FAILURE_CLASSES},
         "collision_contacts": collision_contacts(recs),
         "failures_by_category": {
@@ -246,6 +274,9 @@ def render_report(
     ]
     for v, r in s["per_shelf_variant"].items():
         L.append(f"| shelf `{v}` | {r['trials']} | {_fmt(r)} |")
+    if "occluded_ended_in" in s:  # summaries written before 2026-12-17 lack it
+        ended = ", ".join(f"{k}: {v}" for k, v in s["occluded_ended_in"].items())
+        L += ["", f"Occluded trials by the sub-task they ended in: {ended}."]
     rec = s["recoveries"]
     L += [
         "",
