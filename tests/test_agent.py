@@ -168,6 +168,50 @@ def test_slip_triggers_regrasp_and_opens_the_hand(policy):
     assert len(regrasps) <= cfg.max_regrasps
 
 
+class InjectedHold(SimRobot):
+    """The real env, with the fingertips reporting a three-finger hold from step ``at`` on."""
+
+    def __init__(self, env, at: int) -> None:
+        super().__init__(env)
+        self.at, self.n = at, 0
+        self.actions: list[np.ndarray] = []
+
+    def apply(self, action):
+        self.actions.append(np.asarray(action, float))
+        self.n += 1
+        return super().apply(action)
+
+    def observe(self):
+        obs = dict(super().observe())
+        if self.n >= self.at:
+            obs["tactile"] = np.array([1.0, 1.0, 1.0, 0.0, 0.0], np.float32)
+        return obs
+
+
+def test_a_blocker_held_when_the_removal_budget_ends_is_still_placed_aside(policy):
+    # 8 steps of removal and 102 of place-aside; the target's grasp then runs a few chunks.
+    e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=118, collision_force_n=1e9))
+    cfg = AgentConfig(planner="cpu", max_backoffs=0, remove_max_steps=8)
+    try:
+        held = InjectedHold(e, at=2)
+        held.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+        result = SpaceDexAgent(policy, cfg).run(held, seed=0)
+        plain = SimRobot(e)
+        plain.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+        without = SpaceDexAgent(policy, cfg).run(plain, seed=0)
+    finally:
+        e.close()
+    removal, target = result.subtasks[0], result.subtasks[-1]
+    assert removal.outcome == "done_at_limit", (removal, result.steps)
+    assert removal.steps > cfg.remove_max_steps
+    assert target.outcome not in ("not_started", "skipped")
+    # The place-aside ends at home: the target's grasp starts where the demos start.
+    np.testing.assert_allclose(held.actions[removal.steps - 1], home_qpos(), atol=1e-9)
+    # Without a hold the budget ends the removal as before, and the target's grasp begins.
+    assert without.subtasks[0].outcome == "not_removed"
+    assert without.subtasks[0].steps == cfg.remove_max_steps
+
+
 class InjectedHit(SimRobot):
     def __init__(self, env, at: int) -> None:
         super().__init__(env)

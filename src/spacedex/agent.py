@@ -337,7 +337,8 @@ class SubTaskResult:
     view: str
     steps: int = 0
     chunks: int = 0
-    # done | not_removed | success | failed | mask_lost | policy_error | skipped
+    # done | done_at_limit (held when the removal budget ran out, then placed aside) |
+    # not_removed | success | failed | mask_lost | policy_error | skipped
     outcome: str = "not_started"
     max_shelf_force: float = 0.0
     tactile_saturated_steps: int = 0
@@ -556,7 +557,15 @@ class SpaceDexAgent:
         res.outcome = "running"
         while True:
             if not final and self._steps - start >= cfg.remove_max_steps:
-                res.outcome = "not_removed"
+                # Out of time with the blocker in hand (a multi-finger hold that has not yet
+                # lasted the simulator's full second): carry it out anyway, so the target's
+                # grasp starts from home as in the demos, not with the blocker in the hand.
+                # The expert itself needs more than 150 steps for 21 % of its removals.
+                if slip.held and slip.hold_run > 0:
+                    res.outcome = "done_at_limit"
+                    self._place_aside(res)
+                else:
+                    res.outcome = "not_removed"
                 return
             chunk = self._predict(tracker, view_index, task)
             res.chunks += 1

@@ -66,7 +66,7 @@ def blocked_stages(records: Sequence[dict]) -> dict[str, int]:
             stage = "success"
         elif not subs:
             stage = "no plan"
-        elif any(s["outcome"] != "done" for s in subs[:-1]):
+        elif any(s["outcome"] not in ("done", "done_at_limit") for s in subs[:-1]):
             stage = "removing a blocker"
         elif len(subs) > 1:
             stage = "target after removal"
