@@ -12,7 +12,7 @@ import pytest
 import spacedex.evaluation.runner as runner
 import spacedex.train as train_mod
 from spacedex.errors import InputError
-from spacedex.reproduce import STAGES_FILE, main, parse_stages, stage_rates
+from spacedex.reproduce import STAGES_FILE, StageLog, main, parse_stages, stage_rates
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "data"))
 from data_helpers import write_synthetic_dataset  # noqa: E402
@@ -73,6 +73,30 @@ def test_stage_rates():
     assert r["collect"]["episodes_per_min"] == 10.0 and r["collect"]["attempts"] == 9
     assert r["train"]["samples_per_s"] == 40.0
     assert r["eval"]["trials_per_min"] is None and r["eval"]["status"] == "failed"
+
+
+def test_an_interrupted_stage_counts_its_work_with_its_time(tmp_path):
+    total = {"n": 5}  # there before the stage first started: not its work
+
+    def count() -> dict[str, int]:
+        return {"episodes": total["n"]}
+
+    def killed() -> bool:
+        total["n"] += 3
+        raise KeyboardInterrupt
+
+    def rest() -> bool:
+        total["n"] += 2
+        return True
+
+    with pytest.raises(KeyboardInterrupt):
+        StageLog(tmp_path).run("collect", killed, count)
+    st = StageLog(tmp_path).get("collect")
+    assert st["status"] == "interrupted" and st["units"] == {"episodes": 3}
+    st = StageLog(tmp_path).run("collect", rest, count)
+    assert st["status"] == "done" and st["units"] == {"episodes": 5} and st["wall_s"] > 0
+    st = StageLog(tmp_path).run("collect", lambda: None, count)  # nothing left to do
+    assert st["skipped"] and st["units"] == {"episodes": 5}
 
 
 def test_chain_end_to_end_then_resume(tmp_path, counters, capsys):

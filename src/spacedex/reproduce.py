@@ -77,25 +77,48 @@ class StageLog:
         self.data[stage] = {**self.data.get(stage, {}), **fields}
         atomic_write_json(self.path, self.data)
 
-    def run(self, stage: str, work: Callable[[], dict[str, Any] | None]) -> dict[str, Any]:
-        """Time ``work`` (returns unit counts to add, or None when it found nothing to do)."""
+    def run(
+        self,
+        stage: str,
+        work: Callable[[], Any],
+        counts: Callable[[], dict[str, int]] | None = None,
+    ) -> dict[str, Any]:
+        """Time ``work``, which returns None when it found nothing to do.
+
+        ``counts`` gives the stage's absolute totals (episodes in the dataset, trials on disk,
+        ...). They are read when the stage first starts, and its units are what they have grown
+        by since: a run killed midway counts its work with the wall time it took, so rates stay
+        right across resumes."""
         prev = self.get(stage)
+        if counts is not None and "start_counts" not in prev:
+            self.update(stage, start_counts=counts())
+            prev = self.get(stage)
+
+        def grown() -> dict[str, int]:
+            start = prev["start_counts"]
+            return {k: v - start.get(k, 0) for k, v in counts().items()}
+
         t0 = time.perf_counter()
         started = datetime.datetime.now().isoformat(timespec="seconds")
         try:
-            units = work()
+            done = work()
         except BaseException as e:
             status = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
+            fields = {"units": grown()} if counts is not None else {}
             self.update(stage, status=status, error=str(e)[:500], wall_s=prev.get("wall_s", 0.0)
-                        + time.perf_counter() - t0, last_run=started)  # fmt: skip
+                        + time.perf_counter() - t0, last_run=started, **fields)  # fmt: skip
             raise
         wall = time.perf_counter() - t0
-        if units is None:  # complete already: keep the measured numbers of the run that worked
+        if done is None:  # complete already: keep the measured numbers of the run that worked
             self.update(stage, status="done", last_run=started, skipped=True)
             _log(f"{stage}: complete, skipped")
             return self.get(stage)
-        counts = {k: prev.get("units", {}).get(k, 0) + v for k, v in units.items()}
-        self.update(stage, status="done", wall_s=prev.get("wall_s", 0.0) + wall, units=counts,
+        if counts is not None:
+            units = grown()
+        else:  # what the work reports, added to the earlier runs'
+            added = done if isinstance(done, dict) else {}
+            units = {k: prev.get("units", {}).get(k, 0) + v for k, v in added.items()}
+        self.update(stage, status="done", wall_s=prev.get("wall_s", 0.0) + wall, units=units,
                     last_run=started, skipped=False, error=None)  # fmt: skip
         _log(f"{stage}: done in {wall:.1f} s")
         return self.get(stage)
@@ -247,14 +270,15 @@ class Reproduction:
                 "--cleared-fraction", str(a.cleared_fraction),
                 "--image-size", str(a.image_size), "--max-steps", str(a.collect_max_steps),
                 "--workers", str(a.collect_workers)] + (["--keep-failures"] if a.keep_failures else [])  # fmt: skip
-        attempts = len(read_jsonl(self.data / collect_mod.LOG_NAME))
         rc = collect_mod.main(argv)
         if rc != 0:
             raise SpaceDexError(f"collect stage failed (spacedex collect {' '.join(argv)} -> {rc})")
-        return {
-            "episodes": self._n_episodes() - before,
-            "attempts": len(read_jsonl(self.data / collect_mod.LOG_NAME)) - attempts,
-        }
+        return True
+
+    def collect_counts(self) -> dict[str, int]:
+        from spacedex.expert.collect import LOG_NAME
+
+        return {"episodes": self._n_episodes(), "attempts": len(read_jsonl(self.data / LOG_NAME))}
 
     # -- train ------------------------------------------------------------------------------
     def train(self) -> dict[str, Any] | None:
@@ -264,18 +288,16 @@ class Reproduction:
         todo = [r for r in self.runs if not r.is_trained(self.data)]
         if not todo:
             return None
-        starts = {}
         for r in todo:
-            pointer = r.train_dir / "state" / "latest.json"
-            starts[r.key] = json.loads(pointer.read_text())["step"] if pointer.is_file() else 0
-            _log(f"train: {r.name} ({r.preset}) from step {starts[r.key]} into {r.train_dir}")
-        summaries = train_variants(
-            todo, self.data, progress=self.progress, workers=self.args.train_workers
-        )
-        samples = sum(
-            (summaries[r.key]["step"] - starts[r.key]) * r.train_cfg.batch_size for r in todo
-        )
-        return {"samples": samples, "models": len(todo)}
+            _log(f"train: {r.name} ({r.preset}) from step {_trained_steps(r)} into {r.train_dir}")
+        train_variants(todo, self.data, progress=self.progress, workers=self.args.train_workers)
+        return True
+
+    def train_counts(self) -> dict[str, int]:
+        return {
+            "samples": sum(_trained_steps(r) * r.train_cfg.batch_size for r in self.runs),
+            "models": sum(r.is_trained(self.data) for r in self.runs),
+        }
 
     # -- eval -------------------------------------------------------------------------------
     def _fingerprint(self, run: Any) -> dict[str, Any]:
@@ -307,7 +329,7 @@ class Reproduction:
     def evaluate(self) -> dict[str, Any] | None:
         from spacedex.evaluation.runner import evaluate, load_records
 
-        trials = 0
+        ran = False
         for r in self.runs:
             source = self._fingerprint(r)
             if self._eval_complete(r, source):
@@ -325,8 +347,13 @@ class Reproduction:
             _log(f"eval: {r.name} on {self.seed_set} ({len(self.specs)} trials, {before} done)")
             atomic_write_json(src_path, source)
             evaluate(self.eval_cfg(r), r.eval_dir, progress=self.progress)
-            trials += len(load_records(r.eval_dir, self.trial_ids)) - before
-        return None if trials == 0 and self._all_evaluated() else {"trials": trials}
+            ran = True
+        return True if ran or not self._all_evaluated() else None
+
+    def eval_counts(self) -> dict[str, int]:
+        from spacedex.evaluation.runner import load_records
+
+        return {"trials": sum(len(load_records(r.eval_dir, self.trial_ids)) for r in self.runs)}
 
     def _all_evaluated(self) -> bool:
         return all(self._eval_complete(r, self._fingerprint(r)) for r in self.runs)
@@ -351,6 +378,12 @@ class Reproduction:
         atomic_write_text(self.out / "report.md", text)
         _log(f"report: {self.out / 'report.md'}")
         return {"reports": 1}
+
+
+def _trained_steps(run: Any) -> int:
+    """Steps of ``run``'s training saved so far (0 before its first checkpoint)."""
+    pointer = run.train_dir / "state" / "latest.json"
+    return int(json.loads(pointer.read_text())["step"]) if pointer.is_file() else 0
 
 
 def _training_rows(rep: Reproduction) -> list[str]:
@@ -450,13 +483,15 @@ def reproduce(args: argparse.Namespace) -> dict[str, Any]:
     rep.write_plan()
     log = StageLog(rep.out)
     work = {"collect": rep.collect, "train": rep.train, "eval": rep.evaluate, "report": rep.report}
+    counts = {"collect": rep.collect_counts, "train": rep.train_counts, "eval": rep.eval_counts,
+              "report": None}  # fmt: skip
     done = {}
     for s in stages:
         if s == "collect" and not rep.collects:
             _log(f"collect: using the dataset {rep.data} (--data)")
             continue
         _log(f"{s}: starting")
-        done[s] = log.run(s, work[s])
+        done[s] = log.run(s, work[s], counts[s])
     return {"out": str(rep.out), "stages": done}
 
 
