@@ -200,3 +200,50 @@ def test_ablate_end_to_end_and_resume(tmp_path, data_dir, monkeypatch):
     ran.clear()
     assert ablate_main(argv) == 0
     assert trained == [] and ran == []  # nothing left to train or to run
+
+
+CHILD = """
+import multiprocessing as mp, os, sys, time
+from spacedex.evaluation.ablate import exit_with_parent
+
+def grandchild(parent, path):
+    exit_with_parent(parent, poll_s=0.05)
+    open(path, "w").write(str(os.getpid()))
+    time.sleep(60)
+
+if __name__ == "__main__":
+    mp.get_context("spawn").Process(target=grandchild, args=(os.getpid(), sys.argv[1])).start()
+    time.sleep(60)
+"""
+
+
+def test_a_training_worker_exits_when_its_parent_is_killed(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import time
+
+    script, pid_file = tmp_path / "child.py", tmp_path / "grandchild.pid"
+    script.write_text(CHILD)
+    child = subprocess.Popen([sys.executable, str(script), str(pid_file)])
+    try:
+        deadline = time.monotonic() + 60
+        while not pid_file.is_file() or not pid_file.read_text():
+            assert time.monotonic() < deadline and child.poll() is None, "no grandchild started"
+            time.sleep(0.05)
+        grandchild = int(pid_file.read_text())
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait()
+
+        def alive() -> bool:  # gone, or a zombie nobody reaps, is not running
+            try:
+                return Path(f"/proc/{grandchild}/status").read_text().split("State:")[1].split()[0] != "Z"  # fmt: skip
+            except (OSError, IndexError):
+                return False
+
+        deadline = time.monotonic() + 10
+        while alive() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not alive(), "the orphaned worker kept running"
+    finally:
+        child.kill()

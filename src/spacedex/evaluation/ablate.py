@@ -42,6 +42,8 @@ import dataclasses
 import json
 import multiprocessing
 import os
+import threading
+import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -200,13 +202,33 @@ def _check_data(data_dir: Path, runs: Sequence[VariantRun]) -> dict[str, int]:
     return counts
 
 
-def _train_run(r: VariantRun, data_dir: Path, progress: bool, threads: int) -> dict[str, Any]:
-    """Train one variant and write its done marker (module level: a spawned worker runs it)."""
+def exit_with_parent(parent: int, poll_s: float = 2.0) -> threading.Thread:
+    """Exit this process once ``parent`` is gone. A spawned worker outlives a parent killed by
+    SIGTERM or SIGKILL, and a training worker would go on for an hour writing into the run
+    directory that a rerun resumes from (seen 2026-12-17: two orphans beside their rerun)."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    thread = threading.Thread(target=watch, name="exit-with-parent", daemon=True)
+    thread.start()
+    return thread
+
+
+def _train_run(
+    r: VariantRun, data_dir: Path, progress: bool, threads: int, parent: int | None = None
+) -> dict[str, Any]:
+    """Train one variant and write its done marker (module level: a spawned worker runs it,
+    with ``parent`` the pid it must not outlive)."""
     import torch
 
     from spacedex.io import atomic_write_json
     from spacedex.train import train
 
+    if parent is not None:
+        exit_with_parent(parent)
     if threads:
         torch.set_num_threads(threads)
     summary = train(r.train_cfg, data_dir, r.train_dir, progress=progress)
@@ -220,8 +242,10 @@ def train_variants(
     """Train each variant not yet finished (resuming partial runs); summaries by key.
 
     ``workers`` > 1 trains that many variants at once, in spawned processes that share the
-    cores: on 2 cores, two 1-thread cpu-preset runs made 2 x 24.5 samples/s against 31 for one
-    2-thread run (docs/reproduce.md; the small models do not scale across threads)."""
+    cores and exit if this process is killed: on 2 cores, two 1-thread cpu-preset runs made
+    2 x 24.5 samples/s against 31 for one 2-thread run (2026-12-14, batch 16), and with the
+    goal-vector preset at batch 64 on 400 demos 2 x 88 against about 150 (2026-12-17;
+    docs/reproduce.md)."""
     data_dir = Path(data_dir)
     out: dict[str, dict[str, Any]] = {}
     todo = []
@@ -241,7 +265,9 @@ def train_variants(
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
         # One progress bar per process would interleave: workers print log lines only.
-        jobs = {r.key: pool.submit(_train_run, r, data_dir, False, threads) for r in todo}
+        jobs = {
+            r.key: pool.submit(_train_run, r, data_dir, False, threads, os.getpid()) for r in todo
+        }
         for key, job in jobs.items():
             out[key] = {**job.result(), "skipped": False}
     return out
