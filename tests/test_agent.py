@@ -121,12 +121,13 @@ def test_policy_sees_tracked_mask_on_the_chosen_view_only(env, policy):
     assert not np.delete(first["head_mask"], v, axis=0).any()
 
 
-class InjectedSlip(SimRobot):
-    """The real env, with the fingertip signal replaced by a hold followed by a collapse."""
+class InjectedHold(SimRobot):
+    """The real env, with the fingertips reporting a three-finger hold from step ``at`` on,
+    for ``steps`` steps and then nothing (a slip), or for good with ``steps=None``."""
 
-    def __init__(self, env, at: int) -> None:
+    def __init__(self, env, at: int, steps: int | None = None) -> None:
         super().__init__(env)
-        self.at, self.n = at, 0
+        self.at, self.steps, self.n = at, steps, 0
         self.actions: list[np.ndarray] = []
 
     def apply(self, action):
@@ -136,9 +137,9 @@ class InjectedSlip(SimRobot):
 
     def observe(self):
         obs = dict(super().observe())
-        if self.at <= self.n < self.at + 4:
+        if self.n >= self.at and (self.steps is None or self.n < self.at + self.steps):
             obs["tactile"] = np.array([1.0, 1.0, 1.0, 0.0, 0.0], np.float32)
-        elif self.n >= self.at + 4:
+        elif self.n >= self.at:
             obs["tactile"] = np.zeros(5, np.float32)
         return obs
 
@@ -152,7 +153,7 @@ def _long_env():
 def test_slip_triggers_regrasp_and_opens_the_hand(policy):
     e = _long_env()
     try:
-        robot = InjectedSlip(e, at=2)
+        robot = InjectedHold(e, at=2, steps=4)
         robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
         cfg = AgentConfig(planner="cpu", max_backoffs=0, remove_max_steps=25, regrasp_open_steps=4)
         result = SpaceDexAgent(policy, cfg).run(robot, seed=0)
@@ -166,26 +167,6 @@ def test_slip_triggers_regrasp_and_opens_the_hand(policy):
     opened = robot.actions[r.step + r.steps_used - 1]
     np.testing.assert_allclose(opened[7:], home_qpos()[7:], atol=1e-9)  # hand fully open
     assert len(regrasps) <= cfg.max_regrasps
-
-
-class InjectedHold(SimRobot):
-    """The real env, with the fingertips reporting a three-finger hold from step ``at`` on."""
-
-    def __init__(self, env, at: int) -> None:
-        super().__init__(env)
-        self.at, self.n = at, 0
-        self.actions: list[np.ndarray] = []
-
-    def apply(self, action):
-        self.actions.append(np.asarray(action, float))
-        self.n += 1
-        return super().apply(action)
-
-    def observe(self):
-        obs = dict(super().observe())
-        if self.n >= self.at:
-            obs["tactile"] = np.array([1.0, 1.0, 1.0, 0.0, 0.0], np.float32)
-        return obs
 
 
 def test_a_blocker_held_when_the_removal_budget_ends_is_still_placed_aside(policy):

@@ -118,6 +118,10 @@ class AgentConfig(Config):
         check(len(self.aside_release) == 3, f"aside_release={self.aside_release} must be (x, y, z)")
 
 
+# Removal outcomes after which the blocker is out of the way (placed aside).
+REMOVED = ("done", "done_at_limit")
+
+
 def takes_seed(policy: Any) -> bool:
     """Whether ``policy.predict_chunk`` accepts ``seed=`` (a diffusion policy's initial noise);
     scripted and state policies are deterministic and do not."""

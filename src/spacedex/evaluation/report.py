@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from spacedex.agent import REMOVED
 from spacedex.evaluation.failures import FAILURE_CLASSES
 from spacedex.evaluation.metrics import Rate, group_rates, mean_or_nan, rate
 from spacedex.evaluation.plots import (
@@ -66,7 +67,7 @@ def blocked_stages(records: Sequence[dict]) -> dict[str, int]:
             stage = "success"
         elif not subs:
             stage = "no plan"
-        elif any(s["outcome"] not in ("done", "done_at_limit") for s in subs[:-1]):
+        elif any(s["outcome"] not in REMOVED for s in subs[:-1]):
             stage = "removing a blocker"
         elif len(subs) > 1:
             stage = "target after removal"

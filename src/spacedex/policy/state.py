@@ -345,14 +345,13 @@ def _cached_arrays(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The training arrays, from ``work/arrays.pt`` when it was built for ``key``: rebuilding
     every demo's scene is most of a run's time (159 s of 593 s for 600 demos)."""
-    path = work / "arrays.pt"
+    path, text = work / "arrays.pt", json.dumps(key, sort_keys=True)
     if path.is_file():
         saved = torch.load(path, weights_only=True)
-        if saved["key"] == json.dumps(key, sort_keys=True):
+        if saved["key"] == text:
             return saved["x"].numpy(), saved["y"].numpy()
     x, y = build()
-    _save_torch(path, {"key": json.dumps(key, sort_keys=True), "x": torch.from_numpy(x),
-                       "y": torch.from_numpy(y)})  # fmt: skip
+    _save_torch(path, {"key": text, "x": torch.from_numpy(x), "y": torch.from_numpy(y)})
     return x, y
 
 
