@@ -117,6 +117,7 @@ def run_agent_demo(
     ``agent_overrides`` change ``AgentConfig`` fields (e.g. ``{"shelf_guard": True}``)."""
     from spacedex.agent import AgentConfig, SimRobot, SpaceDexAgent
     from spacedex.errors import InputError
+    from spacedex.evaluation.config import STEPS_PER_BLOCKER
     from spacedex.evaluation.policies import check_loaded_policy, load_eval_policy
     from spacedex.evaluation.seeds import SEED_SETS, trial_spec
     from spacedex.evaluation.video import write_video
@@ -138,8 +139,8 @@ def run_agent_demo(
     agent_cfg = AgentConfig(planner="sim").override(**(agent_overrides or {}))
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    # The evaluation's budget: each blocker's removal gets its own steps.
-    cfg = (cfg or SimConfig()).override(steps_per_blocker=agent_cfg.remove_max_steps)
+    # The evaluation's budget: each blocker adds its own steps.
+    cfg = (cfg or SimConfig()).override(steps_per_blocker=STEPS_PER_BLOCKER)
     env = TieredShelfGraspEnv(cfg, render_mode="rgb_array")
     try:
         controller = load_eval_policy(name, env=env)

@@ -6,9 +6,11 @@ import pytest
 from eval_helpers import tiny_eval_config
 
 import spacedex.evaluation.runner as runner
+from spacedex.agent import AgentConfig
 from spacedex.errors import InputError
 from spacedex.evaluation.cli import main as eval_main
 from spacedex.evaluation.compare import compare_main, write_comparison
+from spacedex.evaluation.config import STEPS_PER_BLOCKER
 from spacedex.evaluation.failures import FAILURE_CLASSES
 from spacedex.evaluation.report import build_summary
 from spacedex.evaluation.runner import TRIALS_FILE, evaluate, load_records
@@ -81,6 +83,29 @@ def test_resume_refuses_different_settings(tmp_path):
     evaluate(tiny_eval_config(trials=1), out, progress=False)
     with pytest.raises(InputError, match=r"different settings \(config fields \['max_steps'\]"):
         evaluate(tiny_eval_config(trials=1, max_steps=13), out, progress=False)
+
+
+def test_trial_budget_is_the_benchmarks_not_the_agents():
+    longer = tiny_eval_config(agent=AgentConfig(planner="cpu", remove_max_steps=200))
+    assert longer.sim_config().steps_per_blocker == STEPS_PER_BLOCKER
+    assert tiny_eval_config(steps_per_blocker=40).sim_config().steps_per_blocker == 40
+
+
+def test_resume_reads_a_directory_written_before_steps_per_blocker(tmp_path, counted):
+    out = tmp_path / "ev"
+    evaluate(tiny_eval_config(trials=1), out, progress=False)
+    path = out / "config.json"
+    old = json.loads(path.read_text())
+    del old["identity"]["steps_per_blocker"]  # as written before the field existed
+    path.write_text(json.dumps(old))
+    counted.clear()
+    evaluate(tiny_eval_config(trials=1), out, progress=False)
+    assert counted == []
+    # Then each blocker added the agent's removal limit: a changed one meant another budget.
+    old["identity"]["agent"]["remove_max_steps"] = 200
+    path.write_text(json.dumps(old))
+    with pytest.raises(InputError, match=r"\['agent', 'steps_per_blocker'\]"):
+        evaluate(tiny_eval_config(trials=1), out, progress=False)
 
 
 def test_cli_and_compare(tmp_path, capsys):

@@ -3,6 +3,7 @@
     spacedex eval --policy CKPT|expert|random:PRESET [--planner sim] [--trials N]
                   [--seed-set unseen-100 | --seeds A:B [--split unseen]] --out DIR
                   [--workers K] [--videos N] [--image-size N] [--max-steps N]
+                  [--steps-per-blocker N]
                   [--policy-set KEY=VALUE ...] [--agent-set KEY=VALUE ...] [--sim-set KEY=VALUE ...]
 
 Rerunning the same command resumes: finished trials are skipped. See docs/evaluation.md.
@@ -16,7 +17,7 @@ from collections.abc import Sequence
 
 from spacedex.agent import AgentConfig
 from spacedex.config import parse_overrides
-from spacedex.evaluation.config import EvalConfig
+from spacedex.evaluation.config import STEPS_PER_BLOCKER, EvalConfig
 from spacedex.evaluation.seeds import SEED_SETS
 
 
@@ -39,7 +40,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-steps",
         type=int,
         default=300,
-        help="control steps for the target; each blocker adds the agent's remove budget (150)",
+        help="control steps for the target (the trial's budget without blockers)",
+    )
+    p.add_argument(
+        "--steps-per-blocker",
+        type=int,
+        default=STEPS_PER_BLOCKER,
+        help=f"control steps each blocker adds to the trial's budget (default {STEPS_PER_BLOCKER})",
     )
     for flag, what in (
         ("--policy-set", "PolicyConfig"),
@@ -68,6 +75,7 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
         trials=args.trials,
         image_size=args.image_size,
         max_steps=args.max_steps,
+        steps_per_blocker=args.steps_per_blocker,
         sim_overrides=parse_overrides(args.sim_set),
         agent=agent.override(planner=args.planner),
         workers=args.workers,

@@ -12,6 +12,8 @@ from typing import Any
 from spacedex.agent import AgentConfig
 from spacedex.config import Config, check, check_range
 
+STEPS_PER_BLOCKER = 150
+
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig(Config):
@@ -24,7 +26,10 @@ class EvalConfig(Config):
     split: str | None = None  # split for --seeds (default unseen); checked against a named set
     trials: int | None = None  # keep only the first N trials of the set
     image_size: int = 128
-    max_steps: int = 300  # control steps for the target; each blocker adds agent.remove_max_steps
+    max_steps: int = 300  # control steps for the target
+    # Steps each blocker adds to a trial: the benchmark's budget, not the agent's. The agent's
+    # own removal limit (agent.remove_max_steps) may differ; a longer removal eats the target's.
+    steps_per_blocker: int = STEPS_PER_BLOCKER
     sim_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
     agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
     workers: int = 1
@@ -35,6 +40,7 @@ class EvalConfig(Config):
         check(bool(self.policy), "policy must be 'expert', a checkpoint directory or random:PRESET")
         check_range("image_size", self.image_size, 16, 2048)
         check_range("max_steps", self.max_steps, 1)
+        check_range("steps_per_blocker", self.steps_per_blocker, 0)
         check_range("workers", self.workers, 1, 256)
         check_range("torch_threads", self.torch_threads, 0)
         check_range("videos", self.videos, 0)
@@ -43,7 +49,7 @@ class EvalConfig(Config):
     def sim_config(self):
         from spacedex.sim.config import SimConfig
 
-        budget = {"max_steps": self.max_steps, "steps_per_blocker": self.agent.remove_max_steps}
+        budget = {"max_steps": self.max_steps, "steps_per_blocker": self.steps_per_blocker}
         return SimConfig(**{"image_size": self.image_size, **budget, **self.sim_overrides})
 
     def identity(self) -> dict[str, Any]:
@@ -52,3 +58,15 @@ class EvalConfig(Config):
         for volatile in ("workers", "torch_threads", "videos"):
             d.pop(volatile)
         return d
+
+
+def upgrade_identity(stored: dict[str, Any]) -> dict[str, Any]:
+    """An identity written by an older version, with each field added since at the value that
+    version ran with, so adding a field does not orphan the evaluations already on disk."""
+    stored = dict(stored)
+    agent = dict(stored.get("agent") or {})
+    # Before 2026-12-18 each blocker added the agent's removal limit to the trial's budget.
+    stored.setdefault("steps_per_blocker", agent.get("remove_max_steps", STEPS_PER_BLOCKER))
+    defaults = EvalConfig().identity()
+    stored["agent"] = {**defaults["agent"], **agent}
+    return {**defaults, **stored}

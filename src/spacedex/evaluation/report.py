@@ -229,7 +229,7 @@ def render_report(
     L += [
         f"- trials: {s['n_trials']} ({status}); policy `{cfg['policy']}`, planner `{cfg['planner']}`, "
         f"image {cfg['image_size']} px, max {cfg['max_steps']} steps per trial "
-        f"(+{cfg['agent']['remove_max_steps']} per blocker)",
+        f"(+{cfg.get('steps_per_blocker', cfg['agent']['remove_max_steps'])} per blocker)",
         f"- overall success: **{_fmt(s['overall'])}** (% [95% Wilson interval])",
         *(
             [

@@ -31,7 +31,7 @@ from typing import Any
 from tqdm import tqdm
 
 from spacedex.errors import InputError
-from spacedex.evaluation.config import EvalConfig
+from spacedex.evaluation.config import EvalConfig, upgrade_identity
 from spacedex.evaluation.policies import (
     check_loaded_policy,
     check_policy_fits,
@@ -126,7 +126,8 @@ def _check_same_run(out: Path, cfg: EvalConfig, trial_ids: Sequence[str]) -> Non
         return  # nothing recorded yet (e.g. a run refused before its first trial): start afresh
     old = json.loads(path.read_text())
     mine = {"identity": cfg.identity(), "trial_ids": list(trial_ids)}
-    theirs = {"identity": old.get("identity"), "trial_ids": old.get("trial_ids")}
+    stored = old.get("identity")
+    theirs = {"identity": stored and upgrade_identity(stored), "trial_ids": old.get("trial_ids")}
     if mine != theirs:
         diff = sorted(
             k
