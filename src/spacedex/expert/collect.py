@@ -260,15 +260,55 @@ def run_episode(
         "perturbation_step": None,
         "perturbation_planned": planned,
     }
-    frames: dict[str, list] = {k: [] for k in (*FRAME_KEYS, "action", "timestamp")}
-    dt = env.unwrapped.cfg.control_dt
     expert = make_expert(seed, planned)
     noise = ArmNoise(action_noise, seed, N_ARM) if action_noise > 0 else None
-    step = 0
+    run = roll_expert(env, expert, obs, noise=noise)
+    if run.error is not None:  # a crash of the script is a failed attempt, logged with its cause
+        record.update(failure="expert_error", steps=run.steps, phase=getattr(expert, "phase", None))
+        record["error"] = run.error
+        record["wall_s"] = round(time.perf_counter() - t0, 3)
+        return record, None
+    pert = getattr(expert, "perturbation", None)
+    if pert is not None and pert.step is not None:
+        record.update(perturbation=pert.kind, perturbation_step=int(pert.step))
+        record["perturbation_params"] = pert.params
+    record.update(
+        success=bool(run.info["is_success"]),
+        failure=run.info["failure"],
+        steps=run.steps,
+        phase=expert.phase,
+        wall_s=round(time.perf_counter() - t0, 3),
+    )
+    return record, run.frames
+
+
+@dataclasses.dataclass
+class ExpertRun:
+    """What :func:`roll_expert` recorded: the frames the expert saw and its commands."""
+
+    frames: dict[str, np.ndarray]
+    info: dict[str, Any]  # the last step's info (a timeout's if no step ended the episode)
+    steps: int
+    error: str | None = None  # the expert's exception, one line; frames are then partial
+
+
+def roll_expert(
+    env, expert, obs: dict, max_steps: int | None = None, noise=None, stop_when_done=False
+) -> ExpertRun:
+    """Reset ``expert`` on ``env`` and step it from ``obs`` until the episode ends, ``max_steps``
+    or, with ``stop_when_done``, until the script gives up (phase ``done``). Each frame pairs
+    an observation with the command the expert gave for it; ``noise`` perturbs the executed
+    command only. Collection and DAgger's takeovers both record demos this way."""
+    frames: dict[str, list] = {k: [] for k in (*FRAME_KEYS, "action", "timestamp")}
+    dt = env.unwrapped.cfg.control_dt
+    info: dict[str, Any] = {"is_success": False, "failure": "timeout"}
+    step, error = 0, None
     try:
         expert.reset(env)
-        while True:
+        while max_steps is None or step < max_steps:
             action = expert.act(obs)
+            if stop_when_done and expert.phase == "done":
+                break
             for k in FRAME_KEYS:
                 frames[k].append(obs[k])
             frames["action"].append(action)
@@ -277,23 +317,9 @@ def run_episode(
             step += 1
             if term or trunc:
                 break
-    except Exception as e:  # a crash of the script is a failed attempt, logged with its cause
-        record.update(failure="expert_error", steps=step, phase=getattr(expert, "phase", None))
-        record["error"] = "".join(traceback.format_exception_only(type(e), e)).strip()
-        record["wall_s"] = round(time.perf_counter() - t0, 3)
-        return record, None
-    pert = getattr(expert, "perturbation", None)
-    if pert is not None and pert.step is not None:
-        record.update(perturbation=pert.kind, perturbation_step=int(pert.step))
-        record["perturbation_params"] = pert.params
-    record.update(
-        success=bool(info["is_success"]),
-        failure=info["failure"],
-        steps=step,
-        phase=expert.phase,
-        wall_s=round(time.perf_counter() - t0, 3),
-    )
-    return record, {k: np.asarray(v) for k, v in frames.items()}
+    except Exception as e:  # the script's failure is the caller's record, not a crash
+        error = "".join(traceback.format_exception_only(type(e), e)).strip()
+    return ExpertRun({k: np.asarray(v) for k, v in frames.items()}, info, step, error)
 
 
 _ENV_CACHE: dict = {}

@@ -35,7 +35,7 @@ import numpy as np
 from spacedex.agent import takes_seed
 from spacedex.data.schema import largest_mask_view
 from spacedex.errors import InputError, run_job
-from spacedex.expert.collect import FRAME_KEYS, _env, _parse_seeds, start_first_subtask
+from spacedex.expert.collect import _env, _parse_seeds, roll_expert, start_first_subtask
 from spacedex.io import append_jsonl, pin_settings, read_jsonl
 
 LOG_NAME = "dagger_log.jsonl"
@@ -125,37 +125,20 @@ def takeover(env, snap, max_steps: int) -> tuple[dict, dict | None]:
     """Restore ``snap`` and let the expert finish: (outcome, frames from the restored state)."""
     from spacedex.expert.side_grasp import SideGrasp
 
-    u = env.unwrapped
-    obs = u.restore(snap)
-    dt = u.cfg.control_dt
-    frames: dict[str, list] = {k: [] for k in (*FRAME_KEYS, "action", "timestamp")}
+    obs = env.unwrapped.restore(snap)
     expert = SideGrasp()
-    info: dict[str, Any] = {"is_success": False, "failure": "timeout"}
-    step = 0
-    try:
-        expert.reset(env)
-        while step < max_steps:
-            action = expert.act(obs)
-            if expert.phase == "done":  # the script ran out without a success: it stays so
-                break
-            for k in FRAME_KEYS:
-                frames[k].append(obs[k])
-            frames["action"].append(action)
-            frames["timestamp"].append(step * dt)
-            obs, _r, term, trunc, info = env.step(action)
-            step += 1
-            if term or trunc:
-                break
-    except Exception as e:  # the script found no plan from here: a failed takeover
-        err = "".join(traceback.format_exception_only(type(e), e)).strip()
-        return {"success": False, "failure": "expert_error", "steps": step, "error": err}, None
+    # The script ran out without a success (phase done): it stays so, the frames end there.
+    run = roll_expert(env, expert, obs, max_steps=max_steps, stop_when_done=True)
+    if run.error is not None:  # the script found no plan from here: a failed takeover
+        return {"success": False, "failure": "expert_error", "steps": run.steps, "error": run.error}, None  # fmt: skip
+    success = bool(run.info["is_success"])
     outcome = {
-        "success": bool(info["is_success"]),
-        "failure": None if info["is_success"] else info["failure"] or "timeout",
-        "steps": step,
+        "success": success,
+        "failure": None if success else run.info["failure"] or "timeout",
+        "steps": run.steps,
         "phase": expert.phase,
     }
-    return outcome, {k: np.asarray(v) for k, v in frames.items()}
+    return outcome, run.frames
 
 
 def relabel_seed(env, policy, cfg: DaggerConfig, seed: int) -> tuple[dict, list]:
