@@ -453,8 +453,10 @@ def base_eval_config(args: argparse.Namespace) -> Any:
     """The evaluation settings shared by every variant, built as ``spacedex eval`` builds them;
     the policy is replaced per variant."""
     from spacedex.evaluation.cli import config_from_args
+    from spacedex.evaluation.config import STEPS_PER_BLOCKER
 
-    shared = {**vars(args), "policy": "expert", "method": "", "max_steps": args.eval_max_steps}
+    shared = {"steps_per_blocker": STEPS_PER_BLOCKER, **vars(args), "policy": "expert",
+              "method": "", "max_steps": args.eval_max_steps}  # fmt: skip
     return config_from_args(argparse.Namespace(**shared))
 
 
