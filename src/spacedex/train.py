@@ -21,6 +21,7 @@ import json
 import math
 import os
 import shutil
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -336,6 +337,17 @@ def train(
         raise
     bar.close()
     return {"step": step, "total_steps": total, **last}
+
+
+def logged_rate(out: str | Path) -> float | None:
+    """Median samples/s of a run's ``train_log.jsonl`` (each line covers ``log_every`` steps,
+    across every sitting of a resumed run); None without a log."""
+    rates = [
+        r["samples_per_s"]
+        for r in read_jsonl(Path(out) / "train_log.jsonl")
+        if "samples_per_s" in r
+    ]
+    return float(statistics.median(rates)) if rates else None
 
 
 # Training defaults of a preset family, under the TrainConfig ones (the paper's). The small

@@ -286,6 +286,7 @@ def render_report(
     family: str,
 ) -> str:
     from spacedex.evaluation.report import _fmt, category_table
+    from spacedex.train import logged_rate
 
     full = runs[0]
     tests = result["tests_vs_reference"]
@@ -335,15 +336,16 @@ def render_report(
         "",
         "## Training",
         "",
-        "| Variant | Preset | Steps | Final loss | Run | Evaluation |",
-        "|---|---|---|---|---|---|",
+        "| Variant | Preset | Steps | Final loss | Samples/s (median) | Run | Evaluation |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in runs:
         tr = training.get(r.key, {})
-        loss = tr.get("loss")
+        loss, rate = tr.get("loss"), logged_rate(r.train_dir)
         L.append(
             f"| {r.name} | `{r.preset}` | {tr.get('step', '--')} | "
-            f"{f'{loss:.4f}' if isinstance(loss, float) else '--'} | `{r.train_dir.parent.name}/"
+            f"{f'{loss:.4f}' if isinstance(loss, float) else '--'} | "
+            f"{'--' if rate is None else f'{rate:.0f}'} | `{r.train_dir.parent.name}/"
             f"{r.train_dir.name}` | `{r.eval_dir.parent.name}/{r.eval_dir.name}/report.md` |"
         )
     errors = {r.name: len(summaries[r.name].get("errors") or []) for r in runs}
