@@ -224,3 +224,10 @@ def test_killed_collection_resumes_to_the_same_dataset(tmp_path) -> None:
     assert done.returncode == 0, done.stderr
     C.collect(_cfg(tmp_path / "b", 6, max_steps=30), progress=False)
     _same_dataset(tmp_path / "a", tmp_path / "b")
+
+
+def test_cleared_fraction_one_warns_that_no_removal_is_demonstrated(tmp_path, capsys):
+    cfg, _ = C.parse_args(["--out", str(tmp_path), "--episodes", "1", "--cleared-fraction", "1"])
+    assert cfg.cleared_fraction == 1.0 and "no blocker removal" in capsys.readouterr().err
+    C.parse_args(["--out", str(tmp_path), "--episodes", "1", "--cleared-fraction", "0.4"])
+    assert capsys.readouterr().err == ""

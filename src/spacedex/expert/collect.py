@@ -153,6 +153,9 @@ def parse_args(argv: list[str]) -> tuple[CollectConfig, bool]:
         raise InputError(f"--action-noise {a.action_noise}: expected 0 .. 0.2 rad")
     if not 0.0 <= a.cleared_fraction <= 1.0:
         raise InputError(f"--cleared-fraction {a.cleared_fraction}: expected a number in [0, 1]")
+    if a.cleared_fraction == 1.0:
+        print("spacedex collect: warning: --cleared-fraction 1 demonstrates every blocked seed "
+              "cleared, so the episodes collected now hold no blocker removal", file=sys.stderr)  # fmt: skip
     start, stop = _parse_seeds(a.seeds)
     cfg = CollectConfig(
         Path(a.out), a.episodes, a.split, start, stop, a.recovery_fraction, a.resolution,
