@@ -65,7 +65,7 @@ def upgrade_identity(stored: dict[str, Any]) -> dict[str, Any]:
     version ran with, so adding a field does not orphan the evaluations already on disk."""
     stored = dict(stored)
     agent = dict(stored.get("agent") or {})
-    # Before 2026-12-18 each blocker added the agent's removal limit to the trial's budget.
+    # Before 2026-12-17 each blocker added the agent's removal limit to the trial's budget.
     stored.setdefault("steps_per_blocker", agent.get("remove_max_steps", STEPS_PER_BLOCKER))
     defaults = EvalConfig().identity()
     stored["agent"] = {**defaults["agent"], **agent}

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from spacedex.agent import REMOVED
+from spacedex.evaluation.config import upgrade_identity
 from spacedex.evaluation.failures import FAILURE_CLASSES
 from spacedex.evaluation.metrics import Rate, group_rates, mean_or_nan, rate
 from spacedex.evaluation.plots import (
@@ -229,7 +230,7 @@ def render_report(
     L += [
         f"- trials: {s['n_trials']} ({status}); policy `{cfg['policy']}`, planner `{cfg['planner']}`, "
         f"image {cfg['image_size']} px, max {cfg['max_steps']} steps per trial "
-        f"(+{cfg.get('steps_per_blocker', cfg['agent']['remove_max_steps'])} per blocker)",
+        f"(+{upgrade_identity(cfg)['steps_per_blocker']} per blocker)",
         f"- overall success: **{_fmt(s['overall'])}** (% [95% Wilson interval])",
         *(
             [
