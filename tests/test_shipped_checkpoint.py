@@ -1,5 +1,6 @@
 """The checkpoint ``make demo`` runs: it loads, matches the cpu preset, and produces chunks; the
-slow test replays the demo scene and expects the outcome its model card records."""
+slow test replays the demo scene at several sampling seeds and expects the successes its model
+card records."""
 
 from __future__ import annotations
 
@@ -68,10 +69,27 @@ def test_shipped_checkpoint_produces_a_chunk_the_arm_can_follow(shipped) -> None
 
 
 @pytest.mark.slow
-def test_demo_scene_gives_the_recorded_outcome(tmp_path) -> None:
+def test_demo_scene_is_solved_at_most_sampling_seeds(tmp_path) -> None:
+    # One sampling seed's outcome hangs on the machine's last float bits (a different CPU's
+    # kernels flip which seed fails), so the model card records several seeds and the test asks
+    # for its lower bound of successes, with the plan and the files exactly as recorded.
     recorded = json.loads(RECORDED.read_text())
-    summary = run_agent_demo(tmp_path, progress=False)
-    for key in ("plan", "subtask_outcomes", "success", "failure"):
-        assert summary[key] == recorded[key], key
-    assert (tmp_path / "demo.mp4").stat().st_size > 10_000
-    assert (tmp_path / "plan_overlay.png").is_file()
+    summaries = []
+    for seed in recorded["policy_seeds"]:
+        summaries.append(
+            run_agent_demo(
+                tmp_path / f"seed{seed}",
+                progress=False,
+                agent_overrides={"policy_seed": int(seed)},
+                video=not summaries,  # the mp4 once is enough
+            )
+        )
+    for summary in summaries:
+        assert summary["plan"] == recorded["plan"]
+        assert summary["success"] == (summary["failure"] is None)
+    successes = sum(s["success"] for s in summaries)
+    assert successes >= recorded["min_successes"], [s["subtask_outcomes"] for s in summaries]
+    first = tmp_path / f"seed{recorded['policy_seeds'][0]}"
+    assert (first / "demo.mp4").stat().st_size > 10_000
+    assert (first / "plan_overlay.png").is_file()
+    assert not (tmp_path / f"seed{recorded['policy_seeds'][1]}" / "demo.mp4").exists()

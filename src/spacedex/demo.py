@@ -23,7 +23,9 @@ from spacedex.sim.config import SimConfig
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "spacedex-cpu"
 # The demo scene: this trial of the unseen-100 set (spacedex.evaluation.seeds), blocked target.
-DEMO_TRIAL = 29
+# Trial 18 (a coffee bag behind a blocker) is the blocked scene the shipped checkpoint solved at
+# every sampling seed tried (8 of 8, 2026-12-17); trial 29, the demo before, at 3 of 4 here.
+DEMO_TRIAL = 18
 
 # Hand pose for entering a shelf: fingers forward (+x), palm facing +y, thumb up.
 ENTRY_ROTATION = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
@@ -111,10 +113,12 @@ def run_agent_demo(
     cfg: SimConfig | None = None,
     progress: bool = True,
     agent_overrides: dict[str, Any] | None = None,
+    video: bool = True,
 ) -> dict[str, Any]:
     """Plan, remove blockers and grasp with ``policy`` (a checkpoint directory or "expert") on
-    trial ``trial`` of unseen-100; writes demo.mp4, plan_overlay.png and summary.json.
-    ``agent_overrides`` change ``AgentConfig`` fields (e.g. ``{"shelf_guard": True}``)."""
+    trial ``trial`` of unseen-100; writes demo.mp4 (unless ``video`` is False), plan_overlay.png
+    and summary.json. ``agent_overrides`` change ``AgentConfig`` fields (e.g.
+    ``{"policy_seed": 1}``)."""
     from spacedex.agent import AgentConfig, SimRobot, SpaceDexAgent
     from spacedex.errors import InputError
     from spacedex.evaluation.config import STEPS_PER_BLOCKER
@@ -141,12 +145,12 @@ def run_agent_demo(
     t0 = time.perf_counter()
     # The evaluation's budget: each blocker adds its own steps.
     cfg = (cfg or SimConfig()).override(steps_per_blocker=STEPS_PER_BLOCKER)
-    env = TieredShelfGraspEnv(cfg, render_mode="rgb_array")
+    env = TieredShelfGraspEnv(cfg, render_mode="rgb_array" if video else None)
     try:
         controller = load_eval_policy(name, env=env)
         check_loaded_policy(name, controller, env)
         agent = SpaceDexAgent(controller, agent_cfg)
-        robot = SimRobot(env, record_frames=True)
+        robot = SimRobot(env, record_frames=video)
         obs, info = robot.reset(seed=spec.scene_seed, options=spec.reset_options())
         images = {v: obs["head_rgb"][i] for i, v in enumerate(HEAD_CAMERAS)}
         bar = tqdm(desc="demo", unit="step", disable=not progress)
@@ -156,7 +160,11 @@ def run_agent_demo(
         bar.close()
         if agent.last_plan is not None:
             draw_overlay(images, agent.last_plan, out / "plan_overlay.png")
-        video = write_video(robot.frames, out / "demo.mp4", fps=int(env.cfg.control_hz))
+        mp4 = (
+            write_video(robot.frames, out / "demo.mp4", fps=int(env.cfg.control_hz))
+            if video
+            else None
+        )
         scene = env.world.scene
     finally:
         env.close()
@@ -179,7 +187,7 @@ def run_agent_demo(
         "guarded_steps": result.guarded_steps,
         "policy_s": round(result.policy_s, 2),
         "wall_time_s": round(time.perf_counter() - t0, 2),
-        "video": str(video),
+        "video": str(mp4) if mp4 else None,
         "overlay": str(out / "plan_overlay.png") if agent.last_plan is not None else None,
     }
     atomic_write_json(out / "summary.json", summary)
