@@ -109,6 +109,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             trial=demo.DEMO_TRIAL if args.trial is None else args.trial,
             cfg=_sim_config(args),
             agent_overrides=parse_overrides(args.agent_set or []),
+            video=not args.no_video,
         )
     print(json.dumps(summary, indent=2))
     return 0
@@ -150,7 +151,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--agent-set",
         action="append",
         metavar="KEY=VALUE",
-        help="override an AgentConfig field, e.g. shelf_guard=true",
+        help="override an AgentConfig field, e.g. policy_seed=1 or shelf_guard=true",
+    )
+    p.add_argument(
+        "--no-video", action="store_true", help="skip the mp4 and its rendering (for seed sweeps)"
     )
     _add_sim_args(p)
     p.set_defaults(func=_cmd_demo)
