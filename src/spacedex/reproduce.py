@@ -388,14 +388,18 @@ def _trained_steps(run: Any) -> int:
 
 def _training_rows(rep: Reproduction) -> list[str]:
     from spacedex.evaluation.ablate import DONE_FILE
+    from spacedex.train import logged_loss
 
-    rows = ["| Method | Preset | Steps | Batch | Final loss |", "|---|---|---|---|---|"]
+    rows = [
+        "| Method | Preset | Steps | Batch | Diffusion loss (last 5 logs) |",
+        "|---|---|---|---|---|",
+    ]
     for r in rep.runs:
         try:
             s = json.loads((r.train_dir / DONE_FILE).read_text())["summary"]
         except (OSError, json.JSONDecodeError, KeyError):
             s = {}
-        loss = s.get("loss")
+        loss = logged_loss(r.train_dir) if s else None
         rows.append(f"| {r.name} | `{r.preset}` | {s.get('step', '--')} | "
                     f"{r.train_cfg.batch_size} | {f'{loss:.4f}' if loss is not None else '--'} |")  # fmt: skip
     return rows

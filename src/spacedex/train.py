@@ -350,6 +350,15 @@ def logged_rate(out: str | Path) -> float | None:
     return float(statistics.median(rates)) if rates else None
 
 
+def logged_loss(out: str | Path, last: int = 5) -> float | None:
+    """Mean diffusion loss (``loss_main``) over the last ``last`` lines of a run's
+    ``train_log.jsonl``; None without a log. One line is one batch, too noisy alone, and the
+    total ``loss`` adds the arm/hand auxiliary terms only where the model separates them, so it
+    does not compare across the ablations."""
+    losses = [r["loss_main"] for r in read_jsonl(Path(out) / "train_log.jsonl") if "loss_main" in r]
+    return float(statistics.fmean(losses[-last:])) if losses else None
+
+
 # Training defaults of a preset family, under the TrainConfig ones (the paper's). The small
 # `cpu` models learn fastest per CPU-second at a larger batch and a higher learning rate
 # (docs/policy.md, "The cpu preset's sizes"); 7,000 steps of 64 is the shipped checkpoint's

@@ -191,7 +191,8 @@ def test_ablate_end_to_end_and_resume(tmp_path, data_dir, monkeypatch):
     assert "| **SpaceDex (Full)** |" in text and "| w/o Arm-Hand Separation |" in text
     assert "Paper SR %" in text and "| Rigid Cuboids |" in text and "`cpu_no_separation`" in text
     row = next(line for line in text.splitlines() if line.startswith("| SpaceDex | `cpu`"))
-    assert float(row.split("|")[5]) > 0  # the training table's samples/s
+    assert float(row.split("|")[4]) > 0  # the training table's diffusion loss
+    assert float(row.split("|")[5]) > 0  # and samples/s
     result = json.loads((out / "ablation.json").read_text())
     assert result["n_trials"] == 2 and result["methods"] == ["SpaceDex", "w/o Arm-Hand Separation"]
     assert result["training"]["full"]["step"] == 2

@@ -15,7 +15,14 @@ from policy_helpers import PLAIN_SETS, make_obs  # noqa: E402
 from spacedex.errors import ConfigError  # noqa: E402
 from spacedex.io import read_jsonl  # noqa: E402
 from spacedex.policy import load_policy  # noqa: E402
-from spacedex.train import TrainConfig, build_config, main, train  # noqa: E402
+from spacedex.train import (  # noqa: E402
+    TrainConfig,
+    build_config,
+    logged_loss,
+    logged_rate,
+    main,
+    train,
+)
 
 TINY = [
     "policy.image_size=28",
@@ -128,6 +135,18 @@ def test_ema_checkpoint(tmp_path, data_dir) -> None:
     cfg = build_config("cpu", parse_overrides([*TINY, "ema=true"]), max_steps=3)
     train(cfg, data_dir, tmp_path / "e", progress=False)
     assert load_policy(tmp_path / "e").cfg.d_model == 32
+
+
+def test_logged_loss_averages_the_diffusion_term_of_the_last_lines(tmp_path) -> None:
+    assert logged_loss(tmp_path) is None and logged_rate(tmp_path) is None
+    lines = [
+        {"step": 50 * (i + 1), "loss_main": m, "loss": 3 * m, "samples_per_s": r}
+        for i, (m, r) in enumerate([(9.0, 10.0), (1.0, 40.0), (2.0, 30.0), (3.0, 20.0)])
+    ]
+    (tmp_path / "train_log.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+    # Only loss_main (the auxiliary arm/hand terms are not in every variant), last 3 lines.
+    assert logged_loss(tmp_path, last=3) == pytest.approx(2.0)
+    assert logged_rate(tmp_path) == pytest.approx(25.0)
 
 
 def test_train_config_strict() -> None:

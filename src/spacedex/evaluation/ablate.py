@@ -286,7 +286,7 @@ def render_report(
     family: str,
 ) -> str:
     from spacedex.evaluation.report import _fmt, category_table
-    from spacedex.train import logged_rate
+    from spacedex.train import logged_loss, logged_rate
 
     full = runs[0]
     tests = result["tests_vs_reference"]
@@ -336,12 +336,12 @@ def render_report(
         "",
         "## Training",
         "",
-        "| Variant | Preset | Steps | Final loss | Samples/s (median) | Run | Evaluation |",
+        "| Variant | Preset | Steps | Diffusion loss (last 5 logs) | Samples/s (median) | Run | Evaluation |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in runs:
         tr = training.get(r.key, {})
-        loss, rate = tr.get("loss"), logged_rate(r.train_dir)
+        loss, rate = logged_loss(r.train_dir), logged_rate(r.train_dir)
         L.append(
             f"| {r.name} | `{r.preset}` | {tr.get('step', '--')} | "
             f"{f'{loss:.4f}' if isinstance(loss, float) else '--'} | "
