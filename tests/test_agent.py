@@ -193,6 +193,23 @@ def test_a_blocker_held_when_the_removal_budget_ends_is_still_placed_aside(polic
     assert without.subtasks[0].steps == cfg.remove_max_steps
 
 
+def test_a_removal_that_ends_during_the_scripted_place_aside_says_so(policy):
+    # The hold is reported at step 2, the budget ends the removal at 8, and the trial's 40
+    # steps run out during the place-aside (about 100 steps): not the policy's failure.
+    e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=40, collision_force_n=1e9))
+    try:
+        held = InjectedHold(e, at=2)
+        held.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+        result = SpaceDexAgent(policy, AgentConfig(planner="cpu", remove_max_steps=8)).run(
+            held, seed=0
+        )
+    finally:
+        e.close()
+    removal = result.subtasks[0]
+    assert removal.outcome == "aside_failed" and removal.steps > 8, removal
+    assert result.subtasks[-1].outcome == "skipped" and not result.success
+
+
 class InjectedHit(SimRobot):
     def __init__(self, env, at: int) -> None:
         super().__init__(env)

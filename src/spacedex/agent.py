@@ -342,7 +342,8 @@ class SubTaskResult:
     steps: int = 0
     chunks: int = 0
     # done | done_at_limit (held when the removal budget ran out, then placed aside) |
-    # not_removed | success | failed | mask_lost | policy_error | skipped
+    # not_removed | aside_failed (the episode ended during the scripted place-aside) |
+    # success | failed | mask_lost | policy_error | skipped
     outcome: str = "not_started"
     max_shelf_force: float = 0.0
     tactile_saturated_steps: int = 0
@@ -746,6 +747,15 @@ class SpaceDexAgent:
     # -- place aside ----------------------------------------------------------------------
     def _place_aside(self, res: SubTaskResult) -> None:
         """Pull the held blocker straight out, swing beside the shelf, release, go home."""
+        try:
+            self._scripted_place_aside(res)
+        except _EpisodeOver:
+            # Told apart from the policy's own failures: this motion is scripted, not learned.
+            if res.outcome == "failed":
+                res.outcome = "aside_failed"
+            raise
+
+    def _scripted_place_aside(self, res: SubTaskResult) -> None:
         from spacedex.expert.ik import solve_path
 
         cfg, robot = self.cfg, self._robot
