@@ -24,7 +24,8 @@ from spacedex.sim.config import SimConfig
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "spacedex-cpu"
 # The demo scene: this trial of the unseen-100 set (spacedex.evaluation.seeds), blocked target.
 # Trial 18 (a coffee bag behind a blocker) is a blocked scene the shipped checkpoint solves at
-# every sampling seed tried (8 of 8, 2026-12-17); trial 29, the demo before, at 3 of 4 here.
+# every sampling seed tried (8 of 8, 2026-12-17); trial 29, the demo before, at 3 of 4 seeds on
+# the same machine.
 DEMO_TRIAL = 18
 
 # Hand pose for entering a shelf: fingers forward (+x), palm facing +y, thumb up.
