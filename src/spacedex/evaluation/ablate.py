@@ -40,16 +40,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import multiprocessing
 import os
-import threading
-import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 from spacedex.errors import InputError
+from spacedex.workers import spawn_executor
 
 # key -> (name in the tables, ablation suffix of the policy preset or "" for the full model,
 #         the paper's success rate in %: Table IV, DexGraspVLA from Table II)
@@ -202,33 +199,13 @@ def _check_data(data_dir: Path, runs: Sequence[VariantRun]) -> dict[str, int]:
     return counts
 
 
-def exit_with_parent(parent: int, poll_s: float = 2.0) -> threading.Thread:
-    """Exit this process once ``parent`` is gone. A spawned worker outlives a parent killed by
-    SIGTERM or SIGKILL, and a training worker would go on for an hour writing into the run
-    directory that a rerun resumes from (seen 2026-12-17: two orphans beside their rerun)."""
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(poll_s)
-        os._exit(1)
-
-    thread = threading.Thread(target=watch, name="exit-with-parent", daemon=True)
-    thread.start()
-    return thread
-
-
-def _train_run(
-    r: VariantRun, data_dir: Path, progress: bool, threads: int, parent: int | None = None
-) -> dict[str, Any]:
-    """Train one variant and write its done marker (module level: a spawned worker runs it,
-    with ``parent`` the pid it must not outlive)."""
+def _train_run(r: VariantRun, data_dir: Path, progress: bool, threads: int) -> dict[str, Any]:
+    """Train one variant and write its done marker (module level: a spawned worker runs it)."""
     import torch
 
     from spacedex.io import atomic_write_json
     from spacedex.train import train
 
-    if parent is not None:
-        exit_with_parent(parent)
     if threads:
         torch.set_num_threads(threads)
     summary = train(r.train_cfg, data_dir, r.train_dir, progress=progress)
@@ -262,12 +239,9 @@ def train_variants(
             out[r.key] = {**_train_run(r, data_dir, progress, 0), "skipped": False}
         return out
     threads = max(1, (os.cpu_count() or 1) // min(workers, len(todo)))
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    with spawn_executor(workers) as pool:
         # One progress bar per process would interleave: workers print log lines only.
-        jobs = {
-            r.key: pool.submit(_train_run, r, data_dir, False, threads, os.getpid()) for r in todo
-        }
+        jobs = {r.key: pool.submit(_train_run, r, data_dir, False, threads) for r in todo}
         for key, job in jobs.items():
             out[key] = {**job.result(), "skipped": False}
     return out

@@ -22,7 +22,6 @@ policy; the parent alone writes records, so appends never interleave.
 from __future__ import annotations
 
 import concurrent.futures as cf
-import multiprocessing as mp
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -42,6 +41,7 @@ from spacedex.evaluation.policies import (
 )
 from spacedex.evaluation.seeds import TrialSpec, resolve_trials
 from spacedex.io import append_jsonl, atomic_write_json, atomic_write_text, read_jsonl
+from spacedex.workers import spawn_executor
 
 TRIALS_FILE = "trials.jsonl"
 CONFIG_FILE = "config.json"
@@ -235,12 +235,7 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict[st
                 finally:
                     worker.close()
         else:
-            with cf.ProcessPoolExecutor(
-                max_workers=n_workers,
-                mp_context=mp.get_context("spawn"),
-                initializer=_init_worker,
-                initargs=(cfg.to_dict(), threads),
-            ) as pool:
+            with spawn_executor(n_workers, _init_worker, (cfg.to_dict(), threads)) as pool:
                 futures = [pool.submit(_run_in_worker, s, video_for(s)) for s in todo]
                 for fut in cf.as_completed(futures):
                     finish(fut.result())

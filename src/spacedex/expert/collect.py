@@ -47,6 +47,7 @@ import numpy as np
 
 from spacedex.errors import InputError, run_job
 from spacedex.io import append_jsonl, pin_settings, read_jsonl
+from spacedex.workers import spawn_pool
 
 LOG_NAME = "collection_log.jsonl"
 CONFIG_NAME = "collect_config.json"
@@ -383,9 +384,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
         seeds = _seed_iter(cfg, done)
         pool = None
         if cfg.workers > 1:
-            import multiprocessing as mp
-
-            pool = mp.get_context("spawn").Pool(cfg.workers)
+            pool = spawn_pool(cfg.workers)
         pending: collections.deque = collections.deque()
         exhausted = False
         try:

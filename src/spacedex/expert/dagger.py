@@ -37,6 +37,7 @@ from spacedex.data.schema import largest_mask_view
 from spacedex.errors import InputError, run_job
 from spacedex.expert.collect import _env, _parse_seeds, roll_expert, start_first_subtask
 from spacedex.io import append_jsonl, pin_settings, read_jsonl
+from spacedex.workers import spawn_pool
 
 LOG_NAME = "dagger_log.jsonl"
 CONFIG_NAME = "dagger_config.json"
@@ -241,9 +242,7 @@ def run(cfg: DaggerConfig, progress: bool = True) -> dict[str, Any]:
         jobs = [(cfg, s) for s in todo]
         pool = None
         if cfg.workers > 1:
-            import multiprocessing as mp
-
-            pool = mp.get_context("spawn").Pool(cfg.workers)
+            pool = spawn_pool(cfg.workers)
         try:
             results = pool.imap(_job, jobs) if pool else map(_job, jobs)
             for record, episodes in results:  # in seed order
