@@ -84,6 +84,9 @@ class AgentConfig(Config):
     aside_segment_steps: int = 20  # control steps of the joint moves (home, no IK)
     aside_step_m: float = 0.02  # Cartesian step per control step while pulling out and aside
     aside_open_steps: int = 10
+    # rad per control step and arm joint along the place-aside's IK path (the expert's cap): a
+    # wrist turned through 5 rad in one step swept the hand into a divider (unseen trial 56).
+    aside_max_joint_step: float = 0.1
     # Shelf guard (not in the paper): pass every arm command through ``expert.ik.ShelfGuard``,
     # which stops it short of the shelf's boards (kinematic model of the robot and the shelf).
     shelf_guard: bool = False
@@ -112,6 +115,7 @@ class AgentConfig(Config):
         check_range("aside_segment_steps", self.aside_segment_steps, 1)
         check_range("aside_step_m", self.aside_step_m, 1e-3, 0.05)
         check_range("aside_open_steps", self.aside_open_steps, 1)
+        check_range("aside_max_joint_step", self.aside_max_joint_step, 1e-3)
         check_range("shelf_guard_clearance", self.shelf_guard_clearance, 0.0, 0.05)
         check_range("shelf_guard_max_step", self.shelf_guard_max_step, 0.0)
         check_range("shelf_guard_brake", self.shelf_guard_brake, 0.0)
@@ -711,10 +715,13 @@ class SpaceDexAgent:
         q_from = self._last_action.copy()
         for s in range(1, steps + 1):
             u = 0.5 - 0.5 * np.cos(np.pi * s / steps)
-            fb = self._apply((1 - u) * q_from + u * q_to, res, record)
-            if fb.done:
-                res.outcome = "success" if fb.success else "failed"
-                raise _EpisodeOver
+            self._step_to((1 - u) * q_from + u * q_to, res, record)
+
+    def _step_to(self, q: np.ndarray, res: SubTaskResult, record: bool) -> None:
+        fb = self._apply(q, res, record)
+        if fb.done:
+            res.outcome = "success" if fb.success else "failed"
+            raise _EpisodeOver
 
     def _recover(
         self, kind: str, i: int, task: Any, res: SubTaskResult, trigger: dict[str, float]
@@ -783,19 +790,31 @@ class SpaceDexAgent:
         else:
             waypoints.append(_with_hand(_home(len(q_now)), hand_closed))
         for q in waypoints:
-            self._move(q, 1, res, record=False)
+            self._move_capped(q, res)
         opened = _with_hand(waypoints[-1], _open_hand(len(q_now)))
         self._move(opened, cfg.aside_open_steps, res, record=False)
         home = _home(len(opened))
         if ik is not None:
             # Back home along a line too: a joint blend from the release point swept the
             # fingertips into the front edges of the boards (unseen trials 3, 11, 13 and 24).
+            # The hand turns from its held orientation to home's along the way: asked for
+            # home's at the first point, the IK turned the wrist by 5 rad in one step.
             home_pos, home_rot = ik.site_poses(home)
             line = _line(release, home_pos, cfg.aside_step_m)
-            path, _ = solve_path(ik, opened, line, home_rot, iterations=8)
+            turn = _turn(rot, home_rot, len(line))
+            path, _ = solve_path(ik, opened, line, turn, iterations=8)
             for q in path:
-                self._move(_with_hand(q, opened[N_ARM:]), 1, res, record=False)
+                self._move_capped(_with_hand(q, opened[N_ARM:]), res)
         self._move(home, cfg.aside_segment_steps, res, record=False)
+
+    def _move_capped(self, q_to: np.ndarray, res: SubTaskResult) -> None:
+        """A straight joint move to ``q_to`` in as many control steps as keep every arm joint
+        within ``aside_max_joint_step`` per step (one step if it already is)."""
+        q_from = self._last_action.copy()
+        jump = float(np.abs(q_to[:N_ARM] - q_from[:N_ARM]).max())
+        steps = max(1, int(np.ceil(jump / self.cfg.aside_max_joint_step - 1e-9)))
+        for s in range(1, steps + 1):
+            self._step_to(q_from + (q_to - q_from) * (s / steps), res, record=False)
 
     def _shelf_guard(self, robot: Any) -> Any:
         variant = getattr(robot, "shelf_variant", None)
@@ -867,6 +886,15 @@ def _line(start: np.ndarray, end: np.ndarray, step_m: float) -> np.ndarray:
     """Points from ``start`` (excluded) to ``end`` (included), at most ``step_m`` apart."""
     n = max(1, int(np.ceil(np.linalg.norm(end - start) / step_m)))
     return start + (end - start) * (np.arange(1, n + 1) / n)[:, None]
+
+
+def _turn(start: np.ndarray, end: np.ndarray, n: int) -> np.ndarray:
+    """(n, 3, 3): rotations from ``start`` (excluded) to ``end`` (included) along the shortest
+    arc, evenly spaced (scipy's Slerp)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    both = Rotation.from_matrix(np.stack([start, end]))
+    return Slerp([0.0, 1.0], both)(np.arange(1, n + 1) / n).as_matrix()
 
 
 def release_point(release: Sequence[float], held: np.ndarray) -> np.ndarray:

@@ -212,16 +212,19 @@ def solve_path(
     iterations: int = 40,
 ) -> tuple[list[np.ndarray], bool]:
     """IK along a sequence of nearby positions (each solve seeded by the last): a Cartesian path
-    that the collision limit keeps clear of the shelf. Returns the joint waypoints and whether
-    every point was reached."""
+    that the collision limit keeps clear of the shelf. ``rotation`` is one (3, 3) orientation
+    for every point or one per point (N, 3, 3). Returns the joint waypoints and whether every
+    point was reached."""
+    rotation = np.asarray(rotation, float)
+    rotations = np.broadcast_to(rotation, (len(positions), 3, 3))
     q = np.asarray(q_start, float)
     out, ok = [], True
-    for p in positions:
-        res = ik.solve(q, np.asarray(p), rotation, iterations=iterations)
+    for p, rot in zip(positions, rotations, strict=True):
+        res = ik.solve(q, np.asarray(p), rot, iterations=iterations)
         ok &= res.position_error < 8e-3 and res.rotation_error < 0.08
         q = res.q
         out.append(q)
-    final = ik.solve(q, np.asarray(positions[-1]), rotation, iterations=150)
+    final = ik.solve(q, np.asarray(positions[-1]), rotations[-1], iterations=150)
     out[-1] = final.q
     return out, bool(ok and final.ok and final.min_shelf_distance > -0.003)
 
