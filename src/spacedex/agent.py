@@ -802,10 +802,7 @@ class SpaceDexAgent:
             home_pos, home_rot = ik.site_poses(home)
             line = _line(release, home_pos, cfg.aside_step_m)
             turn = _turn(rot, home_rot, len(line))
-            # Its redundancy drawn to home's joints: seeded from the release, the line ended at
-            # home's site on another elbow branch, and the blend to home then swept the hand
-            # back into the shelf (unseen trial 69).
-            path, _ = solve_path(ik, opened, line, turn, iterations=8, posture=home)
+            path, _ = solve_path(ik, opened, line, turn, iterations=8)
             for q in path:
                 self._move_capped(_with_hand(q, opened[N_ARM:]), res)
         self._move(home, cfg.aside_segment_steps, res, record=False)

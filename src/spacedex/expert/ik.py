@@ -92,18 +92,11 @@ class ArmIK:
         *,
         iterations: int = 150,
         dt: float = 0.05,
-        posture: np.ndarray | None = None,
     ) -> IKResult:
-        """``posture`` (joints, default ``q_seed``) is where the arm's redundancy is drawn to."""
         q = np.zeros(self.model.nq)
         q[self.robot.qpos] = q_seed
         self.configuration.update(q)
-        if posture is None:
-            self.posture.set_target(q)
-        else:
-            q_posture = q.copy()
-            q_posture[self.robot.qpos] = posture
-            self.posture.set_target(q_posture)
+        self.posture.set_target(q)
         target = mink.SE3.from_rotation_and_translation(
             mink.SO3.from_matrix(np.asarray(rotation)), np.asarray(position)
         )
@@ -217,22 +210,21 @@ def solve_path(
     rotation: np.ndarray,
     *,
     iterations: int = 40,
-    posture: np.ndarray | None = None,
 ) -> tuple[list[np.ndarray], bool]:
     """IK along a sequence of nearby positions (each solve seeded by the last): a Cartesian path
     that the collision limit keeps clear of the shelf. ``rotation`` is one (3, 3) orientation
     for every point or one per point (N, 3, 3). Returns the joint waypoints and whether every
-    point was reached. ``posture``: as in ``ArmIK.solve``, for every point."""
+    point was reached."""
     rotation = np.asarray(rotation, float)
     rotations = np.broadcast_to(rotation, (len(positions), 3, 3))
     q = np.asarray(q_start, float)
     out, ok = [], True
     for p, rot in zip(positions, rotations, strict=True):
-        res = ik.solve(q, np.asarray(p), rot, iterations=iterations, posture=posture)
+        res = ik.solve(q, np.asarray(p), rot, iterations=iterations)
         ok &= res.position_error < 8e-3 and res.rotation_error < 0.08
         q = res.q
         out.append(q)
-    final = ik.solve(q, np.asarray(positions[-1]), rotations[-1], iterations=150, posture=posture)
+    final = ik.solve(q, np.asarray(positions[-1]), rotations[-1], iterations=150)
     out[-1] = final.q
     return out, bool(ok and final.ok and final.min_shelf_distance > -0.003)
 
