@@ -805,7 +805,10 @@ class SpaceDexAgent:
             path, _ = solve_path(ik, opened, line, turn, iterations=8)
             for q in path:
                 self._move_capped(_with_hand(q, opened[N_ARM:]), res)
-        self._move(home, cfg.aside_segment_steps, res, record=False)
+        # A cosine blend's fastest step is pi/2 times its mean step: keep that under the cap too.
+        jump = float(np.abs(home[:N_ARM] - self._last_action[:N_ARM]).max())
+        steps = int(np.ceil(np.pi / 2 * jump / cfg.aside_max_joint_step))
+        self._move(home, max(cfg.aside_segment_steps, steps), res, record=False)
 
     def _move_capped(self, q_to: np.ndarray, res: SubTaskResult) -> None:
         """A straight joint move to ``q_to`` in as many control steps as keep every arm joint
