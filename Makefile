@@ -19,8 +19,10 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/spacedex demo --out outputs/demo
 
+# One pytest-xdist worker per core, each test file on one worker (its fixtures built once):
+# 548 s on the 2-core box against about 930 s in one process (2026-12-17).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
