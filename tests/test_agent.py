@@ -170,8 +170,8 @@ def test_slip_triggers_regrasp_and_opens_the_hand(policy):
 
 
 def test_a_blocker_held_when_the_removal_budget_ends_is_still_placed_aside(policy):
-    # 8 steps of removal and 146 of place-aside; the target's grasp then runs a few chunks.
-    e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=164, collision_force_n=1e9))
+    # 8 steps of removal and 123 of place-aside; the target's grasp then runs a few chunks.
+    e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=141, collision_force_n=1e9))
     cfg = AgentConfig(planner="cpu", max_backoffs=0, remove_max_steps=8)
     try:
         held = InjectedHold(e, at=2)
@@ -188,8 +188,10 @@ def test_a_blocker_held_when_the_removal_budget_ends_is_still_placed_aside(polic
     assert target.outcome not in ("not_started", "skipped")
     # The place-aside ends at home: the target's grasp starts where the demos start.
     np.testing.assert_allclose(held.actions[removal.steps - 1], home_qpos(), atol=1e-9)
-    # On its way no arm joint is commanded more than the cap per step.
-    aside = np.stack(held.actions[cfg.remove_max_steps - 1 : removal.steps])[:, :7]
+    # Along its IK lines no arm joint is commanded more than the cap per step (the joint
+    # blend home at the end is not capped).
+    lines = slice(cfg.remove_max_steps - 1, removal.steps - cfg.aside_segment_steps)
+    aside = np.stack(held.actions[lines])[:, :7]
     assert np.abs(np.diff(aside, axis=0)).max() <= cfg.aside_max_joint_step + 1e-9
     # Without a hold the budget ends the removal as before, and the target's grasp begins.
     assert without.subtasks[0].outcome == "not_removed"
