@@ -805,8 +805,8 @@ class SpaceDexAgent:
             path, _ = solve_path(ik, opened, line, turn, iterations=8)
             for q in path:
                 self._move_capped(_with_hand(q, opened[N_ARM:]), res)
-        # A joint blend, not a Cartesian path, so the cap does not apply: capped, it took up to
-        # 41 steps instead of 20, and the demo scene timed out at 2 of 8 sampling seeds.
+        # A joint blend, not a Cartesian path, so the cap does not apply: capped, trial 69's
+        # 2.6 rad blend from another elbow branch would take 41 steps instead of 20.
         self._move(home, cfg.aside_segment_steps, res, record=False)
 
     def _move_capped(self, q_to: np.ndarray, res: SubTaskResult) -> None:
