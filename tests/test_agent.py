@@ -172,7 +172,11 @@ def test_slip_triggers_regrasp_and_opens_the_hand(policy):
 def test_a_blocker_held_when_the_removal_budget_ends_is_still_placed_aside(policy):
     # 8 steps of removal and 123 of place-aside; the target's grasp then runs a few chunks.
     e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=141, collision_force_n=1e9))
-    cfg = AgentConfig(planner="cpu", max_backoffs=0, remove_max_steps=8)
+    # The place-aside with both of its optional smoothings on.
+    cfg = AgentConfig(
+        planner="cpu", max_backoffs=0, remove_max_steps=8, aside_turn_home=True,
+        aside_max_joint_step=0.1,
+    )  # fmt: skip
     try:
         held = InjectedHold(e, at=2)
         held.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())

@@ -84,9 +84,16 @@ class AgentConfig(Config):
     aside_segment_steps: int = 20  # control steps of the joint moves (home, no IK)
     aside_step_m: float = 0.02  # Cartesian step per control step while pulling out and aside
     aside_open_steps: int = 10
-    # rad per control step and arm joint along the place-aside's IK lines (the expert's cap): a
-    # wrist turned through 5 rad in one step swept the hand into a divider (unseen trial 56).
-    aside_max_joint_step: float = 0.1
+    # Off by default, as the shipped model's figures were measured: on the 19 unseen trials
+    # whose removal lifted the blocker, either switch removed one scripted strike (trial 56,
+    # whose wrist the IK turned by 5 rad in one step) and lost 1 to 3 of 6 successes to the
+    # marginal grasp after it (docs/reproduce.md, "Sixteenth run"). A real arm wants both on.
+    # The hand turns from its held orientation to home's along the line home (else home's
+    # orientation is asked for from the line's first point).
+    aside_turn_home: bool = False
+    # rad per control step and arm joint along the place-aside's IK lines; 0 = no cap (the
+    # expert's cap is 0.1).
+    aside_max_joint_step: float = 0.0
     # Shelf guard (not in the paper): pass every arm command through ``expert.ik.ShelfGuard``,
     # which stops it short of the shelf's boards (kinematic model of the robot and the shelf).
     shelf_guard: bool = False
@@ -115,7 +122,7 @@ class AgentConfig(Config):
         check_range("aside_segment_steps", self.aside_segment_steps, 1)
         check_range("aside_step_m", self.aside_step_m, 1e-3, 0.05)
         check_range("aside_open_steps", self.aside_open_steps, 1)
-        check_range("aside_max_joint_step", self.aside_max_joint_step, 1e-3)
+        check_range("aside_max_joint_step", self.aside_max_joint_step, 0.0)
         check_range("shelf_guard_clearance", self.shelf_guard_clearance, 0.0, 0.05)
         check_range("shelf_guard_max_step", self.shelf_guard_max_step, 0.0)
         check_range("shelf_guard_brake", self.shelf_guard_brake, 0.0)
@@ -797,11 +804,11 @@ class SpaceDexAgent:
         if ik is not None:
             # Back home along a line too: a joint blend from the release point swept the
             # fingertips into the front edges of the boards (unseen trials 3, 11, 13 and 24).
-            # The hand turns from its held orientation to home's along the way: asked for
-            # home's at the first point, the IK turned the wrist by 5 rad in one step.
+            # With aside_turn_home the hand turns to home's orientation along the way; asked for
+            # it at the first point, the IK can turn the wrist by 5 rad in one step.
             home_pos, home_rot = ik.site_poses(home)
             line = _line(release, home_pos, cfg.aside_step_m)
-            turn = _turn(rot, home_rot, len(line))
+            turn = _turn(rot, home_rot, len(line)) if cfg.aside_turn_home else home_rot
             path, _ = solve_path(ik, opened, line, turn, iterations=8)
             for q in path:
                 self._move_capped(_with_hand(q, opened[N_ARM:]), res)
@@ -811,10 +818,10 @@ class SpaceDexAgent:
 
     def _move_capped(self, q_to: np.ndarray, res: SubTaskResult) -> None:
         """A straight joint move to ``q_to`` in as many control steps as keep every arm joint
-        within ``aside_max_joint_step`` per step (one step if it already is)."""
-        q_from = self._last_action.copy()
+        within ``aside_max_joint_step`` per step (one step if it already is, or with no cap)."""
+        q_from, cap = self._last_action.copy(), self.cfg.aside_max_joint_step
         jump = float(np.abs(q_to[:N_ARM] - q_from[:N_ARM]).max())
-        steps = max(1, int(np.ceil(jump / self.cfg.aside_max_joint_step - 1e-9)))
+        steps = max(1, int(np.ceil(jump / cap - 1e-9))) if cap > 0 else 1
         for s in range(1, steps + 1):
             self._step_to(q_from + (q_to - q_from) * (s / steps), res, record=False)
 
