@@ -84,10 +84,11 @@ class AgentConfig(Config):
     aside_segment_steps: int = 20  # control steps of the joint moves (home, no IK)
     aside_step_m: float = 0.02  # Cartesian step per control step while pulling out and aside
     aside_open_steps: int = 10
-    # Off by default, as the shipped model's figures were measured: on the 19 unseen trials
-    # whose removal lifted the blocker, either switch removed one scripted strike (trial 56,
-    # whose wrist the IK turned by 5 rad in one step) and lost 1 to 3 of 6 successes to the
-    # marginal grasp after it (docs/reproduce.md, "Sixteenth run"). A real arm wants both on.
+    # Both off by default, as the shipped model's figures were measured: on the 19 unseen
+    # trials whose removal lifted the blocker, the turn, with or without the cap, removed one
+    # scripted strike (trial 56, whose wrist the IK turned by 5 rad in one step) and lost 1 to 3
+    # of 6 successes to the marginal grasp after it (docs/reproduce.md, "Sixteenth run"). A
+    # real arm wants both on.
     # The hand turns from its held orientation to home's along the line home (else home's
     # orientation is asked for from the line's first point).
     aside_turn_home: bool = False
