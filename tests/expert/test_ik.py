@@ -1,5 +1,4 @@
-"""ArmIK on the robot's kinematic model: paths with one orientation per point, and the
-shelf clearance of joint configurations."""
+"""solve_path on the robot's kinematic model: paths with one orientation per point."""
 
 import numpy as np
 import pytest
@@ -26,7 +25,7 @@ def test_solve_path_follows_one_orientation_per_point(ik):
     np.testing.assert_allclose(got_pos, line, atol=5e-3)
     for r, want in zip(got_rot, rots, strict=True):
         assert _angle(r, want) < 0.05
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"shape \(3, 3, 3\).*\(5, 3, 3\)"):
         solve_path(ik, home, line, rots[:3])  # neither one rotation nor one per point
 
 

@@ -216,6 +216,11 @@ def solve_path(
     for every point or one per point (N, 3, 3). Returns the joint waypoints and whether every
     point was reached."""
     rotation = np.asarray(rotation, float)
+    if rotation.shape not in ((3, 3), (len(positions), 3, 3)):
+        raise ValueError(
+            f"rotation has shape {rotation.shape}; expected (3, 3) or one per point, "
+            f"({len(positions)}, 3, 3)"
+        )
     rotations = np.broadcast_to(rotation, (len(positions), 3, 3))
     q = np.asarray(q_start, float)
     out, ok = [], True
