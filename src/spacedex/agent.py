@@ -95,6 +95,11 @@ class AgentConfig(Config):
     # rad per control step and arm joint along the place-aside's IK lines; 0 = no cap (the
     # expert's cap is 0.1).
     aside_max_joint_step: float = 0.0
+    # An abandoned removal (``not_removed``) leaves the hand in the shelf, often pressed
+    # against the blocker; the target's grasp then starts from a state no demo starts in.
+    # With this on, the agent opens the hand, pulls it straight out of the shelf and goes home
+    # first (the place-aside's pull-out and way home, without the blocker).
+    retreat_abandoned: bool = False
     # Shelf guard (not in the paper): pass every arm command through ``expert.ik.ShelfGuard``,
     # which stops it short of the shelf's boards (kinematic model of the robot and the shelf).
     shelf_guard: bool = False
@@ -355,6 +360,7 @@ class SubTaskResult:
     chunks: int = 0
     # done | done_at_limit (held when the removal budget ran out, then placed aside) |
     # not_removed | aside_failed (the episode ended during the scripted place-aside) |
+    # retreat_failed (it ended during the retreat from an abandoned removal) |
     # success | failed | mask_lost | policy_error | skipped
     outcome: str = "not_started"
     max_shelf_force: float = 0.0
@@ -583,6 +589,8 @@ class SpaceDexAgent:
                     self._place_aside(res)
                 else:
                     res.outcome = "not_removed"
+                    if cfg.retreat_abandoned:
+                        self._retreat(res)
                 return
             chunk = self._predict(tracker, view_index, task)
             res.chunks += 1
@@ -780,8 +788,7 @@ class SpaceDexAgent:
         ik = self._arm_ik(robot)
         if ik is not None:
             pos, rot = ik.site_poses(np.asarray(robot.observe()["proprio"], np.float64))
-            front_x = float(getattr(robot, "shelf_front_x", 0.38))
-            out = np.array([min(pos[0], front_x - cfg.aside_pullout_x), pos[1], pos[2] + 0.01])
+            out = self._pullout_point(robot, pos)
             # Out of the shelf, then aside, along straight lines with IK seeded step by step: a
             # joint-space blend between far-apart poses sweeps the hand and the held object
             # into the boards. Sideways at the held height first, then up or down outside the
@@ -801,21 +808,63 @@ class SpaceDexAgent:
             self._move_capped(q, res)
         opened = _with_hand(waypoints[-1], _open_hand(len(q_now)))
         self._move(opened, cfg.aside_open_steps, res, record=False)
-        home = _home(len(opened))
         if ik is not None:
-            # Back home along a line too: a joint blend from the release point swept the
-            # fingertips into the front edges of the boards (unseen trials 3, 11, 13 and 24).
-            # With aside_turn_home the hand turns to home's orientation along the way; asked for
-            # it at the first point, the IK can turn the wrist by 5 rad in one step.
-            home_pos, home_rot = ik.site_poses(home)
-            line = _line(release, home_pos, cfg.aside_step_m)
-            turn = _turn(rot, home_rot, len(line)) if cfg.aside_turn_home else home_rot
-            path, _ = solve_path(ik, opened, line, turn, iterations=8)
-            for q in path:
-                self._move_capped(_with_hand(q, opened[N_ARM:]), res)
+            self._line_home(ik, opened, release, rot, res)
+        self._blend_home(res)
+
+    def _line_home(
+        self, ik: Any, q: np.ndarray, start: np.ndarray, rot: np.ndarray, res: SubTaskResult
+    ) -> None:
+        """From joints ``q`` (site at ``start``, rotation ``rot``) along a line to home's site,
+        the hand as it is in ``q``: a joint blend from outside the shelf swept the fingertips
+        into the front edges of the boards (unseen trials 3, 11, 13 and 24). With
+        aside_turn_home the hand turns to home's orientation along the way; asked for it at the
+        first point, the IK can turn the wrist by 5 rad in one step."""
+        from spacedex.expert.ik import solve_path
+
+        home_pos, home_rot = ik.site_poses(_home(len(q)))
+        line = _line(start, home_pos, self.cfg.aside_step_m)
+        turn = _turn(rot, home_rot, len(line)) if self.cfg.aside_turn_home else home_rot
+        path, _ = solve_path(ik, q, line, turn, iterations=8)
+        for p in path:
+            self._move_capped(_with_hand(p, q[N_ARM:]), res)
+
+    def _blend_home(self, res: SubTaskResult) -> None:
         # A joint blend, not a Cartesian path, so the cap does not apply: capped, trial 69's
         # 2.6 rad blend from another elbow branch would take 41 steps instead of 20.
-        self._move(home, cfg.aside_segment_steps, res, record=False)
+        self._move(_home(len(self._last_action)), self.cfg.aside_segment_steps, res, False)
+
+    def _pullout_point(self, robot: Any, pos: np.ndarray) -> np.ndarray:
+        """In front of the shelf's open face at the site's height (1 cm up), same y."""
+        front_x = float(getattr(robot, "shelf_front_x", 0.38))
+        return np.array([min(pos[0], front_x - self.cfg.aside_pullout_x), pos[1], pos[2] + 0.01])
+
+    def _retreat(self, res: SubTaskResult) -> None:
+        """After an abandoned removal: open the hand where the arm is, pull it straight out of
+        the shelf, go home, so the target's grasp starts where its demos start."""
+        from spacedex.expert.ik import solve_path
+
+        robot = self._robot
+        measured = np.asarray(robot.observe()["proprio"], np.float64)
+        opened = _with_hand(self._last_action, _open_hand(len(measured)))
+        opened[:N_ARM] = measured[:N_ARM]
+        try:
+            self._move(opened, max(self.cfg.regrasp_open_steps, 1), res, record=False)
+            ik = self._arm_ik(robot)
+            if ik is not None:
+                pos, rot = ik.site_poses(opened)
+                out = self._pullout_point(robot, pos)
+                path, _ = solve_path(
+                    ik, opened, _line(pos, out, self.cfg.aside_step_m), rot, iterations=8
+                )
+                for p in path:
+                    self._move_capped(_with_hand(p, opened[N_ARM:]), res)
+                self._line_home(ik, _with_hand(path[-1], opened[N_ARM:]), out, rot, res)
+            self._blend_home(res)
+        except _EpisodeOver:
+            if res.outcome == "failed":
+                res.outcome = "retreat_failed"
+            raise
 
     def _move_capped(self, q_to: np.ndarray, res: SubTaskResult) -> None:
         """A straight joint move to ``q_to`` in as many control steps as keep every arm joint
