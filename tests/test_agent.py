@@ -202,6 +202,27 @@ def test_a_blocker_held_when_the_removal_budget_ends_is_still_placed_aside(polic
     assert without.subtasks[0].steps == cfg.remove_max_steps
 
 
+def test_an_abandoned_removal_retreats_home_with_the_hand_open(policy):
+    # No hold: the budget of 8 steps abandons the removal; with retreat_abandoned the hand
+    # opens where the arm is, pulls straight out of the shelf and ends at home.
+    e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=150, collision_force_n=1e9))
+    cfg = AgentConfig(planner="cpu", max_backoffs=0, remove_max_steps=8, retreat_abandoned=True)
+    try:
+        robot = InjectedHold(e, at=10**6)  # never reports a hold
+        robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+        result = SpaceDexAgent(policy, cfg).run(robot, seed=0)
+    finally:
+        e.close()
+    removal, target = result.subtasks[0], result.subtasks[-1]
+    assert removal.outcome == "not_removed", removal
+    assert removal.steps > cfg.remove_max_steps + cfg.regrasp_open_steps
+    actions = np.stack(robot.actions)
+    opened = actions[cfg.remove_max_steps + cfg.regrasp_open_steps - 1]
+    np.testing.assert_allclose(opened[7:], home_qpos()[7:], atol=1e-9)  # hand open first
+    np.testing.assert_allclose(actions[removal.steps - 1], home_qpos(), atol=1e-9)
+    assert target.outcome not in ("not_started", "skipped")
+
+
 def test_a_removal_that_ends_during_the_scripted_place_aside_says_so(policy):
     # The hold is reported at step 2, the budget ends the removal at 8, and the trial's 40
     # steps run out during the place-aside (about 100 steps): not the policy's failure.

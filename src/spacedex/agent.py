@@ -809,22 +809,28 @@ class SpaceDexAgent:
         opened = _with_hand(waypoints[-1], _open_hand(len(q_now)))
         self._move(opened, cfg.aside_open_steps, res, record=False)
         if ik is not None:
-            self._line_home(ik, opened, release, rot, res)
+            self._line_home(ik, opened, release, rot, res, cfg.aside_turn_home)
         self._blend_home(res)
 
     def _line_home(
-        self, ik: Any, q: np.ndarray, start: np.ndarray, rot: np.ndarray, res: SubTaskResult
+        self,
+        ik: Any,
+        q: np.ndarray,
+        start: np.ndarray,
+        rot: np.ndarray,
+        res: SubTaskResult,
+        turn: bool,
     ) -> None:
         """From joints ``q`` (site at ``start``, rotation ``rot``) along a line to home's site,
         the hand as it is in ``q``: a joint blend from outside the shelf swept the fingertips
-        into the front edges of the boards (unseen trials 3, 11, 13 and 24). With
-        aside_turn_home the hand turns to home's orientation along the way; asked for it at the
-        first point, the IK can turn the wrist by 5 rad in one step."""
+        into the front edges of the boards (unseen trials 3, 11, 13 and 24). With ``turn`` the
+        hand turns to home's orientation along the way; asked for it at the first point, the
+        IK can turn the wrist by 5 rad in one step."""
         from spacedex.expert.ik import solve_path
 
         home_pos, home_rot = ik.site_poses(_home(len(q)))
         line = _line(start, home_pos, self.cfg.aside_step_m)
-        turn = _turn(rot, home_rot, len(line)) if self.cfg.aside_turn_home else home_rot
+        turn = _turn(rot, home_rot, len(line)) if turn else home_rot
         path, _ = solve_path(ik, q, line, turn, iterations=8)
         for p in path:
             self._move_capped(_with_hand(p, q[N_ARM:]), res)
@@ -859,7 +865,10 @@ class SpaceDexAgent:
                 )
                 for p in path:
                     self._move_capped(_with_hand(p, opened[N_ARM:]), res)
-                self._line_home(ik, _with_hand(path[-1], opened[N_ARM:]), out, rot, res)
+                # Always turning: 12 cm out, the fingertips are still at the boards' front
+                # edges, and a wrist turned at once struck them (unseen trial 0).
+                q_out = _with_hand(path[-1], opened[N_ARM:])
+                self._line_home(ik, q_out, out, rot, res, turn=True)
             self._blend_home(res)
         except _EpisodeOver:
             if res.outcome == "failed":
