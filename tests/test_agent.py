@@ -197,16 +197,18 @@ def test_a_blocker_held_when_the_removal_budget_ends_is_still_placed_aside(polic
     lines = slice(cfg.remove_max_steps - 1, removal.steps - cfg.aside_segment_steps)
     aside = np.stack(held.actions[lines])[:, :7]
     assert np.abs(np.diff(aside, axis=0)).max() <= cfg.aside_max_joint_step + 1e-9
-    # Without a hold the budget ends the removal as before, and the target's grasp begins.
+    # Without a hold the budget ends the removal (then the retreat), and the target's grasp
+    # begins.
     assert without.subtasks[0].outcome == "not_removed"
-    assert without.subtasks[0].steps == cfg.remove_max_steps
+    assert without.subtasks[0].steps > cfg.remove_max_steps
+    assert without.subtasks[-1].outcome not in ("not_started", "skipped")
 
 
 def test_an_abandoned_removal_retreats_home_with_the_hand_open(policy):
     # No hold: the budget of 8 steps abandons the removal; with retreat_abandoned the hand
     # opens where the arm is, pulls straight out of the shelf and ends at home.
     e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=150, collision_force_n=1e9))
-    cfg = AgentConfig(planner="cpu", max_backoffs=0, remove_max_steps=8, retreat_abandoned=True)
+    cfg = AgentConfig(planner="cpu", max_backoffs=0, remove_max_steps=8)  # retreat: default
     try:
         robot = InjectedHold(e, at=10**6)  # never reports a hold
         robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())

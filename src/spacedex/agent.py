@@ -95,11 +95,13 @@ class AgentConfig(Config):
     # rad per control step and arm joint along the place-aside's IK lines; 0 = no cap (the
     # expert's cap is 0.1).
     aside_max_joint_step: float = 0.0
-    # An abandoned removal (``not_removed``) leaves the hand in the shelf, often pressed
-    # against the blocker; the target's grasp then starts from a state no demo starts in.
-    # With this on, the agent opens the hand, pulls it straight out of the shelf and goes home
-    # first (the place-aside's pull-out and way home, without the blocker).
-    retreat_abandoned: bool = False
+    # An abandoned removal (``not_removed``) leaves the hand in the shelf, often at the
+    # blocker, and the target's grasp then starts from a state no demo starts in. On, the
+    # agent opens the hand, pulls it straight out of the shelf and goes home first. On the
+    # shipped model's abandoned removals (18 unseen trials at policy seed 0, 11 at seed 1) it
+    # won 5 trials and lost 2, and the 9 strikes in the grasp's first 5 steps went
+    # (docs/reproduce.md, "Seventeenth run").
+    retreat_abandoned: bool = True
     # Shelf guard (not in the paper): pass every arm command through ``expert.ik.ShelfGuard``,
     # which stops it short of the shelf's boards (kinematic model of the robot and the shelf).
     shelf_guard: bool = False
