@@ -99,8 +99,8 @@ class AgentConfig(Config):
     # blocker, and the target's grasp then starts from a state no demo starts in. On, the
     # agent opens the hand, pulls it straight out of the shelf and goes home first. On the
     # shipped model's abandoned removals (18 unseen trials at policy seed 0, 11 at seed 1) it
-    # won 5 trials and lost 2, and no grasp struck the shelf in its first 10 steps any more
-    # (10 did before; docs/reproduce.md, "Seventeenth run").
+    # won 5 trials and lost 2, and none of its retreats struck the shelf (docs/reproduce.md,
+    # "Seventeenth run").
     retreat_abandoned: bool = True
     # Shelf guard (not in the paper): pass every arm command through ``expert.ik.ShelfGuard``,
     # which stops it short of the shelf's boards (kinematic model of the robot and the shelf).
