@@ -21,6 +21,7 @@ from spacedex.errors import InputError
 from spacedex.evaluation.policies import load_eval_policy
 from spacedex.evaluation.seeds import trial_spec
 from spacedex.evaluation.trial import run_trial
+from spacedex.expert.ik import ArmIK
 from spacedex.sim.config import SimConfig
 from spacedex.sim.env import TieredShelfGraspEnv
 from spacedex.sim.robot import home_qpos
@@ -204,24 +205,51 @@ def test_a_blocker_held_when_the_removal_budget_ends_is_still_placed_aside(polic
     assert without.subtasks[-1].outcome not in ("not_started", "skipped")
 
 
-def test_an_abandoned_removal_retreats_home_with_the_hand_open(policy):
-    # No hold: the budget of 8 steps abandons the removal; with retreat_abandoned the hand
-    # opens where the arm is, pulls straight out of the shelf and ends at home.
-    e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=150, collision_force_n=1e9))
-    cfg = AgentConfig(planner="cpu", max_backoffs=0, remove_max_steps=8)  # retreat: default
+class Reach:
+    """A controller that only ever asks for one joint target (no learning, for the agent's
+    own motions)."""
+
+    def __init__(self, q: np.ndarray) -> None:
+        self.q = np.asarray(q, float)
+
+    def predict_chunk(self, obs):
+        return np.tile(self.q, (16, 1))
+
+
+def test_an_abandoned_removal_retreats_home_with_the_hand_open():
+    # The controller reaches the hand 30 cm forward, to the shelf's front, and never lifts the
+    # blocker: the budget of 40 steps abandons the removal. The hand opens where the arm is,
+    # pulls straight back out of the shelf and ends at home.
+    e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=200, collision_force_n=1e9))
+    cfg = AgentConfig(planner="cpu", max_backoffs=0, remove_max_steps=40)  # retreat: default
     try:
         robot = InjectedHold(e, at=10**6)  # never reports a hold
         robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
-        result = SpaceDexAgent(policy, cfg).run(robot, seed=0)
+        ik = ArmIK()
+        home = home_qpos()
+        _, rot = ik.site_poses(home)
+        reach = ik.solve(home, np.array([0.30, -0.10, 0.60]), rot).q
+        reach[7:] += 0.4  # fingers half closed, as at a blocker
+        result = SpaceDexAgent(Reach(reach), cfg).run(robot, seed=0)
     finally:
         e.close()
     removal, target = result.subtasks[0], result.subtasks[-1]
     assert removal.outcome == "not_removed", removal
-    assert removal.steps > cfg.remove_max_steps + cfg.regrasp_open_steps
     actions = np.stack(robot.actions)
-    opened = actions[cfg.remove_max_steps + cfg.regrasp_open_steps - 1]
+    first = cfg.remove_max_steps + cfg.regrasp_open_steps  # the first pull-out command
+    opened = actions[first - 1]
     np.testing.assert_allclose(opened[7:], home_qpos()[7:], atol=1e-9)  # hand open first
-    np.testing.assert_allclose(actions[removal.steps - 1], home_qpos(), atol=1e-9)
+    # Then straight back out: the commanded grasp site keeps its y and height (1 cm up)
+    # until it is aside_pullout_x in front of the shelf.
+    start = ik.site_poses(opened)[0]
+    front = robot.shelf_front_x - cfg.aside_pullout_x
+    assert start[0] > front + 0.02, start  # the reach got the hand forward
+    n = int(np.ceil(np.linalg.norm([start[0] - front, 0.01]) / cfg.aside_step_m))
+    sites = ik.site_poses(actions[first : first + n])[0]
+    assert np.all(np.diff(sites[:, 0]) < 0) and sites[-1, 0] == pytest.approx(front, abs=5e-3)
+    np.testing.assert_allclose(sites[:, 1], start[1], atol=5e-3)
+    assert np.all(np.abs(sites[:, 2] - start[2]) < 0.015)
+    np.testing.assert_allclose(actions[removal.steps - 1], home, atol=1e-9)
     assert target.outcome not in ("not_started", "skipped")
 
 

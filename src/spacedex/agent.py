@@ -840,7 +840,8 @@ class SpaceDexAgent:
     def _blend_home(self, res: SubTaskResult) -> None:
         # A joint blend, not a Cartesian path, so the cap does not apply: capped, trial 69's
         # 2.6 rad blend from another elbow branch would take 41 steps instead of 20.
-        self._move(_home(len(self._last_action)), self.cfg.aside_segment_steps, res, False)
+        home = _home(len(self._last_action))
+        self._move(home, self.cfg.aside_segment_steps, res, record=False)
 
     def _pullout_point(self, robot: Any, pos: np.ndarray) -> np.ndarray:
         """In front of the shelf's open face at the site's height (1 cm up), same y."""
