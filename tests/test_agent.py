@@ -420,7 +420,9 @@ def test_a_goal_vector_policy_is_told_each_subtasks_goal(env):
     u = env.unwrapped
     start = {o.name: (u.data.xipos[b].copy(), o) for o, b in
              zip(u.world.scene.objects, u.world.object_body_ids, strict=True)}  # fmt: skip
-    SpaceDexAgent(Spy(), AgentConfig(planner="cpu", remove_max_steps=4)).run(robot, seed=1)
+    # No retreat: it would spend the short episode's steps before the target's sub-task.
+    cfg = AgentConfig(planner="cpu", remove_max_steps=4, retreat_abandoned=False)
+    SpaceDexAgent(Spy(), cfg).run(robot, seed=1)
     names = list(dict.fromkeys(name for name, _ in seen))
     assert len(names) >= 2  # a blocker, then the target
     for name in names:
