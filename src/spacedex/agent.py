@@ -39,6 +39,7 @@ the simulator's own events decide the *outcome* of a trial, never the agent's be
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import inspect
 import time
@@ -772,12 +773,18 @@ class SpaceDexAgent:
     # -- place aside ----------------------------------------------------------------------
     def _place_aside(self, res: SubTaskResult) -> None:
         """Pull the held blocker straight out, swing beside the shelf, release, go home."""
-        try:
+        with self._scripted(res, "aside_failed"):
             self._scripted_place_aside(res)
+
+    @contextlib.contextmanager
+    def _scripted(self, res: SubTaskResult, outcome: str):
+        """A scripted motion: a trial that ends during it is ``outcome``, told apart from the
+        policy's own ``failed``."""
+        try:
+            yield
         except _EpisodeOver:
-            # Told apart from the policy's own failures: this motion is scripted, not learned.
             if res.outcome == "failed":
-                res.outcome = "aside_failed"
+                res.outcome = outcome
             raise
 
     def _scripted_place_aside(self, res: SubTaskResult) -> None:
@@ -828,14 +835,22 @@ class SpaceDexAgent:
         into the front edges of the boards (unseen trials 3, 11, 13 and 24). With ``turn`` the
         hand turns to home's orientation along the way; asked for it at the first point, the
         IK can turn the wrist by 5 rad in one step."""
-        from spacedex.expert.ik import solve_path
-
         home_pos, home_rot = ik.site_poses(_home(len(q)))
         line = _line(start, home_pos, self.cfg.aside_step_m)
-        turn = _turn(rot, home_rot, len(line)) if turn else home_rot
-        path, _ = solve_path(ik, q, line, turn, iterations=8)
+        self._follow_line(ik, q, line, _turn(rot, home_rot, len(line)) if turn else home_rot, res)
+
+    def _follow_line(
+        self, ik: Any, q: np.ndarray, line: np.ndarray, rot: np.ndarray, res: SubTaskResult
+    ) -> np.ndarray:
+        """Move along ``line`` (site positions) with IK seeded step by step from joints ``q``,
+        the hand as it is in ``q``; returns the joints of the line's end."""
+        from spacedex.expert.ik import solve_path
+
+        path, _ = solve_path(ik, q, line, rot, iterations=8)
+        path = [_with_hand(p, q[N_ARM:]) for p in path]
         for p in path:
-            self._move_capped(_with_hand(p, q[N_ARM:]), res)
+            self._move_capped(p, res)
+        return path[-1]
 
     def _blend_home(self, res: SubTaskResult) -> None:
         # A joint blend, not a Cartesian path, so the cap does not apply: capped, trial 69's
@@ -851,32 +866,21 @@ class SpaceDexAgent:
     def _retreat(self, res: SubTaskResult) -> None:
         """After an abandoned removal: open the hand where the arm is, pull it straight out of
         the shelf, go home, so the target's grasp starts where its demos start."""
-        from spacedex.expert.ik import solve_path
-
         robot = self._robot
         measured = np.asarray(robot.observe()["proprio"], np.float64)
-        opened = _with_hand(self._last_action, _open_hand(len(measured)))
-        opened[:N_ARM] = measured[:N_ARM]
-        try:
+        opened = _with_hand(measured, _open_hand(len(measured)))
+        with self._scripted(res, "retreat_failed"):
             self._move(opened, max(self.cfg.regrasp_open_steps, 1), res, record=False)
             ik = self._arm_ik(robot)
             if ik is not None:
                 pos, rot = ik.site_poses(opened)
                 out = self._pullout_point(robot, pos)
-                path, _ = solve_path(
-                    ik, opened, _line(pos, out, self.cfg.aside_step_m), rot, iterations=8
-                )
-                for p in path:
-                    self._move_capped(_with_hand(p, opened[N_ARM:]), res)
+                line = _line(pos, out, self.cfg.aside_step_m)
+                q_out = self._follow_line(ik, opened, line, rot, res)
                 # Always turning: 12 cm out, the fingertips are still at the boards' front
                 # edges, and a wrist turned at once struck them (unseen trial 0).
-                q_out = _with_hand(path[-1], opened[N_ARM:])
                 self._line_home(ik, q_out, out, rot, res, turn=True)
             self._blend_home(res)
-        except _EpisodeOver:
-            if res.outcome == "failed":
-                res.outcome = "retreat_failed"
-            raise
 
     def _move_capped(self, q_to: np.ndarray, res: SubTaskResult) -> None:
         """A straight joint move to ``q_to`` in as many control steps as keep every arm joint
