@@ -402,10 +402,12 @@ def test_the_shelf_guard_needs_a_robot_that_names_its_shelf(env, policy):
 
 def test_a_goal_vector_policy_is_told_each_subtasks_goal(env):
     """Measured once per sub-task from depth and the tracked mask: the blocker's, then the
-    target's point (near its centre) and category."""
+    target's point (near its centre), category and (``goal_shelf``) the floor of its bay."""
     from spacedex.data.schema import CATEGORIES
+    from spacedex.sim.shelf import get_variant
 
-    goal_policy = load_eval_policy("random:cpu", {**TINY, "goal_vector": True}, env)
+    overrides = {**TINY, "goal_vector": True, "goal_shelf": True}
+    goal_policy = load_eval_policy("random:cpu", overrides, env)
     seen: list[tuple[str, np.ndarray]] = []
 
     class Spy:
@@ -431,3 +433,5 @@ def test_a_goal_vector_policy_is_told_each_subtasks_goal(env):
         centre, obj = start[name]
         assert np.linalg.norm(goals[0][:3] - centre) < 0.08
         assert goals[0][7 + CATEGORIES.index(obj.category)] == 1
+        lip = get_variant(u.world.scene.shelf_variant).lip_height
+        assert goals[0][11] == pytest.approx(u.world.shelf.layer(obj.layer).board_top_z + lip)

@@ -447,6 +447,7 @@ class SpaceDexAgent:
         # A goal-vector policy is told, once per sub-task, what depth and the planner's mask
         # say of its goal (spacedex.perception.goal).
         self.needs_goal = bool(getattr(pcfg, "goal_vector", False))
+        self.goal_shelf = bool(getattr(pcfg, "goal_shelf", False))
         self._goal: np.ndarray | None = None
         self._ik: Any | None = None
         self._ik_variant: str | None = None
@@ -649,10 +650,16 @@ class SpaceDexAgent:
 
         if not hasattr(self._robot, "head_depth"):
             raise InputError("a goal-vector policy needs a robot with head_depth(view)")
+        shelf = None
+        if self.goal_shelf:
+            robot = self._robot
+            if getattr(robot, "shelf_variant", None) is None:
+                raise InputError("a goal_shelf policy needs a robot that reports its shelf_variant")
+            shelf = (robot.shelf_variant, float(getattr(robot, "shelf_front_x", 0.38)))
         depth, camera = self._robot.head_depth(task.view)
         if not np.asarray(tracker.mask).any():
             return None
-        return goal_vector(depth, tracker.mask, camera, task.object)
+        return goal_vector(depth, tracker.mask, camera, task.object, shelf=shelf)
 
     def _predict(self, tracker: _MaskFeed, view_index: int, task: Any) -> np.ndarray:
         obs = self._robot.observe()

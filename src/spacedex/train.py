@@ -200,7 +200,11 @@ def train(
         # others read its cache instead of rebuilding the scenes again.
         with accelerator.main_process_first():
             goals = episode_goals(
-                dataset.reader, dataset.episode_ids, dataset.views, progress and main_proc
+                dataset.reader,
+                dataset.episode_ids,
+                dataset.views,
+                progress and main_proc,
+                shelf=cfg.policy.goal_shelf,
             )
         dataset.set_goals(goals)
         stats = {

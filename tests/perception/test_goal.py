@@ -7,7 +7,14 @@ import pytest
 
 from spacedex.errors import InputError
 from spacedex.perception.depth import mask_geometry_3d
-from spacedex.perception.goal import GOAL_DIM, GOAL_FIELDS, HeadCamera, goal_vector
+from spacedex.perception.goal import (
+    GOAL_DIM,
+    GOAL_FIELDS,
+    SHELF_FIELDS,
+    HeadCamera,
+    goal_vector,
+    shelf_fields,
+)
 from spacedex.sim.objects import REGISTRY, category_of_name
 
 # Looking along +x from the origin, image up = +z (MuJoCo camera axes: right, up, backwards).
@@ -54,3 +61,30 @@ def test_bad_depth_is_refused() -> None:
         goal_vector(depth, mask, ALONG_X, "cuboid")
     with pytest.raises(InputError, match="empty"):
         goal_vector(np.ones((8, 8)), ~mask, ALONG_X, "cuboid")
+
+
+def test_shelf_fields_name_the_bay_the_point_is_in() -> None:
+    front = 0.38
+    # steel_lipped: 25 mm boards, a 20 mm lip, walls 20 mm inside its 0.90 m width.
+    lipped = shelf_fields("steel_lipped", front, np.array([0.5, 0.0, 0.6]))
+    np.testing.assert_allclose(lipped, [0.55 + 0.02, 0.80 - 0.025, -0.43, 0.43])
+    # walnut_divided: no lip, a 16 mm divider splits every layer in two.
+    for y, bay in ((0.1, [0.008, 0.402]), (-0.1, [-0.402, -0.008])):
+        got = shelf_fields("walnut_divided", front, np.array([0.5, y, 0.35]))
+        np.testing.assert_allclose(got, [0.30, 0.55 - 0.022, *bay])
+    # A point on the divider itself, or under the lowest board, still gets a bay.
+    on_divider = shelf_fields("walnut_divided", front, np.array([0.5, 0.0, 0.2]))
+    assert on_divider[0] == pytest.approx(0.30)
+    assert abs(on_divider[2:]).min() == pytest.approx(0.008)  # one side of the divider
+    with pytest.raises(InputError, match="unknown shelf variant 'pine'"):
+        shelf_fields("pine", front, np.zeros(3))
+
+
+def test_the_shelf_fields_extend_the_goal_vector() -> None:
+    depth, mask = np.full((64, 64), 1.0), np.zeros((64, 64), bool)
+    mask[20:40, 20:40] = True
+    plain = goal_vector(depth, mask, ALONG_X, "cuboid")
+    full = goal_vector(depth, mask, ALONG_X, "cuboid", shelf=("oak_plain", 0.38))
+    assert full.shape == (GOAL_DIM + len(SHELF_FIELDS),) and full.dtype == np.float32
+    np.testing.assert_array_equal(full[:GOAL_DIM], plain)
+    np.testing.assert_allclose(full[GOAL_DIM:], shelf_fields("oak_plain", 0.38, plain[:3]))

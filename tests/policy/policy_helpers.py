@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy import PolicyConfig, SpaceDexPolicy, cpu_config
 
 # The paper's inputs and joint-space chunks instead of the cpu preset's goal vector and site
@@ -47,7 +46,7 @@ def fake_stats(cfg: PolicyConfig, seed: int = 0) -> dict[str, torch.Tensor]:
         ("action_delta", cfg.action_dim),
         ("action_site", cfg.chunk_dim),
         ("action_goal_site", cfg.chunk_dim),
-        ("goal", GOAL_DIM),
+        ("goal", cfg.goal_dim),
     ):
         lo = -1 - torch.rand(n, generator=g)
         hi = 1 + torch.rand(n, generator=g)
@@ -78,9 +77,10 @@ def make_obs(cfg: PolicyConfig, size: int = 32, batch: int | None = None, seed: 
         "view": 1 if batch is None else np.ones(batch, dtype=np.int64),
     }
     if cfg.goal_vector:  # a point 40-60 cm ahead, a few cm across, a one-hot category
-        goal = np.concatenate(
-            [rng.uniform(0.4, 0.6, (*lead, 7)), np.eye(4)[rng.integers(0, 4, lead)]], -1
-        )
+        parts = [rng.uniform(0.4, 0.6, (*lead, 7)), np.eye(4)[rng.integers(0, 4, lead)]]
+        if cfg.goal_shelf:  # floor, ceiling, bay y limits
+            parts.append(np.broadcast_to([0.57, 0.775, -0.43, 0.43], (*lead, 4)))
+        goal = np.concatenate(parts, -1)
         obs["goal"] = goal.astype(np.float32)
     return obs
 
@@ -99,6 +99,8 @@ def make_batch(
         "view": torch.randint(0, 3, (b,), generator=g),
         "action": torch.rand(b, cfg.horizon, cfg.action_dim, generator=g) * 2 - 1,
         **(
-            {"goal": torch.rand(b, t, GOAL_DIM, generator=g) * 0.2 + 0.4} if cfg.goal_vector else {}
+            {"goal": torch.rand(b, t, cfg.goal_dim, generator=g) * 0.2 + 0.4}
+            if cfg.goal_vector
+            else {}
         ),
     }

@@ -38,6 +38,39 @@ def test_the_perceived_goal_sits_on_its_board(env) -> None:
         env.unwrapped.head_camera("back")
 
 
+def test_the_shelf_fields_are_the_bay_the_goal_stands_in(env) -> None:
+    """Told the scene's shelf, the goal vector names the board under the goal (plus the lip
+    the hand enters over), the board above it and a bay that holds the goal's centre."""
+    from spacedex.sim.shelf import get_variant
+
+    for seed in (0, 1, 2):
+        start_first_subtask(env, seed, "train")
+        u = env.unwrapped
+        goal = u.world.scene.objects[u.goal_index]
+        layer = u.world.shelf.layer(goal.layer)
+        lip = get_variant(u.world.scene.shelf_variant).lip_height
+        g = G.measure_goal(env, None, 64, shelf=True)
+        np.testing.assert_array_equal(g[:GOAL_DIM], G.measure_goal(env, None, 64))
+        floor, ceiling, y_min, y_max = g[GOAL_DIM:]
+        assert floor == pytest.approx(layer.board_top_z + lip)
+        assert ceiling == pytest.approx(layer.ceiling_bottom_z)
+        assert y_min < target_state(env)[1] < y_max
+
+
+def test_a_goal_shelf_policy_needs_the_longer_goal() -> None:
+    from spacedex.errors import ConfigError
+    from spacedex.policy.config import PolicyConfig
+
+    policy = make_tiny_policy(goal_vector=True, goal_shelf=True, action_frame="site")
+    obs = make_obs(policy.cfg)
+    assert obs["goal"].shape == (GOAL_DIM + 4,) == (policy.cfg.goal_dim,)
+    assert policy.predict_chunk(obs, seed=0).shape == (8, 22)
+    with pytest.raises(InputError, match=r"observation\['goal'\] has shape \(11,\)"):
+        policy.predict_chunk({**obs, "goal": obs["goal"][:GOAL_DIM]}, seed=0)
+    with pytest.raises(ConfigError, match="goal_shelf=true needs goal_vector=true"):
+        PolicyConfig(goal_vector=False, goal_shelf=True)
+
+
 def test_episode_goals_are_measured_once_per_episode_and_view(demos, monkeypatch) -> None:
     reader = DatasetReader(demos)
     episodes, views = np.array([0, 1]), np.array([1, 1])
@@ -51,6 +84,8 @@ def test_episode_goals_are_measured_once_per_episode_and_view(demos, monkeypatch
     np.testing.assert_array_equal(G.episode_goals(reader, episodes, views), first)
     with pytest.raises(AssertionError, match="rebuilt"):
         G.episode_goals(reader, np.array([0]), np.array([2]))  # another view: measured anew
+    with pytest.raises(AssertionError, match="rebuilt"):
+        G.episode_goals(reader, episodes, views, shelf=True)  # a longer vector: measured anew
 
 
 def test_samples_carry_their_episodes_goal_and_stats_use_its_point(demos) -> None:
@@ -98,12 +133,14 @@ def test_training_measures_the_goals_and_saves_a_policy_that_acts(demos, tmp_pat
     sizes = dict(image_size=28, vision_width=32, vision_layers=1, vision_heads=2, mask_channels=8,
                  d_model=32, xattn_heads=2, dit_layers=1, dit_heads=2, wrist_layers=1, horizon=8,
                  n_action_steps=4, num_inference_steps=2, goal_vector="true",
-                 action_frame="site", include_failures="true", adaln_lowdim="true")  # fmt: skip
+                 action_frame="site", include_failures="true", adaln_lowdim="true",
+                 goal_shelf="true")  # fmt: skip
     sets = [f"policy.{k}={v}" for k, v in sizes.items()] + ["batch_size=4", "num_threads=1"]
     cfg = build_config("cpu", parse_overrides(sets), max_steps=2)
     train(cfg, demos, tmp_path / "run", progress=False)
     policy = load_policy(tmp_path / "run")
     assert policy.cfg.goal_vector and (demos / "goal_vectors.json").is_file()
+    assert policy.cfg.goal_dim == GOAL_DIM + 4
     assert policy.predict_chunk(make_obs(policy.cfg), seed=1).shape == (8, 22)
 
 

@@ -4,7 +4,8 @@ A dataset stores images, masks and joints, not depth. A scene is a pure function
 and split (docs/world.md), so the goal vector of an episode's first frame is measured on the
 rebuilt scene: the depth image of the episode's training view, the mask stored in the dataset
 for that view (what the policy sees), and the goal's name. The vectors are kept in
-``DIR/goal_vectors.json`` by (episode, view, seed) and only missing ones are measured.
+``DIR/goal_vectors.json`` by (episode, view, seed, with or without the shelf fields) and only
+missing ones are measured.
 """
 
 from __future__ import annotations
@@ -35,19 +36,20 @@ def episode_goals(
     episodes: np.ndarray,
     views: np.ndarray,
     progress: bool = False,
+    shelf: bool = False,
 ) -> np.ndarray:
-    """(len(episodes), GOAL_DIM) float32: the goal vector of each episode's first frame in
-    its view ``views[k]`` (an index of HEAD_CAMERAS)."""
+    """(len(episodes), goal_dim(shelf)) float32: the goal vector of each episode's first frame
+    in its view ``views[k]`` (an index of HEAD_CAMERAS), with the shelf fields if ``shelf``."""
     from tqdm import tqdm
 
-    from spacedex.perception.goal import GOAL_DIM
+    from spacedex.perception.goal import goal_dim
 
     r = reader if isinstance(reader, DatasetReader) else DatasetReader(reader)
     path = r.directory / GOALS_NAME
     known = _load(path)
 
     def key(e: int, v: int) -> str:  # the seed too: a recollected dataset misses the cache
-        return f"{int(e)}/{int(v)}/{r.episodes[int(e)]['seed']}"
+        return f"{int(e)}/{int(v)}/{r.episodes[int(e)]['seed']}" + ("/shelf" if shelf else "")
 
     todo = [(e, v) for e, v in zip(episodes, views, strict=True) if key(e, v) not in known]
     if todo:
@@ -58,18 +60,22 @@ def episode_goals(
             ):
                 rebuild_first_frame(env, r, int(e))
                 mask = r.read("head_mask", (r.episode_range(int(e))[0], int(v)), int(e))
-                known[key(e, v)] = measure_goal(env, int(v), r.image_size, mask).tolist()
+                goal = measure_goal(env, int(v), r.image_size, mask, shelf=shelf)
+                known[key(e, v)] = goal.tolist()
                 if i % SAVE_EVERY == 0 or i == len(todo):  # a killed run keeps what it measured
-                    atomic_write_json(path, {"goal_fields": GOAL_DIM, "goals": known})
+                    atomic_write_json(path, {"goal_fields": goal_dim(shelf), "goals": known})
         finally:
             env.close()
     return np.asarray([known[key(e, v)] for e, v in zip(episodes, views, strict=True)], np.float32)
 
 
-def measure_goal(env, view: int | None, size: int, mask: np.ndarray | None = None) -> np.ndarray:
-    """(GOAL_DIM,) the goal vector of ``env``'s current goal in head view ``view`` (an index
-    of HEAD_CAMERAS; None: the view where the goal's mask is largest) on a ``size``-pixel depth
-    image, with ``mask`` (default: the goal's segmentation at that size)."""
+def measure_goal(
+    env, view: int | None, size: int, mask: np.ndarray | None = None, shelf: bool = False
+) -> np.ndarray:
+    """(goal_dim(shelf),) the goal vector of ``env``'s current goal in head view ``view`` (an
+    index of HEAD_CAMERAS; None: the view where the goal's mask is largest) on a ``size``-pixel
+    depth image, with ``mask`` (default: the goal's segmentation at that size), and with the
+    shelf fields of the scene's shelf if ``shelf``."""
     from spacedex.perception.goal import goal_vector
     from spacedex.sim.cameras import CameraRig
     from spacedex.sim.config import HEAD_CAMERAS
@@ -89,7 +95,8 @@ def measure_goal(env, view: int | None, size: int, mask: np.ndarray | None = Non
             mask = rig.segmentation(u.data, cam) == u.goal_index
     finally:
         rig.close()
-    return goal_vector(depth, mask, u.head_camera(cam), u.goal)
+    bay = (u.world.scene.shelf_variant, float(u.cfg.shelf_front_x)) if shelf else None
+    return goal_vector(depth, mask, u.head_camera(cam), u.goal, shelf=bay)
 
 
 def _rebuild_env():

@@ -260,8 +260,10 @@ def joint_limit_stats(env: Any, cfg: Any) -> dict[str, Any]:
         np.float32
     )
     # Goal vectors: two metres around the robot, sizes up to 20 cm, 0/1 categories.
-    goal_hi = np.array([2, 2, 2, 0.2, 0.2, 2, 2, 1, 1, 1, 1], np.float32)
-    goal_lo = np.array([-2, -2, 0, 0, 0, 0, 0, 0, 0, 0, 0], np.float32)
+    # The shelf fields (goal_shelf): heights up to 2 m, bay limits a metre either side.
+    goal_hi = np.array([2, 2, 2, 0.2, 0.2, 2, 2, 1, 1, 1, 1, 2, 2, 1, 1], np.float32)
+    goal_lo = np.array([-2, -2, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, -1, -1], np.float32)
+    goal_hi, goal_lo = goal_hi[: cfg.goal_dim], goal_lo[: cfg.goal_dim]
     for key, a, b in (
         ("action", lo, hi),
         ("action_delta", lo - hi, hi - lo),

@@ -87,7 +87,8 @@ def rollout(env, policy, seed: int, split: str, max_steps: int) -> tuple[dict, l
     if getattr(policy.cfg, "goal_vector", False):  # measured at the start, as for training
         from spacedex.data.goals import measure_goal
 
-        goal = measure_goal(env, view, obs["head_mask"].shape[-1], obs["head_mask"][view])
+        size, mask = obs["head_mask"].shape[-1], obs["head_mask"][view]
+        goal = measure_goal(env, view, size, mask, shelf=policy.cfg.goal_shelf)
     n_exec, n_obs = int(policy.cfg.n_action_steps), int(policy.cfg.n_obs_steps)
     history: collections.deque = collections.deque(maxlen=n_obs)
     snaps: list = []

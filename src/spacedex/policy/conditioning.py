@@ -28,7 +28,6 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy.attention import Attention
 from spacedex.policy.config import MASK_GEOMETRY_DIM, PolicyConfig
 from spacedex.policy.vision import VisionEncoder, mask_geometry
@@ -72,7 +71,7 @@ class ObservationEncoder(nn.Module):
         self.proprio_proj = _mlp(cfg.proprio_dim, d)
         self.tactile_proj = _mlp(cfg.tactile_dim, d) if cfg.use_tactile else None
         self.geometry_proj = _mlp(MASK_GEOMETRY_DIM, d) if cfg.mask_geometry_token else None
-        self.goal_proj = _mlp(GOAL_DIM, d) if cfg.goal_vector else None
+        self.goal_proj = _mlp(cfg.goal_dim, d) if cfg.goal_vector else None
         self.type_embed = nn.Embedding(4, d)
         self.view_embed = nn.Embedding(cfg.n_head_views, d) if cfg.view_embedding else None
         self.step_embed = nn.Parameter(torch.zeros(cfg.n_obs_steps, d))
@@ -100,7 +99,7 @@ class ObservationEncoder(nn.Module):
 
     def forward(self, obs: dict[str, torch.Tensor], head_keep: torch.Tensor) -> ObsEncoding:
         """obs: head_rgb/wrist_rgb (B, T, H, W, 3) uint8, head_mask (B, T, H, W) uint8,
-        proprio (B, T, P), tactile (B, T, 5) and goal (B, T, GOAL_DIM, goal_vector only)
+        proprio (B, T, P), tactile (B, T, 5) and goal (B, T, cfg.goal_dim, goal_vector only)
         normalised, view (B,) long.
         head_keep: (B,) bool, False where the external camera is dropped."""
         cfg = self.cfg

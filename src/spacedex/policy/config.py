@@ -11,7 +11,7 @@ import dataclasses
 
 from spacedex.config import Config, check, check_choice, check_range, register_preset
 from spacedex.data.schema import FRONT_VIEW, HEAD_VIEWS
-from spacedex.perception.goal import GOAL_DIM
+from spacedex.perception.goal import goal_dim
 from spacedex.policy.site_frame import N_ARM, N_HAND, SITE_ARM_DIM, SITE_STEP_DIM
 
 # Numbers per mask in spacedex.policy.vision.mask_geometry.
@@ -65,6 +65,11 @@ class PolicyConfig(Config):
     # token; in the site frame the chunk's positions are then taken from that point. Not in
     # the paper; on in the cpu preset.
     goal_vector: bool = False
+    # Append the shelf bay the goal point lies in, from the robot's shelf model
+    # (``perception.goal.shelf_fields``: the floor the hand enters over, lip included, the
+    # ceiling, the bay's side limits). The goal vector alone leaves the policy to guess them
+    # from 56 px images; its strikes are on these surfaces. Off in both presets.
+    goal_shelf: bool = False
     wrist_layers: int = 3  # extra transformer layers on the wrist DINOv2 tokens
     head_view: str = "selected"  # "selected": obs["view"]; "front": always the front camera
     view_embedding: bool = True
@@ -156,6 +161,10 @@ class PolicyConfig(Config):
             self.use_mask or not self.mask_geometry_token,
             "mask_geometry_token=true needs use_mask=true (the token is computed from the mask)",
         )
+        check(
+            self.goal_vector or not self.goal_shelf,
+            "goal_shelf=true needs goal_vector=true (the shelf fields extend the goal vector)",
+        )
         check_choice("head_view", self.head_view, ["selected", "front"])
         check_choice("conditioning", self.conditioning, ["wrist_xattn", "concat"])
         check_range("w_wrist", self.w_wrist, 1e-3)
@@ -202,8 +211,13 @@ class PolicyConfig(Config):
         if self.mask_geometry_token:
             per_step += MASK_GEOMETRY_DIM
         if self.goal_vector:
-            per_step += GOAL_DIM
+            per_step += self.goal_dim
         return self.n_obs_steps * per_step
+
+    @property
+    def goal_dim(self) -> int:
+        """Values of the goal vector the policy is told (with goal_vector)."""
+        return goal_dim(self.goal_shelf)
 
     @property
     def chunk_dim(self) -> int:

@@ -8,7 +8,7 @@ Deployment observation (contract with the env and the agent), one frame::
     tactile   (5,)         float   (ignored, and optional, when the policy has use_tactile=False)
     proprio   (22,)        float
     view      int                  selected head view (ignored by head_view="front" policies)
-    goal      (GOAL_DIM,)  float   the goal vector of spacedex.perception.goal (goal_vector
+    goal      (cfg.goal_dim,) float the goal vector of spacedex.perception.goal (goal_vector
                                    policies only), measured at the sub-task's start
 
 With n_obs_steps = T > 1 every array gains a leading T axis (oldest first); a batch adds a
@@ -24,7 +24,6 @@ import numpy as np
 import torch
 
 from spacedex.errors import InputError
-from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy.config import FRONT_VIEW, PolicyConfig
 
 
@@ -40,7 +39,7 @@ def _spec(cfg: PolicyConfig) -> dict[str, tuple[int, ...]]:
     if cfg.use_tactile:
         spec["tactile"] = (cfg.tactile_dim,)
     if cfg.goal_vector:
-        spec["goal"] = (GOAL_DIM,)
+        spec["goal"] = (cfg.goal_dim,)
     return spec
 
 

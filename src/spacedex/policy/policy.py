@@ -22,7 +22,6 @@ from torch import nn
 
 from spacedex.errors import InputError
 from spacedex.io import atomic_directory, atomic_write_json
-from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy.conditioning import ObsEncoding, ObservationEncoder
 from spacedex.policy.config import PolicyConfig
 from spacedex.policy.dit import DiT
@@ -51,7 +50,7 @@ class SpaceDexPolicy(nn.Module):
         self.head = make_head(cfg)
         dims = {"action": cfg.chunk_dim, "proprio": cfg.proprio_dim, "tactile": cfg.tactile_dim}
         if cfg.goal_vector:
-            dims["goal"] = GOAL_DIM
+            dims["goal"] = cfg.goal_dim
         self.normalizer = Normalizer(dims, cfg.normalization)
         self.scheduler = self.make_scheduler(cfg)
         # "site" frame: the robot's grasp-site kinematics, built on first use. Free IK: the
