@@ -652,10 +652,8 @@ class SpaceDexAgent:
             raise InputError("a goal-vector policy needs a robot with head_depth(view)")
         shelf = None
         if self.goal_shelf:
-            robot = self._robot
-            if getattr(robot, "shelf_variant", None) is None:
-                raise InputError("a goal_shelf policy needs a robot that reports its shelf_variant")
-            shelf = (robot.shelf_variant, float(getattr(robot, "shelf_front_x", 0.38)))
+            variant = _shelf_variant(self._robot, "a goal_shelf policy")
+            shelf = (variant, _shelf_front_x(self._robot))
         depth, camera = self._robot.head_depth(task.view)
         if not np.asarray(tracker.mask).any():
             return None
@@ -867,7 +865,7 @@ class SpaceDexAgent:
 
     def _pullout_point(self, robot: Any, pos: np.ndarray) -> np.ndarray:
         """In front of the shelf's open face at the site's height (1 cm up), same y."""
-        front_x = float(getattr(robot, "shelf_front_x", 0.38))
+        front_x = _shelf_front_x(robot)
         return np.array([min(pos[0], front_x - self.cfg.aside_pullout_x), pos[1], pos[2] + 0.01])
 
     def _retreat(self, res: SubTaskResult) -> None:
@@ -899,12 +897,7 @@ class SpaceDexAgent:
             self._step_to(q_from + (q_to - q_from) * (s / steps), res, record=False)
 
     def _shelf_guard(self, robot: Any) -> Any:
-        variant = getattr(robot, "shelf_variant", None)
-        if variant is None:
-            raise InputError(
-                f"shelf_guard=True needs a robot that reports its shelf_variant; "
-                f"{type(robot).__name__} does not"
-            )
+        variant = _shelf_variant(robot, "shelf_guard=True")
         if variant not in self._guards:
             from spacedex.expert.ik import ShelfGuard
 
@@ -955,6 +948,22 @@ class _MaskFeed:
 
     def step(self) -> None:
         self.mask = np.asarray(self.stream.tracker.track(self._image())).astype(np.uint8)
+
+
+def _shelf_variant(robot: Any, needed_by: str) -> str:
+    """The robot's shelf model; ``needed_by`` names what cannot run without it."""
+    variant = getattr(robot, "shelf_variant", None)
+    if variant is None:
+        raise InputError(
+            f"{needed_by} needs a robot that reports its shelf_variant; "
+            f"{type(robot).__name__} does not"
+        )
+    return variant
+
+
+def _shelf_front_x(robot: Any) -> float:
+    """x of the shelf's open face (the simulator's default where the robot does not say)."""
+    return float(getattr(robot, "shelf_front_x", 0.38))
 
 
 def _with_hand(q: np.ndarray, hand: np.ndarray) -> np.ndarray:

@@ -4,8 +4,8 @@ A dataset stores images, masks and joints, not depth. A scene is a pure function
 and split (docs/world.md), so the goal vector of an episode's first frame is measured on the
 rebuilt scene: the depth image of the episode's training view, the mask stored in the dataset
 for that view (what the policy sees), and the goal's name. The vectors are kept in
-``DIR/goal_vectors.json`` by (episode, view, seed, with or without the shelf fields) and only
-missing ones are measured.
+``DIR/goal_vectors.json`` by (episode, view, seed) and only missing ones are measured; a key
+ending in ``/shelf`` holds a vector with the ``SHELF_FIELDS`` appended to the ``goal_fields``.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ def episode_goals(
     in its view ``views[k]`` (an index of HEAD_CAMERAS), with the shelf fields if ``shelf``."""
     from tqdm import tqdm
 
-    from spacedex.perception.goal import goal_dim
+    from spacedex.perception.goal import GOAL_DIM
 
     r = reader if isinstance(reader, DatasetReader) else DatasetReader(reader)
     path = r.directory / GOALS_NAME
@@ -63,7 +63,7 @@ def episode_goals(
                 goal = measure_goal(env, int(v), r.image_size, mask, shelf=shelf)
                 known[key(e, v)] = goal.tolist()
                 if i % SAVE_EVERY == 0 or i == len(todo):  # a killed run keeps what it measured
-                    atomic_write_json(path, {"goal_fields": goal_dim(shelf), "goals": known})
+                    atomic_write_json(path, {"goal_fields": GOAL_DIM, "goals": known})
         finally:
             env.close()
     return np.asarray([known[key(e, v)] for e, v in zip(episodes, views, strict=True)], np.float32)

@@ -88,7 +88,7 @@ def rollout(env, policy, seed: int, split: str, max_steps: int) -> tuple[dict, l
         from spacedex.data.goals import measure_goal
 
         size, mask = obs["head_mask"].shape[-1], obs["head_mask"][view]
-        goal = measure_goal(env, view, size, mask, shelf=policy.cfg.goal_shelf)
+        goal = measure_goal(env, view, size, mask, shelf=getattr(policy.cfg, "goal_shelf", False))
     n_exec, n_obs = int(policy.cfg.n_action_steps), int(policy.cfg.n_obs_steps)
     history: collections.deque = collections.deque(maxlen=n_obs)
     snaps: list = []
