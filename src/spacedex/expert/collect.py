@@ -60,10 +60,10 @@ META_KEYS = (
 # Settings that change an episode's content: a resume must use the same values.
 RESUME_KEYS = (
     "expert", "split", "resolution", "max_steps", "recovery_fraction", "keep_failures",
-    "action_noise",
+    "action_noise", "entry_rise",
 )  # fmt: skip
 # What a resume assumes for settings that datasets collected before them do not record.
-RESUME_DEFAULTS = {"action_noise": 0.0}
+RESUME_DEFAULTS = {"action_noise": 0.0, "entry_rise": 0.0}
 NOISE_CORRELATION = 0.9  # per control step: the noise wanders over ~10 steps, like a drift
 
 
@@ -81,6 +81,7 @@ class CollectConfig:
     max_steps: int = 300
     action_noise: float = 0.0
     cleared_fraction: float = 0.0
+    entry_rise: float = 0.0  # m, SideGraspConfig.entry_rise
 
     def settings(self) -> dict[str, Any]:
         return {
@@ -91,6 +92,7 @@ class CollectConfig:
             "recovery_fraction": self.recovery_fraction,
             "keep_failures": self.keep_failures,
             "action_noise": self.action_noise,
+            "entry_rise": self.entry_rise,
         }
 
 
@@ -125,6 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cleared-fraction", type=float, default=0.0,
                    help="share of blocked scenes demonstrated as the target's grasp after the "
                    "blockers were put aside, instead of the first blocker's removal")  # fmt: skip
+    p.add_argument("--entry-rise", type=float, default=0.0,
+                   help="m the expert's hand crosses the shelf front above its grasp height, "
+                   "descending once past the lip (SideGraspConfig.entry_rise); 0: level")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -154,6 +159,8 @@ def parse_args(argv: list[str]) -> tuple[CollectConfig, bool]:
         raise InputError(f"--action-noise {a.action_noise}: expected 0 .. 0.2 rad")
     if not 0.0 <= a.cleared_fraction <= 1.0:
         raise InputError(f"--cleared-fraction {a.cleared_fraction}: expected a number in [0, 1]")
+    if not 0.0 <= a.entry_rise <= 0.1:
+        raise InputError(f"--entry-rise {a.entry_rise}: expected 0 .. 0.1 m")
     if a.cleared_fraction == 1.0:
         print("spacedex collect: warning: --cleared-fraction 1 demonstrates every blocked seed "
               "cleared, so the episodes collected now hold no blocker removal", file=sys.stderr)  # fmt: skip
@@ -161,16 +168,17 @@ def parse_args(argv: list[str]) -> tuple[CollectConfig, bool]:
     cfg = CollectConfig(
         Path(a.out), a.episodes, a.split, start, stop, a.recovery_fraction, a.resolution,
         a.workers, a.keep_failures, a.max_steps, a.action_noise, a.cleared_fraction,
+        a.entry_rise,
     )  # fmt: skip
     return cfg, not a.no_progress
 
 
 # -- one episode ----------------------------------------------------------------------------
-def make_expert(seed: int, perturbation: str | None):
+def make_expert(seed: int, perturbation: str | None, entry_rise: float = 0.0):
     from spacedex.expert.recovery import RecoveryWrapper
-    from spacedex.expert.side_grasp import SideGrasp
+    from spacedex.expert.side_grasp import SideGrasp, SideGraspConfig
 
-    expert = SideGrasp()
+    expert = SideGrasp(SideGraspConfig(entry_rise=entry_rise))
     return RecoveryWrapper(expert, perturbation, rng_seed=seed) if perturbation else expert
 
 
@@ -228,6 +236,7 @@ def run_episode(
     perturbation: str | None = "auto",
     action_noise: float = 0.0,
     cleared_fraction: float = 0.0,
+    entry_rise: float = 0.0,
 ) -> tuple[dict, dict | None]:
     """One expert attempt. Returns (log record, frames or None when the expert raised).
 
@@ -264,7 +273,7 @@ def run_episode(
         "perturbation_step": None,
         "perturbation_planned": planned,
     }
-    expert = make_expert(seed, planned)
+    expert = make_expert(seed, planned, entry_rise)
     noise = ArmNoise(action_noise, seed, N_ARM) if action_noise > 0 else None
     run = roll_expert(env, expert, obs, noise=noise)
     if run.error is not None:  # a crash of the script is a failed attempt, logged with its cause
@@ -341,10 +350,12 @@ def _env(resolution: int, max_steps: int):
     return env
 
 
-def _attempt(job: tuple[int, str, float, int, int, float, float]) -> tuple[dict, dict | None]:
-    seed, split, frac, resolution, max_steps, noise, cleared = job
+def _attempt(job: tuple) -> tuple[dict, dict | None]:
+    seed, split, frac, resolution, max_steps, noise, cleared, rise = job
     env = _env(resolution, max_steps)
-    return run_episode(env, seed, split, frac, action_noise=noise, cleared_fraction=cleared)
+    return run_episode(
+        env, seed, split, frac, action_noise=noise, cleared_fraction=cleared, entry_rise=rise
+    )
 
 
 # -- the collection loop ----------------------------------------------------------------------
@@ -394,7 +405,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
                 if seed is None:
                     return False
                 job = (seed, cfg.split, cfg.recovery_fraction, cfg.resolution, cfg.max_steps,
-                       cfg.action_noise, cfg.cleared_fraction)  # fmt: skip
+                       cfg.action_noise, cfg.cleared_fraction, cfg.entry_rise)  # fmt: skip
                 pending.append(pool.apply_async(_attempt, (job,)) if pool else job)
                 return True
 
@@ -469,6 +480,7 @@ def summarize(
         "failures": dict(collections.Counter(r.get("failure") for r in log if not r["success"])),
         "resolution": cfg.resolution,
         "action_noise": cfg.action_noise,
+        "entry_rise": cfg.entry_rise,
         "cleared_fraction": cfg.cleared_fraction,
         "workers": cfg.workers,
         "wall_s": round(wall_s, 2),

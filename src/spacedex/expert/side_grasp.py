@@ -34,6 +34,9 @@ FINGERTIP_REACH = 0.1  # m: straight fingertips beyond grasp_site
 FINGERTIP_DROP = 0.046  # m: lowest fingertip surface below grasp_site, hand level (+6 mm gap)
 PALM_BEHIND_SITE = 0.085  # m: the palm's wrist end lies this far behind grasp_site
 WRIST_HALF = 0.068  # m: farthest reach of the j6 housing (r 0.046, half-length 0.05) from its axis
+# m: the hand's highest point above grasp_site while it enters (5-10 cm measured over six train
+# seeds of both families, AABBs of the wrist and hand geoms): bounds ``entry_rise`` under the ceiling.
+HAND_ABOVE_SITE = 0.10
 _FINGER_JOINTS = {f: [JOINTS.index(j) for j in JOINTS[N_ARM:] if j.startswith(f) and not j.endswith("rot")] for f in FINGERS}  # fmt: skip
 
 
@@ -60,6 +63,11 @@ class SideGraspConfig:
     )
     max_pitch: float = 0.35  # rad
     out_x: float = 0.12  # m in front of the shelf for the first waypoint
+    # m: cross the shelf's front this much higher than the grasp, then descend once the palm is
+    # past the lip (0: level all the way in). At the grasp height the fingertips pass the lip
+    # by about 1 cm; a cloned controller that arrives a few cm low strikes it. Capped so the
+    # hand's top stays ``wrist_clearance`` / 2 under the ceiling board.
+    entry_rise: float = 0.0
     # Transit first to a point this far before that one: descending straight to it, the lagging
     # hand's fingertips cut the front edge of the board above (layer 1, seeds 1, 7, 10 of fruit).
     pre_back: float = 0.08
@@ -98,6 +106,7 @@ class SideGraspConfig:
     def __post_init__(self) -> None:
         check_range("glide_clearance", self.glide_clearance, 0.0)
         check_range("glide_reach", self.glide_reach, 0.0)
+        check_range("entry_rise", self.entry_rise, 0.0, 0.1)
         check(
             len(self.glide_back) > 0 and all(b >= 0 for b in self.glide_back),
             f"glide_back={self.glide_back!r}: expected one or more distances >= 0 (m)",
@@ -180,10 +189,16 @@ class SideGrasp:
             c, s = np.cos(pitch), np.sin(pitch)
             rotation = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ rotation
         beside = grasp + np.array([0.0, side * cfg.lateral, 0.0])
-        out = self._reachable_front_point(env, beside, rotation)
+        ceiling = w.shelf.layer(goal.layer).ceiling_bottom_z
+        room = ceiling - cfg.wrist_clearance / 2 - HAND_ABOVE_SITE - beside[2]
+        rise = float(np.clip(room, 0.0, cfg.entry_rise))
+        # Past ``cross_x`` the palm's wrist end is over the board, behind the lip.
+        cross_x = env.cfg.shelf_front_x + LIP_THICKNESS + 0.01 + PALM_BEHIND_SITE
+        cross = np.array([min(cross_x, beside[0]), beside[1], beside[2] + rise])
+        out = self._reachable_front_point(env, cross, rotation)
         # Once the whole palm is past the lip, the thumb-down hand may go lower, to the board:
         # its lower edge only had to clear the lip on the way in.
-        past_lip = x - PALM_BEHIND_SITE > env.cfg.shelf_front_x + LIP_THICKNESS + 0.01
+        past_lip = x > cross_x
         if family == "low" and past_lip:
             lowest = max(board + cfg.low_board_height, centre[2] + cfg.low_thumb_drop)
             wrist = self._wrist_height(env, x)
@@ -194,8 +209,9 @@ class SideGrasp:
         # Come down well before the shelf, as near as the arm gets (``follow(closest=True)``):
         # descending straight onto ``out``, the fingertips lead and sweep the front edges.
         before = out - np.array([cfg.pre_back, 0.0, 0.0])
+        entry = (("enter", cross),) if rise > 0 else ()
         waypoints = (
-            ("transit", before), ("transit", out), ("enter", beside), ("approach", grasp)
+            ("transit", before), ("transit", out), *entry, ("enter", beside), ("approach", grasp)
         )  # fmt: skip
         return GraspPlan(
             family, rotation, waypoints, hand, self._lift(env, goal.layer, grasp, pitch)
