@@ -90,6 +90,7 @@ def test_bad_arguments_and_changed_settings_are_refused(tmp_path, capsys) -> Non
         (["--episodes", "1", "--seeds", "5:2"], "--seeds"),
         (["--episodes", "1", "--action-noise", "-0.1"], "--action-noise -0.1"),
         (["--episodes", "1", "--cleared-fraction", "1.5"], "--cleared-fraction 1.5"),
+        (["--episodes", "1", "--entry-rise", "0.5"], "--entry-rise 0.5"),
     ]:
         assert C.main(["--out", str(tmp_path / "x"), *argv]) == 2
         err = capsys.readouterr().err
@@ -101,6 +102,8 @@ def test_bad_arguments_and_changed_settings_are_refused(tmp_path, capsys) -> Non
         C.collect(_cfg(tmp_path / "d", 2, max_steps=5, resolution=48), progress=False)
     with pytest.raises(InputError, match="action_noise: 0.0 stored, 0.01 asked"):
         C.collect(_cfg(tmp_path / "d", 2, max_steps=5, action_noise=0.01), progress=False)
+    with pytest.raises(InputError, match="entry_rise: 0.0 stored, 0.03 asked"):
+        C.collect(_cfg(tmp_path / "d", 2, max_steps=5, entry_rise=0.03), progress=False)
 
 
 # Train seeds 2 and 4 are blocked: a rigid blocker in 2, a deformable one (flex shell) in 4.
