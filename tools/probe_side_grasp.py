@@ -5,7 +5,9 @@
 The third argument overrides ``SideGraspConfig`` fields; the fourth holds env reset options
 (layer, category, split, ...). ``--first`` grasps the scene's first sub-task (a blocker when the
 target is blocked), as a collected demonstration does. Prints one line per seed and a JSON summary by category and
-layer. docs/expert.md reports what it found.
+layer. Each line also gives the hand's least clearance over the lip and under the ceiling at the
+shelf's front while it glides, transits and enters (``side_grasp.front_gaps``, in mm).
+docs/expert.md reports what it found.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import sys
 import time
 
 import spacedex  # noqa: F401  (headless GL before mujoco)
-from spacedex.expert.side_grasp import SideGrasp, SideGraspConfig
+from spacedex.expert.side_grasp import SideGrasp, SideGraspConfig, front_gaps
 from spacedex.sim.config import SimConfig
 from spacedex.sim.env import TieredShelfGraspEnv
 
@@ -40,8 +42,12 @@ def main(argv: list[str]) -> None:
         policy = SideGrasp(cfg)
         policy.reset(env)
         t0 = time.perf_counter()
+        floor_gap = ceiling_gap = float("inf")
         while True:
             obs, _, terminated, truncated, info = env.step(policy.act(obs))
+            if policy.phase in ("glide", "transit", "enter"):
+                low, high = front_gaps(env)
+                floor_gap, ceiling_gap = min(floor_gap, low), min(ceiling_gap, high)
             if terminated or truncated:
                 break
         ok = bool(info["is_success"])
@@ -54,7 +60,8 @@ def main(argv: list[str]) -> None:
         print(
             f"seed {seed} {goal.category:<10} layer {goal.layer} {goal.name!r}: "
             f"{'success' if ok else info['failure']} (phase {policy.phase}, {info['steps']} steps, "
-            f"{policy.family}, {policy.transit}, blockers {blockers}, {time.perf_counter() - t0:.1f} s)",
+            f"{policy.family}, {policy.transit}, blockers {blockers}, front gaps "
+            f"{1000 * floor_gap:.0f} / {1000 * ceiling_gap:.0f} mm, {time.perf_counter() - t0:.1f} s)",
             flush=True,
         )
     env.close()

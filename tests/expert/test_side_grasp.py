@@ -136,32 +136,17 @@ def test_the_arm_leaves_home_by_a_smooth_glide_on_one_ik_branch():
         env.close()
 
 
-def _hand_gap_over_the_lip(env) -> float:
-    """Smallest height (m) of the hand's geoms over the floor it enters across (board plus
-    lip), among those whose box overlaps the lip's x span."""
-    from spacedex.sim.shelf import LIP_THICKNESS, get_variant
-
-    m, d, u = env.unwrapped.model, env.unwrapped.data, env.unwrapped
-    layer = u.world.shelf.layer(u.world.scene.objects[u.goal_index].layer)
-    floor = layer.board_top_z + get_variant(u.world.scene.shelf_variant).lip_height
-    x0, x1 = u.cfg.shelf_front_x, u.cfg.shelf_front_x + LIP_THICKNESS
-    gap = np.inf
-    for g in u.world.robot.geoms:
-        if m.geom_bodyid[g] < m.body("hand").id:
-            continue
-        rot = d.geom_xmat[g].reshape(3, 3)
-        centre, half = d.geom_xpos[g] + rot @ m.geom_aabb[g][:3], np.abs(rot) @ m.geom_aabb[g][3:]
-        if centre[0] + half[0] >= x0 and centre[0] - half[0] <= x1:
-            gap = min(gap, centre[2] - half[2] - floor)
-    return gap
-
-
 def test_entry_rise_crosses_the_front_higher_then_descends_past_the_lip():
     """Train seed 14: a bottle on the lipped steel shelf, the thumb-down family, whose level
     entry passes the lip by about a millimetre. With a 3 cm rise the plan crosses 3 cm higher,
     comes down once the palm is past the lip, and grasps where the level plan grasps; in the
     simulation the hand then clears the lip by more than 2 cm and still lifts the bottle."""
-    from spacedex.expert.side_grasp import HAND_ABOVE_SITE, PALM_BEHIND_SITE, SideGraspConfig
+    from spacedex.expert.side_grasp import (
+        HAND_ABOVE_SITE,
+        PALM_BEHIND_SITE,
+        SideGraspConfig,
+        front_gaps,
+    )
     from spacedex.sim.shelf import LIP_THICKNESS
 
     env = TieredShelfGraspEnv(SimConfig(image_size=16, render_depth=False))
@@ -193,7 +178,7 @@ def test_entry_rise_crosses_the_front_higher_then_descends_past_the_lip():
         while True:
             obs, _, terminated, truncated, info = env.step(policy.act(obs))
             if policy.phase in ("glide", "transit", "enter"):
-                gap = min(gap, _hand_gap_over_the_lip(env))
+                gap = min(gap, front_gaps(env)[0])
             if terminated or truncated:
                 break
         assert info["is_success"], info["failure"]

@@ -397,6 +397,29 @@ class SideGrasp:
         return point
 
 
+def front_gaps(env) -> tuple[float, float]:
+    """The hand's clearance (m) at the shelf's front right now: its lowest geom over the floor it
+    enters across (board plus lip) and its highest under the ceiling board, over the geoms
+    whose world-aligned boxes overlap the lip's x span (inf when none does). Boxes bound the
+    geoms, so both gaps are slight underestimates."""
+    u = env.unwrapped
+    m, d = u.model, u.data
+    layer = u.world.shelf.layer(u.world.scene.objects[u.goal_index].layer)
+    floor = layer.board_top_z + get_variant(u.world.scene.shelf_variant).lip_height
+    x0, x1 = u.cfg.shelf_front_x, u.cfg.shelf_front_x + LIP_THICKNESS
+    low = high = np.inf
+    first = m.body("hand").id
+    for g in u.world.robot.geoms:
+        if m.geom_bodyid[g] < first:
+            continue
+        rot = d.geom_xmat[g].reshape(3, 3)
+        centre, half = d.geom_xpos[g] + rot @ m.geom_aabb[g][:3], np.abs(rot) @ m.geom_aabb[g][3:]
+        if centre[0] + half[0] >= x0 and centre[0] - half[0] <= x1:
+            low = min(low, centre[2] - half[2] - floor)
+            high = min(high, layer.ceiling_bottom_z - (centre[2] + half[2]))
+    return float(low), float(high)
+
+
 def half_extents(category: str, extents, yaw: float) -> tuple[float, float]:
     """Half sizes along world x and y of the object's footprint (round objects ignore yaw)."""
     ex, ey = extents[0] / 2, extents[1] / 2
