@@ -51,6 +51,41 @@ def collision_contacts(records: Sequence[dict]) -> dict[str, int]:
     return dict(pairs.most_common())
 
 
+# Shelf parts named relative to the target's layer (``spacedex.sim.shelf`` geom names).
+SHELF_PLACES = (
+    "own lip", "own board", "ceiling", "wall or divider", "another lip", "another board",
+    "back or leg",
+)  # fmt: skip
+ROBOT_PARTS = ("fingers", "palm", "arm")
+
+
+def shelf_place(part: str, layer: int) -> str:
+    """What a struck shelf part is to a target on ``layer``: its own lip or board (the floor it
+    rests on), the ceiling (the board above, ``top`` over layer 3), a wall or divider, or
+    another layer's lip or board."""
+    if part.startswith("lip"):
+        return "own lip" if part == f"lip{layer}" else "another lip"
+    if part == f"board{layer}":
+        return "own board"
+    if part == f"board{layer + 1}" or (part == "top" and layer == LAYERS[-1]):
+        return "ceiling"
+    if part.startswith(("board", "top")):
+        return "another board"
+    if part.startswith(("wall", "divider")):
+        return "wall or divider"
+    return "back or leg"
+
+
+def collision_places(records: Sequence[dict]) -> dict[str, dict[str, int]]:
+    """Shelf-collision trials by ``shelf_place`` of the part struck and the robot part that
+    struck it: {place: {"fingers", "palm", "arm": trials}}, places in SHELF_PLACES order."""
+    out = {place: dict.fromkeys(ROBOT_PARTS, 0) for place in SHELF_PLACES}
+    for r in records:
+        if (c := r.get("collision_contact")) is not None:
+            out[shelf_place(c[1], int(r["layer"]))][robot_part(c[0])] += 1
+    return out
+
+
 # Where an occluded trial ended: the agent runs one sub-task per planned blocker, then the target.
 BLOCKED_STAGES = (
     "success", "no plan", "removing a blocker", "target after removal", "target, no removal planned",
@@ -105,6 +140,7 @@ def build_summary(
         "occluded_ended_in": blocked_stages(recs),
         "failures": {c: failures.get(c, 0) for c in FAILURE_CLASSES},
         "collision_contacts": collision_contacts(recs),
+        "collision_places": collision_places(recs),
         "failures_by_category": {
             c: dict(Counter(r["failure"] for r in recs if r["category"] == c and not r["success"]))
             for c in CATEGORY_ORDER
@@ -257,6 +293,7 @@ def render_report(
         "Failures by category:",
         "",
         *failure_by_category_table(s),
+        *_collision_place_table(s),
         *(
             [
                 "",
@@ -318,6 +355,26 @@ def render_report(
         L += ["", "## Videos", ""] + [f"- `{v}`" for v in videos]
     L.append("")
     return "\n".join(L)
+
+
+def _collision_place_table(s: dict) -> list[str]:
+    """Shelf collisions by where they struck, relative to the target's layer (empty when none;
+    summaries written before ``collision_places`` existed have none either)."""
+    places = s.get("collision_places") or {}
+    rows = [(p, c) for p, c in places.items() if sum(c.values())]
+    if not rows:
+        return []
+    lines = [
+        "",
+        "Shelf collisions by where they struck, relative to the target's layer (trials):",
+        "",
+        "| Struck | " + " | ".join(ROBOT_PARTS) + " | all |",
+        "|---|" + "---|" * (len(ROBOT_PARTS) + 1),
+    ]
+    for place, counts in rows:
+        cells = " | ".join(str(counts.get(part, 0)) for part in ROBOT_PARTS)
+        lines.append(f"| {place} | {cells} | {sum(counts.values())} |")
+    return lines
 
 
 def _guard_lines(s: dict, agent: dict) -> list[str]:
