@@ -140,20 +140,39 @@ def test_cli_and_compare(tmp_path, capsys):
     assert (tmp_path / "cmp" / "success_by_category.png").is_file()
 
 
-def _fake_run(tmp_path, name, ids, outcomes):
-    """A results.json built by the real summariser from hand-made records."""
+def _fake_run(tmp_path, name, ids, outcomes, contact=None):
+    """A results.json built by the real summariser from hand-made records; with ``contact``
+    ([robot body, shelf part]) every failure is a shelf collision there."""
+    fail = "shelf_collision" if contact else "no_grasp"
     recs = [
-        {"trial_id": t, "index": i, "success": o, "failure": None if o else "no_grasp",
+        {"trial_id": t, "index": i, "success": o, "failure": None if o else fail,
          "category": "cuboid", "layer": 1, "shelf_variant": "oak_plain", "occluded": False,
          "recoveries": [], "n_recoveries": 0, "chosen_view": "front", "steps": 10,
-         "wall_time_s": 1.0, "policy_s": 0.1, "planner_s": 0.01}
+         "wall_time_s": 1.0, "policy_s": 0.1, "planner_s": 0.01,
+         "collision_contact": None if o else contact}
         for i, (t, o) in enumerate(zip(ids, outcomes, strict=True))
     ]  # fmt: skip
     s = build_summary(recs, name, "custom", ids)
     d = tmp_path / name
     d.mkdir()
     (d / "results.json").write_text(json.dumps(s))
+    (d / "trials.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
     return d
+
+
+def test_compare_tallies_each_runs_shelf_collisions_by_place(tmp_path):
+    ids = [f"unseen/{i}/cuboid/L1/oak_plain" for i in range(10)]
+    a = _fake_run(tmp_path, "level", ids, [i < 4 for i in range(10)], ["index_3", "lip1"])
+    b = _fake_run(tmp_path, "raised", ids, [i < 7 for i in range(10)], ["arm_link6", "board2"])
+    # A results.json written before collision_places existed: compare rebuilds it from trials.
+    old = json.loads((b / "results.json").read_text())
+    del old["collision_places"]
+    (b / "results.json").write_text(json.dumps(old))
+    _, text = write_comparison([a, b], None)
+    assert "| Struck | level | raised |" in text
+    assert "| own lip | 6 / 0 / 0 | 0 / 0 / 0 |" in text
+    assert "| ceiling | 0 / 0 / 0 | 0 / 0 / 3 |" in text
+    assert "| all | 6 | 3 |" in text
 
 
 def test_occluded_trials_are_split_by_the_subtask_they_ended_in():
