@@ -350,7 +350,9 @@ def _env(resolution: int, max_steps: int):
     return env
 
 
-def _attempt(job: tuple) -> tuple[dict, dict | None]:
+def _attempt(
+    job: tuple[int, str, float, int, int, float, float, float],
+) -> tuple[dict, dict | None]:
     seed, split, frac, resolution, max_steps, noise, cleared, rise = job
     env = _env(resolution, max_steps)
     return run_episode(

@@ -384,14 +384,15 @@ class SideGrasp:
             return None
         return float(np.sqrt(WRIST_HALF**2 - dx**2)) + self.cfg.wrist_clearance
 
-    def _reachable_front_point(self, env, beside: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-        """The farthest point in front of the shelf, at the grasp height, that the arm reaches
-        with the hand level (none may exist near y = 0 on layers 2–3; then the nearest)."""
+    def _reachable_front_point(self, env, entry: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+        """The farthest point in front of the shelf, at ``entry``'s lane and height (the grasp
+        height, or above it by ``entry_rise``), that the arm reaches with the hand level (none
+        may exist near y = 0 on layers 2–3; then the nearest)."""
         free = ArmIK(None, env.cfg)
         seed = home_qpos()
         seed[:N_ARM] = self.cfg.nominal_arm
         for offset in np.arange(self.cfg.out_x, 0.035, -0.02):
-            point = np.array([env.cfg.shelf_front_x - offset, beside[1], beside[2]])
+            point = np.array([env.cfg.shelf_front_x - offset, entry[1], entry[2]])
             if free.solve(seed, point, rotation, iterations=200).position_error < 0.01:
                 break
         return point
