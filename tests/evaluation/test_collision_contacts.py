@@ -46,9 +46,10 @@ def test_collision_places_tally_by_place_and_robot_part() -> None:
     assert places["own lip"] == {"fingers": 1, "palm": 0, "arm": 1}
     assert places["ceiling"] == {"fingers": 1, "palm": 1, "arm": 0}
     assert sum(sum(c.values()) for c in places.values()) == 4
-    from spacedex.evaluation.report import _collision_place_table
+    from spacedex.evaluation.report import collision_place_table
 
-    table = _collision_place_table({"collision_places": places})
+    table = collision_place_table({"run": places})
     assert "| own lip | 1 | 0 | 1 | 2 |" in table and "| ceiling | 1 | 1 | 0 | 2 |" in table
+    assert table[-1] == "| all | 2 | 1 | 1 | 4 |"
     assert not any("another board" in line for line in table)  # empty places are left out
-    assert _collision_place_table({}) == []  # a summary written before the field existed
+    assert collision_place_table({"run": {}}) == []  # a summary written before the field existed

@@ -26,9 +26,8 @@ from spacedex.evaluation.plots import (
     plot_success_by_layer,
 )
 from spacedex.evaluation.report import (
-    ROBOT_PARTS,
-    SHELF_PLACES,
     category_table,
+    collision_place_table,
     collision_places,
 )
 from spacedex.io import atomic_write_json, atomic_write_text, read_jsonl
@@ -115,41 +114,10 @@ def render_comparison(runs: Mapping[str, Mapping[str, Any]], result: Mapping[str
             f"[{100 * lo:+.1f}, {100 * hi:+.1f}] | {t['a_only']} / {t['b_only']} | "
             f"{t['p_value']:.4f} | {'yes' if t['significant'] else 'no'} |"
         )
-    L += _collision_place_rows(runs)
+    if all(s.get("collision_places") for s in runs.values()):
+        L += collision_place_table({n: s["collision_places"] for n, s in runs.items()})
     L.append("")
     return "\n".join(L)
-
-
-def _collision_place_rows(runs: Mapping[str, Mapping[str, Any]]) -> list[str]:
-    """Each method's shelf collisions by where they struck (relative to the target's layer),
-    as fingers / palm / arm; nothing when a run has no ``collision_places``."""
-    if not all(s.get("collision_places") for s in runs.values()):
-        return []
-    places = [
-        p
-        for p in SHELF_PLACES
-        if any(sum(s["collision_places"][p].values()) for s in runs.values())
-    ]
-    if not places:
-        return []
-    parts = " / ".join(ROBOT_PARTS)
-    L = [
-        "",
-        f"Shelf collisions by where they struck, relative to the target's layer ({parts}):",
-        "",
-        "| Struck | " + " | ".join(runs) + " |",
-        "|---|" + "---|" * len(runs),
-    ]
-    for p in places:
-        cells = [
-            " / ".join(str(s["collision_places"][p][r]) for r in ROBOT_PARTS) for s in runs.values()
-        ]
-        L.append(f"| {p} | " + " | ".join(cells) + " |")
-    totals = [
-        str(sum(sum(c.values()) for c in s["collision_places"].values())) for s in runs.values()
-    ]
-    L.append("| all | " + " | ".join(totals) + " |")
-    return L
 
 
 def write_comparison(

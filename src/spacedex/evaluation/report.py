@@ -9,7 +9,7 @@ effort (steps, time), the tactile figure's trials, videos.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -293,7 +293,7 @@ def render_report(
         "Failures by category:",
         "",
         *failure_by_category_table(s),
-        *_collision_place_table(s),
+        *collision_place_table({"run": s.get("collision_places") or {}}),
         *(
             [
                 "",
@@ -357,24 +357,39 @@ def render_report(
     return "\n".join(L)
 
 
-def _collision_place_table(s: dict) -> list[str]:
-    """Shelf collisions by where they struck, relative to the target's layer (empty when none;
-    summaries written before ``collision_places`` existed have none either)."""
-    places = s.get("collision_places") or {}
-    rows = [(p, c) for p, c in places.items() if sum(c.values())]
-    if not rows:
+def collision_place_table(runs: Mapping[str, Mapping[str, Mapping[str, int]]]) -> list[str]:
+    """Markdown lines for ``collision_places`` tallies ({run name: places}), places no run struck
+    left out, nothing when none struck. One run gets a column per robot part and a total; several
+    get one "fingers / palm / arm" cell per run."""
+    places = [p for p in SHELF_PLACES if any(sum(r.get(p, {}).values()) for r in runs.values())]
+    if not places:
         return []
+
+    def counts(r: Mapping[str, Mapping[str, int]], place: str) -> list[int]:
+        return [r.get(place, {}).get(part, 0) for part in ROBOT_PARTS]
+
+    def total(r: Mapping[str, Mapping[str, int]]) -> int:
+        return sum(sum(counts(r, p)) for p in SHELF_PLACES)
+
+    if len(runs) == 1:
+        (r,) = runs.values()
+        what, head = "trials", [*ROBOT_PARTS, "all"]
+        rows = [[str(c) for c in [*counts(r, p), sum(counts(r, p))]] for p in places]
+        by_part = [sum(c) for c in zip(*(counts(r, p) for p in SHELF_PLACES), strict=True)]
+        totals = [str(c) for c in [*by_part, total(r)]]
+    else:
+        what, head = " / ".join(ROBOT_PARTS), list(runs)
+        rows = [[" / ".join(map(str, counts(r, p))) for r in runs.values()] for p in places]
+        totals = [str(total(r)) for r in runs.values()]
     lines = [
         "",
-        "Shelf collisions by where they struck, relative to the target's layer (trials):",
+        f"Shelf collisions by where they struck, relative to the target's layer ({what}):",
         "",
-        "| Struck | " + " | ".join(ROBOT_PARTS) + " | all |",
-        "|---|" + "---|" * (len(ROBOT_PARTS) + 1),
+        "| Struck | " + " | ".join(head) + " |",
+        "|---|" + "---|" * len(head),
     ]
-    for place, counts in rows:
-        cells = " | ".join(str(counts.get(part, 0)) for part in ROBOT_PARTS)
-        lines.append(f"| {place} | {cells} | {sum(counts.values())} |")
-    return lines
+    lines += [f"| {p} | " + " | ".join(cells) + " |" for p, cells in zip(places, rows, strict=True)]
+    return [*lines, "| all | " + " | ".join(totals) + " |"]
 
 
 def _guard_lines(s: dict, agent: dict) -> list[str]:
