@@ -435,3 +435,62 @@ def test_a_goal_vector_policy_is_told_each_subtasks_goal(env):
         assert goals[0][7 + CATEGORIES.index(obj.category)] == 1
         lip = get_variant(u.world.scene.shelf_variant).lip_height
         assert goals[0][11] == pytest.approx(u.world.shelf.layer(obj.layer).board_top_z + lip)
+
+
+class HiddenInView(SimRobot):
+    """The real env, with the target hidden from head view ``view`` from step ``at`` on, in
+    everything the sim planner and tracker read (its segmentation), as when a blocker that was
+    pushed but not lifted covers it there."""
+
+    def __init__(self, env, view: str, at: int) -> None:
+        super().__init__(env)
+        self.view, self.at, self.n = view, at, 0
+
+    def _hide(self, seg: np.ndarray) -> np.ndarray:
+        return np.where(seg == 0, -1, seg) if self.n >= self.at else seg  # 0: the target
+
+    def apply(self, action):
+        self.n += 1
+        return super().apply(action)
+
+    def observe(self):
+        obs = dict(super().observe())
+        if "head_seg" in obs:
+            seg = np.array(obs["head_seg"])
+            i = ("left", "front", "right").index(self.view)
+            seg[i] = self._hide(seg[i])
+            obs["head_seg"] = seg
+        return obs
+
+    def scene_truth(self):
+        import dataclasses
+
+        truth = super().scene_truth()
+        views = dict(truth.views)
+        views[self.view] = dataclasses.replace(
+            views[self.view], seg=self._hide(views[self.view].seg)
+        )
+        return dataclasses.replace(truth, views=views)
+
+
+def test_a_target_hidden_in_its_planned_view_is_relocated_in_another(env, policy):
+    cfg = AgentConfig(planner="cpu", remove_max_steps=4, retreat_abandoned=False)
+    robot = SimRobot(env)
+    robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+    planned = SpaceDexAgent(policy, cfg).run(robot, seed=1).chosen_view
+
+    def run(relocate: bool):
+        hidden = HiddenInView(env, planned, at=2)  # during the removal
+        hidden.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+        agent = SpaceDexAgent(policy, cfg.override(relocate_lost_target=relocate))
+        return agent.run(hidden, seed=1)
+
+    off, on = run(False), run(True)
+    assert off.chosen_view == on.chosen_view == planned
+    assert off.subtasks[-1].outcome == "mask_lost" and off.recoveries == []
+    target = on.subtasks[-1]
+    assert target.outcome != "mask_lost" and target.steps > 0
+    assert target.view != planned  # tracked in a view where the target is still seen
+    (rec,) = on.recoveries
+    assert (rec.kind, rec.object, rec.trigger["found"]) == ("relocate", target.object, 1.0)
+    assert on.planner_s > off.planner_s

@@ -103,6 +103,12 @@ class AgentConfig(Config):
     # won 5 trials and lost 2, and none of its retreats struck the shelf (docs/reproduce.md,
     # "Seventeenth run").
     retreat_abandoned: bool = True
+    # The target's mask can be empty when its grasp starts: a blocker pushed but not lifted
+    # now hides it in the planned view (unseen trials 55 and 99). On, the agent plans once more
+    # on the current frames and tracks the target from the new plan's view and box; without
+    # it the trial ends ``mask_lost``. Only the final sub-task: a removal that starts without
+    # a mask is skipped, and the target's grasp still runs.
+    relocate_lost_target: bool = True
     # Shelf guard (not in the paper): pass every arm command through ``expert.ik.ShelfGuard``,
     # which stops it short of the shelf's boards (kinematic model of the robot and the shelf).
     shelf_guard: bool = False
@@ -343,7 +349,7 @@ class CollisionDetector:
 
 @dataclasses.dataclass
 class Recovery:
-    kind: str  # "regrasp" | "backoff"
+    kind: str  # "regrasp" | "backoff" | "relocate"
     subtask: int
     object: str
     step: int  # robot step at detection
@@ -470,6 +476,7 @@ class SpaceDexAgent:
         if not instruction:
             raise InputError("no instruction given and the observation has none")
         self._robot, self._on_step, self._seed = robot, on_step, int(seed)
+        self._instruction, self._replan_s = instruction, 0.0
         self._steps, self._chunks_total, self._policy_s = 0, 0, 0.0
         self._last_action = np.asarray(obs["proprio"], np.float64).copy()
         self._arm_history: deque[np.ndarray] = deque(maxlen=max(self.cfg.backoff_steps, 1) + 1)
@@ -522,6 +529,7 @@ class SpaceDexAgent:
         result.robot_failure = fb.failure
         result.steps = self._steps
         result.policy_s = self._policy_s
+        result.planner_s += self._replan_s
         result.touched = self._touched
         result.guarded_steps = self._guarded_steps
         result.wall_time_s = time.perf_counter() - t0
@@ -563,9 +571,12 @@ class SpaceDexAgent:
                 return
             finally:
                 self._policy_s += time.perf_counter() - t0  # a planning expert spends it here
-        view_index = HEAD_VIEWS.index(task.view)
         self._current = i
         tracker = self._trackers[i]
+        if final and cfg.relocate_lost_target and not (tracker is not None and tracker.mask.any()):
+            task = self._relocate(i, task, res)
+            tracker = self._trackers[i]
+        view_index = HEAD_VIEWS.index(task.view)
         if tracker is None:
             res.outcome = "mask_lost"
             return
@@ -628,6 +639,24 @@ class SpaceDexAgent:
                     break
                 if not final and self._steps - start >= cfg.remove_max_steps:
                     break
+
+    def _relocate(self, i: int, task: Any, res: SubTaskResult) -> Any:
+        """Plan again on the current frames and track ``task.object`` from the new plan's box
+        for it. Returns the sub-task with that view and box, or ``task`` unchanged (its tracker
+        too) when the new plan has no box for the object or its box segments nothing."""
+        plan, planner_s, _ = self._plan(self._robot, self._instruction, self._robot.observe())
+        self._replan_s += planner_s
+        found = next((t for t in getattr(plan, "subtasks", ()) if t.object == task.object), None)
+        tracker = (
+            None if found is None else self._start_tracker(found, HEAD_VIEWS.index(found.view))
+        )
+        trigger = {"found": float(tracker is not None), "planner_s": planner_s}
+        self._recoveries.append(Recovery("relocate", i, task.object, self._steps, trigger))
+        if tracker is None:
+            return task
+        self._trackers[i] = tracker
+        res.view = found.view
+        return dataclasses.replace(task, view=found.view, box=found.box)
 
     def _start_tracker(self, task: Any, view_index: int) -> _MaskFeed | None:
         seg_fn = None
