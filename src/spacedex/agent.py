@@ -109,6 +109,14 @@ class AgentConfig(Config):
     # it the trial ends ``mask_lost``. Only the final sub-task: a removal that starts without
     # a mask is skipped, and the target's grasp still runs.
     relocate_lost_target: bool = True
+    # Finish the lift (not in the paper; 0 = off): once the grasp site has risen this far (m)
+    # since a fingertip touch began (any fingertip over ``contact_force_n`` on every step since),
+    # the agent stops querying the policy and holds that arm-hand command. The policy's lift
+    # swings by about 2 cm from chunk to chunk, so many trials lift the target past the 4 cm
+    # success height again and again without the full second (unseen trial 2: 27 times in 175
+    # steps, held by the thumb's tip and the palm). Losing every fingertip contact, a slip or
+    # a shelf contact ends the hold, and the policy (and its recovery) takes over.
+    hold_lift_m: float = 0.0
     # Shelf guard (not in the paper): pass every arm command through ``expert.ik.ShelfGuard``,
     # which stops it short of the shelf's boards (kinematic model of the robot and the shelf).
     shelf_guard: bool = False
@@ -141,6 +149,7 @@ class AgentConfig(Config):
         check_range("shelf_guard_clearance", self.shelf_guard_clearance, 0.0, 0.05)
         check_range("shelf_guard_max_step", self.shelf_guard_max_step, 0.0)
         check_range("shelf_guard_brake", self.shelf_guard_brake, 0.0)
+        check_range("hold_lift_m", self.hold_lift_m, 0.0, 0.2)
         check(len(self.aside_release) == 3, f"aside_release={self.aside_release} must be (x, y, z)")
 
 
@@ -375,6 +384,8 @@ class SubTaskResult:
     max_shelf_force: float = 0.0
     tactile_saturated_steps: int = 0
     max_lift: float = 0.0
+    # Robot step from which the agent held the lift's command (``hold_lift_m``); None: never.
+    lift_held_from: int | None = None
     error: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
@@ -457,6 +468,7 @@ class SpaceDexAgent:
         self._goal: np.ndarray | None = None
         self._ik: Any | None = None
         self._ik_variant: str | None = None
+        self._fk: Any | None = None  # a shelf-free ArmIK for forward kinematics
         self._guards: dict[str, Any] = {}
         self.last_plan: Any | None = None
 
@@ -593,6 +605,8 @@ class SpaceDexAgent:
         start = self._steps
         self._frames.clear()
         res.outcome = "running"
+        held: np.ndarray | None = None  # the command held once the lift is done
+        hold_z: float | None = None  # grasp-site height where the current hold began
         while True:
             if not final and self._steps - start >= cfg.remove_max_steps:
                 # Out of time with the blocker in hand (a multi-finger hold that has not yet
@@ -607,8 +621,11 @@ class SpaceDexAgent:
                     if cfg.retreat_abandoned:
                         self._retreat(res)
                 return
-            chunk = self._predict(tracker, view_index, task)
-            res.chunks += 1
+            if held is not None:
+                chunk = np.repeat(held[None], self.horizon_exec, axis=0)
+            else:
+                chunk = self._predict(tracker, view_index, task)
+                res.chunks += 1
             for action in chunk[: self.horizon_exec]:
                 fb = self._apply(action, res, record=final)
                 if fb.done:
@@ -618,9 +635,21 @@ class SpaceDexAgent:
                     res.outcome = "done"
                     self._place_aside(res)
                     return
-                tactile = self._robot.observe()["tactile"]
-                slipped = slip.update(tactile)
+                obs = self._robot.observe()
+                slipped = slip.update(obs["tactile"])
                 collided = hit.update(fb.shelf_contact_force, fb.events)
+                if cfg.hold_lift_m > 0:
+                    touching = bool((np.asarray(obs["tactile"]) > cfg.contact_force_n).any())
+                    if slipped or collided or not touching:
+                        was_held, held, hold_z = held is not None, None, None
+                        if was_held and not (slipped or collided):
+                            break  # dropped: back to the policy
+                    elif held is None:
+                        z = self._site_height(obs["proprio"])
+                        hold_z = z if hold_z is None else hold_z  # where this touch began
+                        if z - hold_z >= cfg.hold_lift_m:  # lifted: hold this command
+                            held, res.lift_held_from = np.asarray(action).copy(), self._steps
+                            break
                 if collided and backoffs < cfg.max_backoffs:
                     backoffs += 1
                     self._recover("backoff", i, task, res, {"shelf_force": fb.shelf_contact_force})
@@ -639,6 +668,14 @@ class SpaceDexAgent:
                     break
                 if not final and self._steps - start >= cfg.remove_max_steps:
                     break
+
+    def _site_height(self, proprio: np.ndarray) -> float:
+        """Grasp-site height (m) of the measured joints, by the robot model's kinematics."""
+        if self._fk is None:
+            from spacedex.expert.ik import ArmIK
+
+            self._fk = ArmIK(None, getattr(getattr(self._robot, "unwrapped", None), "cfg", None))
+        return float(self._fk.site_poses(np.asarray(proprio, np.float64))[0][2])
 
     def _relocate(self, i: int, task: Any, res: SubTaskResult) -> Any:
         """Plan again on the current frames and track ``task.object`` from the new plan's box
