@@ -494,3 +494,46 @@ def test_a_target_hidden_in_its_planned_view_is_relocated_in_another(env, policy
     (rec,) = on.recoveries
     assert (rec.kind, rec.object, rec.trigger["found"]) == ("relocate", target.object, 1.0)
     assert on.planner_s > off.planner_s
+
+
+class Lifter:
+    """Asks for one posture, then for one 6 cm higher, chunk by chunk in turn: a lift that keeps
+    dropping back, as the policy's does."""
+
+    def __init__(self, low: np.ndarray, high: np.ndarray) -> None:
+        self.poses, self.calls = (low, high), 0
+
+    def predict_chunk(self, obs):
+        q = self.poses[self.calls % 2]
+        self.calls += 1
+        return np.tile(q, (16, 1))
+
+
+def test_hold_lift_holds_the_command_once_the_hand_has_risen_while_touching():
+    ik = ArmIK()
+    home = home_qpos()
+    pos, rot = ik.site_poses(home)
+    high = ik.solve(home, pos + np.array([0.0, 0.0, 0.06]), rot).q
+
+    def run(hold_lift_m: float):
+        e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=80, collision_force_n=1e9))
+        try:
+            robot = InjectedHold(e, at=0)  # fingertips touching throughout
+            robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+            lifter = Lifter(home, high)
+            cfg = AgentConfig(planner="cpu", hold_lift_m=hold_lift_m)
+            result = SpaceDexAgent(lifter, cfg).run(robot, seed=0)
+            end = ik.site_poses(robot.observe()["proprio"])[0]
+        finally:
+            e.close()
+        return result.subtasks[0], np.stack(robot.actions), lifter.calls, end
+
+    task, actions, calls, end = run(0.045)
+    assert task.lift_held_from is not None and 16 < task.lift_held_from <= 32  # the 2nd chunk
+    np.testing.assert_array_equal(actions[task.lift_held_from - 1 :], np.broadcast_to(
+        high, actions[task.lift_held_from - 1 :].shape))  # fmt: skip
+    assert calls == 2 and len(actions) == 80  # the policy was not asked again
+    assert end[2] - pos[2] > 0.045  # and the hand stayed up
+    task, actions, calls, end = run(0.0)
+    assert task.lift_held_from is None and calls == 5 and end[2] - pos[2] < 0.045
+    np.testing.assert_array_equal(actions[32:48], np.broadcast_to(home, (16, len(home))))

@@ -49,3 +49,11 @@ def test_demo_refuses_an_unknown_agent_field_before_it_builds_a_scene(capsys, tm
     err = capsys.readouterr().err
     assert "shelf_gaurd" in err and "shelf_guard" in err
     assert not out.exists()
+
+
+def test_demo_refuses_a_bad_hold_lift_height_naming_it(capsys, tmp_path):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--agent-set", "hold_lift_m=0.5"]) == 2
+    err = capsys.readouterr().err
+    assert "hold_lift_m" in err and "0.5" in err
+    assert not out.exists()
