@@ -258,3 +258,19 @@ def test_report_says_how_often_the_shelf_guard_acted(tmp_path):
     assert "shelf guard on (clearance 0.006 m" in text and "6 of 40 steps (15.0 %)" in text
     off = render_report(s, {**cfg, "agent": AgentConfig().to_dict()}, {}, {}, [])
     assert "shelf guard" not in off
+
+
+def test_lift_holds_count_removals_targets_and_the_targets_then_grasped():
+    from spacedex.evaluation.report import lift_holds
+
+    def rec(success, *held):
+        return {"success": success, "subtasks": [{"lift_held_from": h} for h in held]}
+
+    recs = [
+        rec(True, 40),
+        rec(False, 12, 90),
+        rec(True, None, 75),
+        rec(False, None),
+        {"success": False},
+    ]
+    assert lift_holds(recs) == {"removals": 1, "targets": 3, "targets_grasped": 2}

@@ -86,6 +86,20 @@ def collision_places(records: Sequence[dict]) -> dict[str, dict[str, int]]:
     return out
 
 
+def lift_holds(records: Sequence[dict]) -> dict[str, int]:
+    """How often the agent held a lift's command: removals, targets, and targets then grasped."""
+
+    def held(sub: dict) -> bool:
+        return sub.get("lift_held_from") is not None
+
+    targets = [r for r in records if r.get("subtasks") and held(r["subtasks"][-1])]
+    return {
+        "removals": sum(held(x) for r in records for x in r.get("subtasks", [])[:-1]),
+        "targets": len(targets),
+        "targets_grasped": sum(bool(r["success"]) for r in targets),
+    }
+
+
 # Where an occluded trial ended: the agent runs one sub-task per planned blocker, then the target.
 BLOCKED_STAGES = (
     "success", "no plan", "removing a blocker", "target after removal", "target, no removal planned",
@@ -161,6 +175,8 @@ def build_summary(
         "chosen_view": dict(Counter(str(r["chosen_view"]) for r in recs)),
         # Steps whose arm command the agent's shelf guard changed (0 with the guard off).
         "guarded_steps": sum(int(r.get("guarded_steps", 0)) for r in recs),
+        # Sub-tasks whose lift the agent held (``AgentConfig.hold_lift_m``; 0 with it off).
+        "lift_holds": lift_holds(recs),
         "total_steps": sum(int(r["steps"]) for r in recs),
         "mean_steps": mean_or_nan(r["steps"] for r in recs),
         "mean_wall_time_s": mean_or_nan(r["wall_time_s"] for r in recs),
@@ -328,6 +344,7 @@ def render_report(
         f"{_fmt(rec['success_after_recovery'])}",
         f"- chosen views: {', '.join(f'{k}: {v}' for k, v in sorted(s['chosen_view'].items()))}",
         *_guard_lines(s, cfg.get("agent", {})),
+        *_hold_lines(s, cfg.get("agent", {})),
         "",
         "## Effort",
         "",
@@ -403,6 +420,16 @@ def _guard_lines(s: dict, agent: dict) -> list[str]:
         f"- shelf guard on (clearance {agent.get('shelf_guard_clearance')} m, at most "
         f"{agent.get('shelf_guard_max_step')} rad per step, brake {agent.get('shelf_guard_brake')}):"
         f" it changed the arm command on {s.get('guarded_steps', 0)} of {total} steps ({share})"
+    ]
+
+
+def _hold_lines(s: dict, agent: dict) -> list[str]:
+    if not agent.get("hold_lift_m") or "lift_holds" not in s:
+        return []
+    h = s["lift_holds"]
+    return [
+        f"- lift held once the hand had risen {agent['hold_lift_m']} m while touching: "
+        f"{h['targets']} targets ({h['targets_grasped']} then grasped), {h['removals']} removals"
     ]
 
 
