@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from spacedex.cli import main
 
 
@@ -43,17 +45,18 @@ def test_bad_override_names_valid_keys(capsys):
     assert "image_size" in capsys.readouterr().err
 
 
-def test_demo_refuses_an_unknown_agent_field_before_it_builds_a_scene(capsys, tmp_path):
+@pytest.mark.parametrize(
+    ("setting", "named"),
+    [
+        ("shelf_gaurd=true", ("shelf_gaurd", "shelf_guard")),  # unknown field, the valid one named
+        ("hold_lift_m=0.5", ("hold_lift_m", "0.5")),  # out of range, the value named
+    ],
+)
+def test_demo_refuses_a_bad_agent_setting_before_it_builds_a_scene(
+    capsys, tmp_path, setting, named
+):
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--agent-set", "shelf_gaurd=true"]) == 2
+    assert main(["demo", "--out", str(out), "--agent-set", setting]) == 2
     err = capsys.readouterr().err
-    assert "shelf_gaurd" in err and "shelf_guard" in err
-    assert not out.exists()
-
-
-def test_demo_refuses_a_bad_hold_lift_height_naming_it(capsys, tmp_path):
-    out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--agent-set", "hold_lift_m=0.5"]) == 2
-    err = capsys.readouterr().err
-    assert "hold_lift_m" in err and "0.5" in err
+    assert all(word in err for word in named)
     assert not out.exists()

@@ -306,6 +306,7 @@ class SlipDetector:
         self.contact_force_n, self.min_fingers = contact_force_n, min_fingers
         self.min_steps, self.drop_ratio = min_steps, drop_ratio
         self.slip_peak = self.slip_total = 0.0
+        self.fingers = 0  # fingertips in contact at the last update
         self.reset()
 
     def reset(self) -> None:
@@ -316,7 +317,7 @@ class SlipDetector:
     def update(self, tactile: np.ndarray) -> bool:
         f = np.asarray(tactile, dtype=float).reshape(-1)
         total = float(f.sum())
-        fingers = int((f > self.contact_force_n).sum())
+        fingers = self.fingers = int((f > self.contact_force_n).sum())
         if fingers >= self.min_fingers:
             self.hold_run += 1
             if self.hold_run >= self.min_steps:
@@ -585,7 +586,7 @@ class SpaceDexAgent:
                 self._policy_s += time.perf_counter() - t0  # a planning expert spends it here
         self._current = i
         tracker = self._trackers[i]
-        if final and cfg.relocate_lost_target and not (tracker is not None and tracker.mask.any()):
+        if final and cfg.relocate_lost_target and (tracker is None or not tracker.mask.any()):
             task = self._relocate(i, task, res)
             tracker = self._trackers[i]
         view_index = HEAD_VIEWS.index(task.view)
@@ -639,11 +640,11 @@ class SpaceDexAgent:
                 slipped = slip.update(obs["tactile"])
                 collided = hit.update(fb.shelf_contact_force, fb.events)
                 if cfg.hold_lift_m > 0:
-                    touching = bool((np.asarray(obs["tactile"]) > cfg.contact_force_n).any())
-                    if slipped or collided or not touching:
-                        was_held, held, hold_z = held is not None, None, None
-                        if was_held and not (slipped or collided):
-                            break  # dropped: back to the policy
+                    if slipped or collided or slip.fingers == 0:
+                        dropped = held is not None and not (slipped or collided)
+                        held = hold_z = None
+                        if dropped:
+                            break  # back to the policy
                     elif held is None:
                         z = self._site_height(obs["proprio"])
                         hold_z = z if hold_z is None else hold_z  # where this touch began
