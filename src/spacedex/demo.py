@@ -123,7 +123,7 @@ def run_agent_demo(
     from spacedex.agent import AgentConfig, SimRobot, SpaceDexAgent
     from spacedex.errors import InputError
     from spacedex.evaluation.config import STEPS_PER_BLOCKER
-    from spacedex.evaluation.policies import check_loaded_policy, load_eval_policy
+    from spacedex.evaluation.policies import agent_settings, check_loaded_policy, load_eval_policy
     from spacedex.evaluation.seeds import SEED_SETS, trial_spec
     from spacedex.evaluation.video import write_video
     from spacedex.perception.overlay import draw_overlay
@@ -141,7 +141,9 @@ def run_agent_demo(
     if not 0 <= trial < unseen.n_trials:
         raise InputError(f"--trial {trial} must be in [0, {unseen.n_trials}) (unseen-100)")
     spec = trial_spec(unseen.split, unseen.base, trial)
-    agent_cfg = AgentConfig(planner="sim").override(**(agent_overrides or {}))
+    # The checkpoint's agent settings (agent.json), then the caller's.
+    settings = {**agent_settings(name), **(agent_overrides or {})}
+    agent_cfg = AgentConfig(planner="sim").override(**settings)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     # The evaluation's budget: each blocker adds its own steps.
@@ -185,6 +187,7 @@ def run_agent_demo(
         "recoveries": [r.kind for r in result.recoveries],
         "steps": result.steps,
         "agent_overrides": dict(agent_overrides or {}),
+        "agent_settings": settings,
         "guarded_steps": result.guarded_steps,
         "policy_s": round(result.policy_s, 2),
         "wall_time_s": round(time.perf_counter() - t0, 2),

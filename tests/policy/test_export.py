@@ -38,3 +38,41 @@ def test_export_refuses_a_missing_source_and_a_bad_dtype(tmp_path, tiny_policy, 
         export_checkpoint(tmp_path / "full", tmp_path / "out", dtype="int4")
     assert main([str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
     assert "spacedex export: error" in capsys.readouterr().err
+
+
+def test_export_writes_the_agent_settings_that_eval_and_demo_apply(tmp_path, tiny_policy):
+    from spacedex.evaluation.cli import build_parser, config_from_args
+    from spacedex.evaluation.policies import agent_settings
+
+    tiny_policy.save_pretrained(tmp_path / "full")
+    assert agent_settings(tmp_path / "full") == {}
+    settings = {"shelf_guard": True, "hold_lift_m": 0.045}
+    summary = export_checkpoint(tmp_path / "full", tmp_path / "small", agent=settings)
+    assert summary["agent"] == settings and agent_settings(tmp_path / "small") == settings
+    # Re-exported, the settings travel with it; a new value replaces only its own field.
+    export_checkpoint(tmp_path / "small", tmp_path / "again", agent={"hold_lift_m": 0.03})
+    assert agent_settings(tmp_path / "again") == {"shelf_guard": True, "hold_lift_m": 0.03}
+    # spacedex eval: the checkpoint's settings, then the command line's on top.
+    args = ["--policy", str(tmp_path / "small"), "--out", str(tmp_path / "ev")]
+    agent = config_from_args(build_parser().parse_args(args)).agent
+    assert agent.shelf_guard and agent.hold_lift_m == 0.045 and agent.policy_seed == 0
+    args += ["--agent-set", "hold_lift_m=0", "--agent-set", "policy_seed=2"]
+    agent = config_from_args(build_parser().parse_args(args)).agent
+    assert agent.shelf_guard and agent.hold_lift_m == 0.0 and agent.policy_seed == 2
+
+
+def test_bad_agent_settings_are_refused_by_name(tmp_path, tiny_policy):
+    from spacedex.evaluation.policies import agent_settings
+
+    tiny_policy.save_pretrained(tmp_path / "full")
+    with pytest.raises(InputError, match="shelf_gaurd"):
+        export_checkpoint(tmp_path / "full", tmp_path / "out", agent={"shelf_gaurd": True})
+    with pytest.raises(InputError, match="hold_lift_m"):
+        export_checkpoint(tmp_path / "full", tmp_path / "out", agent={"hold_lift_m": 0.5})
+    assert not (tmp_path / "out").exists()
+    (tmp_path / "full" / "agent.json").write_text("[1, 2]")
+    with pytest.raises(InputError, match="agent.json: expected an object"):
+        agent_settings(tmp_path / "full")
+    (tmp_path / "full" / "agent.json").write_text("{shelf")
+    with pytest.raises(InputError, match="agent.json is not JSON"):
+        agent_settings(tmp_path / "full")

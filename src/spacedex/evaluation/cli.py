@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from spacedex.agent import AgentConfig
 from spacedex.config import parse_overrides
 from spacedex.evaluation.config import STEPS_PER_BLOCKER, EvalConfig
+from spacedex.evaluation.policies import agent_settings
 from spacedex.evaluation.seeds import SEED_SETS
 
 
@@ -59,11 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args: argparse.Namespace) -> EvalConfig:
-    agent = (
-        AgentConfig().override(**parse_overrides(args.agent_set))
-        if args.agent_set
-        else AgentConfig()
-    )
+    # The checkpoint's own agent settings (its agent.json), then the command line's.
+    settings = {**agent_settings(args.policy), **parse_overrides(args.agent_set)}
+    agent = AgentConfig().override(**settings) if settings else AgentConfig()
     return EvalConfig(
         policy=args.policy,
         policy_overrides=parse_overrides(args.policy_set),

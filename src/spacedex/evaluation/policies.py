@@ -14,10 +14,15 @@
 
 ``overrides`` are PolicyConfig fields (e.g. ``num_inference_steps=8``); for a checkpoint only
 run-time fields may change.
+
+A checkpoint may carry ``agent.json``, the AgentConfig fields its figures were measured with
+(``spacedex export --agent-set``): :func:`agent_settings` reads them, and ``spacedex eval`` and
+``spacedex demo`` apply them under their own ``--agent-set`` values.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +31,7 @@ import numpy as np
 from spacedex.errors import InputError
 
 RANDOM_PREFIX = "random:"
+AGENT_SETTINGS = "agent.json"
 
 
 SCRIPTED = ("expert", "prior-expert")
@@ -86,6 +92,35 @@ def load_eval_policy(spec: str, overrides: dict[str, Any] | None = None, env: An
             f"checkpoint {path} could not be loaded ({type(e).__name__}: {e}); it is corrupt or "
             "was not written by SpaceDexPolicy.save_pretrained"
         ) from e
+
+
+def agent_settings(spec: str | Path) -> dict[str, Any]:
+    """The AgentConfig fields checkpoint ``spec`` was evaluated with (its ``agent.json``); {} for
+    the scripted experts, random policies, training runs and checkpoints without one."""
+    path = Path(spec) / AGENT_SETTINGS
+    if str(spec) in SCRIPTED or str(spec).startswith(RANDOM_PREFIX) or not path.is_file():
+        return {}
+    try:
+        settings = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise InputError(
+            f"{path} is not JSON ({e}); expected an object of AgentConfig fields"
+        ) from e
+    return check_agent_settings(settings, str(path))
+
+
+def check_agent_settings(settings: Any, where: str) -> dict[str, Any]:
+    """``settings`` if it is a dict of valid AgentConfig fields, else an error naming ``where``."""
+    from spacedex.agent import AgentConfig
+    from spacedex.errors import ConfigError
+
+    if not isinstance(settings, dict):
+        raise InputError(f"{where}: expected an object of AgentConfig fields, got {settings!r}")
+    try:
+        AgentConfig().override(**settings)
+    except ConfigError as e:
+        raise InputError(f"{where}: {e}") from e
+    return dict(settings)
 
 
 # -- checkpoints and their fit to the environment ---------------------------------------------

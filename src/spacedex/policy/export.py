@@ -3,9 +3,13 @@
 Weights are stored in float16 (half the size; the model is loaded back in float32, since
 ``load_state_dict`` casts on copy), except the normaliser's statistics, which stay float32 so
 that joint targets decode exactly as in training. The training-only state (optimizer,
-schedulers, RNG) is not copied. Optionally writes a model card (``README.md``) next to it.
+schedulers, RNG) is not copied. Optionally writes a model card (``README.md``) next to it, and
+the agent settings its figures were measured with (``agent.json``, from ``--agent-set``; a
+source checkpoint's own are kept unless overridden), which ``spacedex eval`` and ``spacedex
+demo`` apply to it.
 
-    spacedex export outputs/repro/train/full --out checkpoints/spacedex-cpu --card card.md
+    spacedex export outputs/repro/train/full --out checkpoints/spacedex-cpu --card card.md \
+        --agent-set shelf_guard=true
 """
 
 from __future__ import annotations
@@ -15,9 +19,11 @@ import json
 import shutil
 import sys
 from pathlib import Path
+from typing import Any
 
 import torch
 
+from spacedex.config import parse_overrides
 from spacedex.errors import InputError, SpaceDexError
 from spacedex.io import atomic_directory
 
@@ -26,17 +32,28 @@ KEEP_FLOAT32 = ("normalizer.",)  # prefixes of tensors that are never down-cast
 
 
 def export_checkpoint(
-    src: str | Path, out: str | Path, dtype: str = "float16", card: str | None = None
+    src: str | Path,
+    out: str | Path,
+    dtype: str = "float16",
+    card: str | None = None,
+    agent: dict[str, Any] | None = None,
 ) -> dict:
-    """Write ``out`` (config.json + model.safetensors [+ README.md]); returns its summary."""
+    """Write ``out`` (config.json + model.safetensors [+ README.md] [+ agent.json]); returns its
+    summary. ``agent`` holds AgentConfig fields, laid over the source's agent.json."""
     from safetensors.torch import save_file
 
-    from spacedex.evaluation.policies import checkpoint_dir
+    from spacedex.evaluation.policies import (
+        AGENT_SETTINGS,
+        agent_settings,
+        check_agent_settings,
+        checkpoint_dir,
+    )
     from spacedex.policy.policy import CONFIG_NAME, POLICY_TYPE, WEIGHTS_NAME, SpaceDexPolicy
 
     if dtype not in DTYPES:
         raise InputError(f"dtype={dtype!r}; expected one of {sorted(DTYPES)}")
     path = checkpoint_dir(str(src))
+    settings = check_agent_settings({**agent_settings(path), **(agent or {})}, "--agent-set")
     policy = SpaceDexPolicy.from_pretrained(path)
     state = {
         k: v.to(DTYPES[dtype]) if v.is_floating_point() and not k.startswith(KEEP_FLOAT32) else v
@@ -49,6 +66,8 @@ def export_checkpoint(
         save_file({k: v.contiguous() for k, v in state.items()}, tmp / WEIGHTS_NAME, meta)
         if card is not None:
             (tmp / "README.md").write_text(card)
+        if settings:
+            (tmp / AGENT_SETTINGS).write_text(json.dumps(settings, indent=2, sort_keys=True) + "\n")
     # Round trip: the exported file must load into the same config and keep every tensor.
     SpaceDexPolicy.from_pretrained(out)
     n_values = sum(v.numel() for v in state.values())
@@ -58,6 +77,7 @@ def export_checkpoint(
         "dtype": dtype,
         "values": n_values,
         "bytes": (out / WEIGHTS_NAME).stat().st_size,
+        "agent": settings,
     }
 
 
@@ -68,10 +88,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="directory to write")
     p.add_argument("--dtype", default="float16", choices=sorted(DTYPES))
     p.add_argument("--card", default=None, help="markdown file copied in as README.md")
+    p.add_argument("--agent-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="an AgentConfig field the checkpoint is run with, into agent.json")  # fmt: skip
     a = p.parse_args(argv)
     try:
         card = Path(a.card).read_text() if a.card else None
-        print(json.dumps(export_checkpoint(a.src, a.out, a.dtype, card)))
+        agent = parse_overrides(a.agent_set)
+        print(json.dumps(export_checkpoint(a.src, a.out, a.dtype, card, agent)))
     except (SpaceDexError, OSError) as e:
         print(f"spacedex export: error: {e}", file=sys.stderr)
         return 2
