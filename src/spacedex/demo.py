@@ -23,10 +23,11 @@ from spacedex.sim.config import SimConfig
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "spacedex-cpu"
 # The demo scene: this trial of the unseen-100 set (spacedex.evaluation.seeds), blocked target.
-# Trial 18 (a coffee bag behind a blocker) is a blocked scene the shipped checkpoint solves at
-# every sampling seed tried (8 of 8, 2026-12-17); trial 29, the demo before, at 3 of 4 seeds on
-# the same machine.
-DEMO_TRIAL = 18
+# Trial 8 (a wide white box on the top board of the held-out graphite_compact shelf, a bottle
+# beside it) is a blocked scene the shipped checkpoint solves at each of sampling seeds 0-3 (6
+# of 0-7, 2026-12-20, AMD EPYC box). Trial 18, the previous checkpoint's demo, failed at seeds
+# 0 and 1 in its 100-trial evaluations.
+DEMO_TRIAL = 8
 
 # Hand pose for entering a shelf: fingers forward (+x), palm facing +y, thumb up.
 ENTRY_ROTATION = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
