@@ -143,6 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recovery-fraction", type=float, default=0.05, help="share of recovery demos")
     p.add_argument("--cleared-fraction", type=float, default=0.0,
                    help="share of blocked scenes demonstrated as the target's grasp after removal")  # fmt: skip
+    p.add_argument("--entry-rise", type=float, default=0.0,
+                   help="m the expert crosses the shelf front above its grasp (the shipped checkpoint's demos: 0.03)")  # fmt: skip
     p.add_argument("--collect-seeds", default=None, help="scene seeds A:B for collection (default 0:20*episodes)")  # fmt: skip
     p.add_argument("--collect-max-steps", type=int, default=300, help="control steps per demo")
     p.add_argument("--collect-workers", type=int, default=1, help="collection processes")
@@ -181,6 +183,8 @@ def _check_args(a: argparse.Namespace) -> None:
         raise InputError(f"--recovery-fraction {a.recovery_fraction}: expected a number in [0, 1]")
     if not 0.0 <= a.cleared_fraction <= 1.0:
         raise InputError(f"--cleared-fraction {a.cleared_fraction}: expected a number in [0, 1]")
+    if not 0.0 <= a.entry_rise <= 0.1:
+        raise InputError(f"--entry-rise {a.entry_rise}: expected 0 .. 0.1 m")
     if a.collect_max_steps < 1 or a.eval_max_steps < 1:
         raise InputError("--collect-max-steps and --eval-max-steps must be positive integers")
     if a.train_workers < 1:
@@ -235,7 +239,7 @@ class Reproduction:
         atomic_write_json(self.out / PLAN_FILE, {
             "preset": a.preset, "data": str(self.data.resolve()), "collects": self.collects,
             "collect": {"episodes": a.episodes, "recovery_fraction": a.recovery_fraction,
-                        "cleared_fraction": a.cleared_fraction,
+                        "cleared_fraction": a.cleared_fraction, "entry_rise": a.entry_rise,
                         "seeds": self._collect_seeds(), "max_steps": a.collect_max_steps,
                         "image_size": a.image_size, "keep_failures": a.keep_failures},
             "seed_set": self.seed_set, "n_trials": len(self.specs), "eval": self.base.to_dict(),
@@ -267,7 +271,7 @@ class Reproduction:
         _log(f"collect: {before} of {a.episodes} episodes in {self.data}, collecting")
         argv = ["--out", str(self.data), "--episodes", str(a.episodes), "--seeds",
                 self._collect_seeds(), "--recovery-fraction", str(a.recovery_fraction),
-                "--cleared-fraction", str(a.cleared_fraction),
+                "--cleared-fraction", str(a.cleared_fraction), "--entry-rise", str(a.entry_rise),
                 "--image-size", str(a.image_size), "--max-steps", str(a.collect_max_steps),
                 "--workers", str(a.collect_workers)] + (["--keep-failures"] if a.keep_failures else [])  # fmt: skip
         rc = collect_mod.main(argv)
