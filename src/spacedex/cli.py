@@ -151,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--agent-set",
         action="append",
         metavar="KEY=VALUE",
-        help="override an AgentConfig field, e.g. policy_seed=1 or shelf_guard=true",
+        help="override an AgentConfig field on top of the checkpoint's agent.json, e.g. policy_seed=1",
     )
     p.add_argument(
         "--no-video", action="store_true", help="skip the mp4 and its rendering (for seed sweeps)"
