@@ -173,18 +173,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _check_args(a: argparse.Namespace) -> None:
+    from spacedex.expert.collect import check_demo_mix
+
     if a.episodes < 1:
         raise InputError(f"--episodes {a.episodes}: expected a positive integer")
     if a.train_steps is not None and a.train_steps < 1:
         raise InputError(f"--train-steps {a.train_steps}: expected a positive integer")
     if a.trials is not None and a.trials < 1:
         raise InputError(f"--trials {a.trials}: expected a positive integer")
-    if not 0.0 <= a.recovery_fraction <= 1.0:
-        raise InputError(f"--recovery-fraction {a.recovery_fraction}: expected a number in [0, 1]")
-    if not 0.0 <= a.cleared_fraction <= 1.0:
-        raise InputError(f"--cleared-fraction {a.cleared_fraction}: expected a number in [0, 1]")
-    if not 0.0 <= a.entry_rise <= 0.1:
-        raise InputError(f"--entry-rise {a.entry_rise}: expected 0 .. 0.1 m")
+    check_demo_mix(a)  # the collect stage's own checks, before any work
     if a.collect_max_steps < 1 or a.eval_max_steps < 1:
         raise InputError("--collect-max-steps and --eval-max-steps must be positive integers")
     if a.train_workers < 1:

@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
 def config_from_args(args: argparse.Namespace) -> EvalConfig:
     # The checkpoint's own agent settings (its agent.json), then the command line's.
     settings = {**agent_settings(args.policy), **parse_overrides(args.agent_set)}
-    agent = AgentConfig().override(**settings) if settings else AgentConfig()
+    agent = AgentConfig().override(**settings)
     return EvalConfig(
         policy=args.policy,
         policy_overrides=parse_overrides(args.policy_set),

@@ -147,8 +147,7 @@ def parse_args(argv: list[str]) -> tuple[CollectConfig, bool]:
         raise InputError(f"--episodes {a.episodes}: expected a positive integer")
     if a.split not in SPLITS:
         raise InputError(f"--split {a.split!r}: expected one of {list(SPLITS)}")
-    if not 0.0 <= a.recovery_fraction <= 1.0:
-        raise InputError(f"--recovery-fraction {a.recovery_fraction}: expected a number in [0, 1]")
+    check_demo_mix(a)
     if not 16 <= a.resolution <= 2048:
         raise InputError(f"--resolution {a.resolution}: expected 16..2048 pixels")
     if a.workers < 1:
@@ -157,10 +156,6 @@ def parse_args(argv: list[str]) -> tuple[CollectConfig, bool]:
         raise InputError(f"--max-steps {a.max_steps}: expected a positive integer")
     if not 0.0 <= a.action_noise <= 0.2:
         raise InputError(f"--action-noise {a.action_noise}: expected 0 .. 0.2 rad")
-    if not 0.0 <= a.cleared_fraction <= 1.0:
-        raise InputError(f"--cleared-fraction {a.cleared_fraction}: expected a number in [0, 1]")
-    if not 0.0 <= a.entry_rise <= 0.1:
-        raise InputError(f"--entry-rise {a.entry_rise}: expected 0 .. 0.1 m")
     if a.cleared_fraction == 1.0:
         print("spacedex collect: warning: --cleared-fraction 1 demonstrates every blocked seed "
               "cleared, so the episodes collected now hold no blocker removal", file=sys.stderr)  # fmt: skip
@@ -180,6 +175,17 @@ def make_expert(seed: int, perturbation: str | None, entry_rise: float = 0.0):
 
     expert = SideGrasp(SideGraspConfig(entry_rise=entry_rise))
     return RecoveryWrapper(expert, perturbation, rng_seed=seed) if perturbation else expert
+
+
+def check_demo_mix(a: argparse.Namespace) -> None:
+    """The flags that shape what the demos hold, as ``spacedex collect`` and ``spacedex
+    reproduce`` both take them: --recovery-fraction, --cleared-fraction, --entry-rise."""
+    if not 0.0 <= a.recovery_fraction <= 1.0:
+        raise InputError(f"--recovery-fraction {a.recovery_fraction}: expected a number in [0, 1]")
+    if not 0.0 <= a.cleared_fraction <= 1.0:
+        raise InputError(f"--cleared-fraction {a.cleared_fraction}: expected a number in [0, 1]")
+    if not 0.0 <= a.entry_rise <= 0.1:
+        raise InputError(f"--entry-rise {a.entry_rise}: expected 0 .. 0.1 m")
 
 
 def start_first_subtask(env, seed: int, split: str, cleared: bool = False) -> dict:
