@@ -17,7 +17,7 @@ from spacedex.agent import (
     SpaceDexAgent,
     StepFeedback,
 )
-from spacedex.errors import InputError
+from spacedex.errors import ConfigError, InputError
 from spacedex.evaluation.policies import load_eval_policy
 from spacedex.evaluation.seeds import trial_spec
 from spacedex.evaluation.trial import run_trial
@@ -537,3 +537,39 @@ def test_hold_lift_holds_the_command_once_the_hand_has_risen_while_touching():
     task, actions, calls, end = run(0.0)
     assert task.lift_held_from is None and calls == 5 and end[2] - pos[2] < 0.045
     np.testing.assert_array_equal(actions[32:48], np.broadcast_to(home, (16, len(home))))
+
+
+def test_aside_on_hold_carries_a_lifted_blocker_out_at_once():
+    ik = ArmIK()
+    home = home_qpos()
+    pos, rot = ik.site_poses(home)
+    high = ik.solve(home, pos + np.array([0.0, 0.0, 0.06]), rot).q
+
+    def run(aside_on_hold: bool):
+        e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=200, collision_force_n=1e9))
+        try:
+            robot = InjectedHold(e, at=0)  # a three-finger hold throughout
+            robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+            cfg = AgentConfig(
+                planner="cpu", hold_lift_m=0.045, remove_max_steps=60, aside_on_hold=aside_on_hold
+            )
+            result = SpaceDexAgent(Lifter(home, high), cfg).run(robot, seed=0)
+        finally:
+            e.close()
+        return result.subtasks, np.stack(robot.actions)
+
+    (removal, target), actions = run(True)
+    assert removal.outcome == "done_on_hold" and removal.lift_held_from is not None
+    # The place-aside starts on the step the hold engaged (no held steps before it), ends at
+    # home, and leaves the target's grasp more of the trial than waiting for the limit does.
+    assert not np.allclose(actions[removal.lift_held_from], actions[removal.lift_held_from - 1])
+    np.testing.assert_allclose(actions[removal.steps - 1], home, atol=1e-9)
+    assert target.outcome not in ("not_started", "skipped")
+    (waited, _), _ = run(False)
+    assert waited.outcome == "done_at_limit" and waited.lift_held_from == removal.lift_held_from
+    assert removal.steps < waited.steps - 20
+
+
+def test_aside_on_hold_needs_the_lift_hold():
+    with pytest.raises(ConfigError, match="aside_on_hold"):
+        AgentConfig(aside_on_hold=True)

@@ -117,6 +117,11 @@ class AgentConfig(Config):
     # steps, held by the thumb's tip and the palm). Losing every fingertip contact, a slip or
     # a shelf contact ends the hold, and the policy (and its recovery) takes over.
     hold_lift_m: float = 0.0
+    # With ``hold_lift_m``, on a blocker (not in the paper): carry it out as soon as the hold
+    # engages with a multi-finger hold, instead of waiting for the simulator's full second
+    # lifted (``goal_held``, a signal a real robot's interface may not give). That wait took 15
+    # to 35 steps of the trial, which the target's grasp then lacks (docs/reproduce.md).
+    aside_on_hold: bool = False
     # Shelf guard (not in the paper): pass every arm command through ``expert.ik.ShelfGuard``,
     # which stops it short of the shelf's boards (kinematic model of the robot and the shelf).
     shelf_guard: bool = False
@@ -150,11 +155,15 @@ class AgentConfig(Config):
         check_range("shelf_guard_max_step", self.shelf_guard_max_step, 0.0)
         check_range("shelf_guard_brake", self.shelf_guard_brake, 0.0)
         check_range("hold_lift_m", self.hold_lift_m, 0.0, 0.2)
+        check(
+            not self.aside_on_hold or self.hold_lift_m > 0,
+            "aside_on_hold=True acts when the lift hold engages; it needs hold_lift_m > 0",
+        )
         check(len(self.aside_release) == 3, f"aside_release={self.aside_release} must be (x, y, z)")
 
 
 # Removal outcomes after which the blocker is out of the way (placed aside).
-REMOVED = ("done", "done_at_limit")
+REMOVED = ("done", "done_at_limit", "done_on_hold")
 
 
 def takes_seed(policy: Any) -> bool:
@@ -378,6 +387,7 @@ class SubTaskResult:
     steps: int = 0
     chunks: int = 0
     # done | done_at_limit (held when the removal budget ran out, then placed aside) |
+    # done_on_hold (lifted and held, placed aside at once: ``aside_on_hold``) |
     # not_removed | aside_failed (the episode ended during the scripted place-aside) |
     # retreat_failed (it ended during the retreat from an abandoned removal) |
     # success | failed | mask_lost | policy_error | skipped
@@ -650,6 +660,10 @@ class SpaceDexAgent:
                         hold_z = z if hold_z is None else hold_z  # where this touch began
                         if z - hold_z >= cfg.hold_lift_m:  # lifted: hold this command
                             held, res.lift_held_from = np.asarray(action).copy(), self._steps
+                            if not final and cfg.aside_on_hold and slip.held:
+                                res.outcome = "done_on_hold"
+                                self._place_aside(res)
+                                return
                             break
                 if collided and backoffs < cfg.max_backoffs:
                     backoffs += 1
