@@ -119,8 +119,9 @@ class AgentConfig(Config):
     hold_lift_m: float = 0.0
     # With ``hold_lift_m``, on a blocker (not in the paper): carry it out as soon as the hold
     # engages with a multi-finger hold, instead of waiting for the simulator's full second
-    # lifted (``goal_held``, a signal a real robot's interface may not give). That wait took 15
-    # to 35 steps of the trial, which the target's grasp then lacks (docs/reproduce.md).
+    # lifted (``goal_held``, a signal a real robot's interface may not give). Off: on the 16
+    # unseen trials whose hold engaged on a blocker it gave the target 6 to 28 more steps and
+    # won none of them (docs/reproduce.md, "Twenty-second session").
     aside_on_hold: bool = False
     # Shelf guard (not in the paper): pass every arm command through ``expert.ik.ShelfGuard``,
     # which stops it short of the shelf's boards (kinematic model of the robot and the shelf).
