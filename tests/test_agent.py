@@ -573,3 +573,26 @@ def test_aside_on_hold_carries_a_lifted_blocker_out_at_once():
 def test_aside_on_hold_needs_the_lift_hold():
     with pytest.raises(ConfigError, match="aside_on_hold"):
         AgentConfig(aside_on_hold=True)
+
+
+def test_behind_the_shelf_guard_the_place_aside_still_ends_at_home():
+    # The guard's rate limit (0.1 rad per step) once clipped the 20-step blend home, and the
+    # target's grasp started with the arm up to 2.6 rad from home.
+    ik = ArmIK()
+    home = home_qpos()
+    pos, rot = ik.site_poses(home)
+    high = ik.solve(home, pos + np.array([0.0, 0.0, 0.06]), rot).q
+    e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=220, collision_force_n=1e9))
+    try:
+        robot = InjectedHold(e, at=0)
+        robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+        cfg = AgentConfig(planner="cpu", hold_lift_m=0.045, remove_max_steps=60, shelf_guard=True)
+        result = SpaceDexAgent(Lifter(home, high), cfg).run(robot, seed=0)
+    finally:
+        e.close()
+    removal, target = result.subtasks
+    assert removal.outcome == "done_at_limit" and target.outcome not in ("not_started", "skipped")
+    actions = np.stack(robot.actions)
+    np.testing.assert_allclose(actions[removal.steps - 1, :7], home[:7], atol=1e-3)
+    blend = actions[removal.steps - cfg.aside_segment_steps : removal.steps, :7]
+    assert np.abs(np.diff(blend, axis=0)).max() <= cfg.shelf_guard_max_step + 1e-6

@@ -817,8 +817,16 @@ class SpaceDexAgent:
         return fb
 
     def _move(self, q_to: np.ndarray, steps: int, res: SubTaskResult, record: bool) -> None:
-        """Cosine-blended joint motion from the last command to ``q_to``."""
+        """Cosine-blended joint motion from the last command to ``q_to``, in ``steps`` control
+        steps or as many more as the shelf guard's rate limit needs."""
         q_from = self._last_action.copy()
+        cap = self.cfg.shelf_guard_max_step if self._guard is not None else 0.0
+        if cap > 0:
+            # A cosine blend peaks at pi/2 times its mean speed. Faster than the cap, the guard
+            # clipped it and the move ended short: the place-aside's blend home left the arm
+            # 0.7 to 2.6 rad from home, so the target's grasp started where no demo starts.
+            jump = float(np.abs(q_to[:N_ARM] - q_from[:N_ARM]).max())
+            steps = max(steps, int(np.ceil(0.5 * np.pi * jump / cap - 1e-9)))
         for s in range(1, steps + 1):
             u = 0.5 - 0.5 * np.cos(np.pi * s / steps)
             self._step_to((1 - u) * q_from + u * q_to, res, record)
