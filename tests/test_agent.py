@@ -99,6 +99,8 @@ def test_full_short_trial_writes_a_valid_record(env, policy, tmp_path):
     assert kinds[-1] == "grasp" and all(k == "remove" for k in kinds[:-1])
     assert 0 < rec["steps"] <= 16 and rec["policy_s"] > 0
     assert rec["success"] is False and rec["failure"] is not None
+    began = rec["subtasks"][-1]["outcome"] not in ("skipped", "not_started")
+    assert (rec["target_moved_m"] is not None) == began  # a blocked scene
     assert (tmp_path / "t.mp4").stat().st_size > 0
     assert isinstance(SimRobot(env), RobotInterface)
 
@@ -596,3 +598,21 @@ def test_behind_the_shelf_guard_the_place_aside_still_ends_at_home():
     np.testing.assert_allclose(actions[removal.steps - 1, :7], home[:7], atol=1e-3)
     blend = actions[removal.steps - cfg.aside_segment_steps : removal.steps, :7]
     assert np.abs(np.diff(blend, axis=0)).max() <= cfg.shelf_guard_max_step + 1e-6
+
+
+def test_sim_robot_reports_how_a_target_was_disturbed_before_its_grasp(env):
+    import mujoco
+
+    robot = SimRobot(env)
+    robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+    u = robot.unwrapped
+    target = u.world.scene.subtasks[-1]
+    assert robot.moved_before_its_subtask(target) is None  # its grasp has not begun
+    # Tip the target onto its side in place, as a removal that knocks it over would.
+    body = u.world.object_body_ids[u.world.object_bodies.index(target)]
+    adr = u.model.jnt_qposadr[u.model.body_jntadr[body]]
+    u.data.qpos[adr + 3 : adr + 7] = [np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0]
+    mujoco.mj_forward(u.model, u.data)
+    robot.set_goal(target, final=True)
+    moved, tipped = robot.moved_before_its_subtask(target)
+    assert tipped == pytest.approx(90.0, abs=2.0) and moved < 0.1

@@ -197,6 +197,26 @@ def test_occluded_trials_are_split_by_the_subtask_they_ended_in():
     }  # fmt: skip
 
 
+def test_targets_disturbed_by_a_removal_are_counted_apart():
+    from spacedex.evaluation.report import disturbed_targets
+
+    def rec(success, moved=None, tipped=None):
+        return {"success": success, "target_moved_m": moved, "target_tipped_deg": tipped}
+
+    recs = [
+        rec(True, 0.005, 2.0),
+        rec(False, 0.004, 1.0),
+        rec(False, 0.15, 90.0),  # knocked over
+        rec(True, 0.03, 5.0),  # pushed 3 cm, still grasped
+        rec(False, 0.001, 45.0),  # tipped in place
+        rec(False),  # unblocked, or its grasp never began
+        {"success": True},  # a record from before the fields
+    ]
+    assert disturbed_targets(recs) == {
+        "grasp_began": 5, "disturbed": 3, "disturbed_succeeded": 1, "undisturbed_succeeded": 1,
+    }  # fmt: skip
+
+
 def test_compare_paired_significance_and_refuses_mismatched_seeds(tmp_path):
     ids = [f"unseen/{i}/cuboid/L1/oak_plain" for i in range(30)]
     a = _fake_run(tmp_path, "base", ids, [i < 10 for i in range(30)])

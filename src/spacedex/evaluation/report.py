@@ -127,6 +127,28 @@ def blocked_stages(records: Sequence[dict]) -> dict[str, int]:
     return out
 
 
+# A target the removals moved this far (m) or tipped this much (degrees) before its grasp began.
+DISTURBED_MOVE_M, DISTURBED_TIP_DEG = 0.02, 30.0
+
+
+def disturbed_targets(records: Sequence[dict]) -> dict[str, int]:
+    """Blocked trials whose target's grasp began, by whether the removals had disturbed it
+    (records written before 2026-12-20 lack the fields and count in neither)."""
+    began = [r for r in records if r.get("target_moved_m") is not None]
+    hit = [
+        r
+        for r in began
+        if r["target_moved_m"] > DISTURBED_MOVE_M or r["target_tipped_deg"] > DISTURBED_TIP_DEG
+    ]
+    return {
+        "grasp_began": len(began),
+        "disturbed": len(hit),
+        "disturbed_succeeded": sum(bool(r["success"]) for r in hit),
+        "undisturbed_succeeded": sum(bool(r["success"]) for r in began)
+        - sum(bool(r["success"]) for r in hit),
+    }
+
+
 def build_summary(
     records: Sequence[dict], method: str, seed_set: str, planned: Sequence[str]
 ) -> dict[str, Any]:
@@ -152,6 +174,7 @@ def build_summary(
             "unoccluded": rate(r["success"] for r in recs if r["occluded"] is False).to_dict(),
         },
         "occluded_ended_in": blocked_stages(recs),
+        "disturbed_targets": disturbed_targets(recs),
         "failures": {c: failures.get(c, 0) for c in FAILURE_CLASSES},
         "collision_contacts": collision_contacts(recs),
         "collision_places": collision_places(recs),
@@ -333,6 +356,15 @@ def render_report(
     if "occluded_ended_in" in s:  # summaries written before 2026-12-17 lack it
         ended = ", ".join(f"{k}: {v}" for k, v in s["occluded_ended_in"].items())
         L += ["", f"Occluded trials by the sub-task they ended in: {ended}."]
+    d = s.get("disturbed_targets") or {}
+    if d.get("grasp_began"):
+        undisturbed = d["grasp_began"] - d["disturbed"]
+        L.append(
+            f"Of the {d['grasp_began']} occluded trials whose target's grasp began, the removals had "
+            f"moved the target more than {DISTURBED_MOVE_M * 100:.0f} cm or tipped it more than "
+            f"{DISTURBED_TIP_DEG:.0f}° in {d['disturbed']} ({d['disturbed_succeeded']} grasped); "
+            f"{d['undisturbed_succeeded']} of the other {undisturbed} were grasped."
+        )
     rec = s["recoveries"]
     L += [
         "",

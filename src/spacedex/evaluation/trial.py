@@ -40,6 +40,8 @@ def run_trial(
     if video_path is not None and robot.frames:
         video = str(write_video(robot.frames, video_path, fps=int(u.cfg.control_hz)))
     failure = classify(r, u.cfg.success_lift_m)
+    # What the removals did to the target before its grasp began (blocked trials only).
+    moved = robot.moved_before_its_subtask(scene.subtasks[-1]) if scene.blockers else None
     plan = r["plan"]
     return {
         "version": RECORD_VERSION,
@@ -72,6 +74,8 @@ def run_trial(
         if r["robot_failure"] == "shelf_collision"
         else None,
         "goal_touched": bool(r["touched"]),
+        "target_moved_m": None if moved is None else round(moved[0], 4),
+        "target_tipped_deg": None if moved is None else round(moved[1], 1),
         "guarded_steps": int(r.get("guarded_steps", 0)),
         "control_hz": float(u.cfg.control_hz),
         "tactile_trace": r["tactile_trace"],
