@@ -606,13 +606,13 @@ def test_sim_robot_reports_how_a_target_was_disturbed_before_its_grasp(env):
     robot = SimRobot(env)
     robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
     u = robot.unwrapped
-    target = u.world.scene.subtasks[-1]
+    target = u.world.scene.subtasks[-1]  # its body; the agent names it as the planner does
     assert robot.moved_before_its_subtask(target) is None  # its grasp has not begun
     # Tip the target onto its side in place, as a removal that knocks it over would.
     body = u.world.object_body_ids[u.world.object_bodies.index(target)]
     adr = u.model.jnt_qposadr[u.model.body_jntadr[body]]
     u.data.qpos[adr + 3 : adr + 7] = [np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0]
     mujoco.mj_forward(u.model, u.data)
-    robot.set_goal(target, final=True)
+    robot.set_goal(u.world.scene.objects[0].name, final=True)
     moved, tipped = robot.moved_before_its_subtask(target)
     assert tipped == pytest.approx(90.0, abs=2.0) and moved < 0.1

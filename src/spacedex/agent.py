@@ -228,8 +228,8 @@ class SimRobot:
         self.last: StepFeedback = StepFeedback()
         # Object poses (position, rotation) at reset and when each one's sub-task began: the
         # simulator's truth of what a removal did to the target, for the failure analysis.
-        self._poses_at_reset: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        self._poses_at_goal: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._poses_at_reset: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._poses_at_goal: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     @property
     def unwrapped(self) -> Any:
@@ -240,21 +240,24 @@ class SimRobot:
         self.last = StepFeedback()
         self.frames = []
         self._frame()
-        self._poses_at_reset = {n: self._pose(n) for n in self.unwrapped.world.object_bodies}
+        n_objects = len(self.unwrapped.world.object_body_ids)
+        self._poses_at_reset = {i: self._pose(i) for i in range(n_objects)}
         self._poses_at_goal = {}
         return self._obs, self.info
 
-    def _pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+    def _pose(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         u = self.unwrapped
-        body = u.world.object_body_ids[u.world.object_bodies.index(name)]
+        body = u.world.object_body_ids[index]
         return u.data.xipos[body].copy(), u.data.ximat[body].reshape(3, 3).copy()
 
     def moved_before_its_subtask(self, name: str) -> tuple[float, float] | None:
-        """How far (m) object ``name`` had moved since reset when its sub-task began, and by
-        how much (degrees) its own up axis had tipped; None if that sub-task never began."""
-        if name not in self._poses_at_goal:
+        """How far (m) object ``name`` (body or name) had moved since reset when its sub-task
+        began, and by how much (degrees) its own up axis had tipped; None if that sub-task
+        never began."""
+        index = self.unwrapped.object_index(name)
+        if index not in self._poses_at_goal:
             return None
-        (p0, r0), (p1, r1) = self._poses_at_reset[name], self._poses_at_goal[name]
+        (p0, r0), (p1, r1) = self._poses_at_reset[index], self._poses_at_goal[index]
         tipped = np.degrees(np.arccos(np.clip(float(r0[:, 2] @ r1[:, 2]), -1.0, 1.0)))
         return float(np.linalg.norm(p1 - p0)), float(tipped)
 
@@ -305,8 +308,8 @@ class SimRobot:
         return obs["head_depth"][HEAD_VIEWS.index(view)], self.unwrapped.head_camera(view)
 
     def set_goal(self, name: str, final: bool) -> None:
-        if name in self._poses_at_reset:
-            self._poses_at_goal[name] = self._pose(name)
+        index = self.unwrapped.object_index(name)
+        self._poses_at_goal[index] = self._pose(index)
         self.unwrapped.set_goal(name, terminate_on_success=final)
 
     @property

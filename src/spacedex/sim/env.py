@@ -235,7 +235,7 @@ class TieredShelfGraspEnv(gym.Env):
 
     def set_goal(self, body_or_name: str, *, terminate_on_success: bool = True) -> None:
         """Make another scene object the goal (e.g. a blocker to remove) without a reset."""
-        index = self._object_index(body_or_name)
+        index = self.object_index(body_or_name)
         self._handled.add(self._goal)
         self._goal = index
         self._goal_rest_z = float(self.data.xipos[self.world.object_body_ids[index]][2])
@@ -247,7 +247,7 @@ class TieredShelfGraspEnv(gym.Env):
         to ``point`` (orientation kept, at rest), dropped there with the robot holding still
         for the reset's settling time, and no longer counted as knocked off. For demos that
         start where a removal left the scene (``spacedex collect --cleared-fraction``)."""
-        index = self._object_index(body_or_name)
+        index = self.object_index(body_or_name)
         if index == self._goal:
             raise InputError(f"{body_or_name!r} is the current goal; set another goal first")
         m, d = self.model, self.data
@@ -365,7 +365,8 @@ class TieredShelfGraspEnv(gym.Env):
         )
         assert n_obj <= MAX_OBJECTS
 
-    def _object_index(self, body_or_name: str) -> int:
+    def object_index(self, body_or_name: str) -> int:
+        """Index of a scene object (0 is the target) by its body or its name."""
         for i, o in enumerate(self.world.scene.objects):
             if body_or_name in (o.body, o.name):
                 return i
