@@ -848,8 +848,8 @@ class SpaceDexAgent:
         cap = self.cfg.shelf_guard_max_step if self._guard is not None else 0.0
         if cap > 0:
             # A cosine blend peaks at pi/2 times its mean speed. Faster than the cap, the guard
-            # clipped it and the move ended short: the place-aside's blend home left the arm
-            # 0.7 to 2.6 rad from home, so the target's grasp started where no demo starts.
+            # clipped it and the move ended short: the place-aside's and the retreat's blends
+            # home left the arm up to 3.4 rad from home, where no demo of the target starts.
             jump = float(np.abs(q_to[:N_ARM] - q_from[:N_ARM]).max())
             steps = max(steps, int(np.ceil(0.5 * np.pi * jump / cap - 1e-9)))
         for s in range(1, steps + 1):

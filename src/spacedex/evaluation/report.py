@@ -140,12 +140,12 @@ def disturbed_targets(records: Sequence[dict]) -> dict[str, int]:
         for r in began
         if r["target_moved_m"] > DISTURBED_MOVE_M or r["target_tipped_deg"] > DISTURBED_TIP_DEG
     ]
+    grasped = sum(bool(r["success"]) for r in hit)
     return {
         "grasp_began": len(began),
         "disturbed": len(hit),
-        "disturbed_succeeded": sum(bool(r["success"]) for r in hit),
-        "undisturbed_succeeded": sum(bool(r["success"]) for r in began)
-        - sum(bool(r["success"]) for r in hit),
+        "disturbed_succeeded": grasped,
+        "undisturbed_succeeded": sum(bool(r["success"]) for r in began) - grasped,
     }
 
 
