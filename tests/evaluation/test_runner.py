@@ -294,3 +294,24 @@ def test_lift_holds_count_removals_targets_and_the_targets_then_grasped():
         {"success": False},
     ]
     assert lift_holds(recs) == {"removals": 1, "targets": 3, "targets_grasped": 2}
+
+
+def test_report_counts_targets_the_removals_disturbed():
+    from spacedex.evaluation.report import render_report
+
+    ids = [f"unseen/{i}/cuboid/L1/oak_plain" for i in range(3)]
+    moved = [(0.004, 1.0), (0.12, 88.0), None]  # untouched, knocked over, unblocked
+    recs = [
+        {"trial_id": t, "index": i, "success": i == 0, "failure": None if i == 0 else "no_grasp",
+         "category": "cuboid", "layer": 1, "shelf_variant": "oak_plain", "occluded": m is not None,
+         "subtasks": [{"outcome": "done"}, {"outcome": "failed"}] if m else [],
+         "recoveries": [], "n_recoveries": 0, "chosen_view": "front", "steps": 10,
+         "wall_time_s": 1.0, "policy_s": 0.1, "planner_s": 0.01,
+         "target_moved_m": m and m[0], "target_tipped_deg": m and m[1]}
+        for i, (t, m) in enumerate(zip(ids, moved, strict=True))
+    ]  # fmt: skip
+    s = build_summary(recs, "m", "custom", ids)
+    assert s["disturbed_targets"]["disturbed"] == 1
+    cfg = {"policy": "p", "planner": "sim", "image_size": 32, "max_steps": 10, "agent": {}}
+    text = render_report(s, cfg, {}, {}, [])
+    assert "whose target's grasp began" in text and "in 1 (0 grasped); 1 of the other 1" in text
