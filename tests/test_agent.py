@@ -511,53 +511,55 @@ class Lifter:
         return np.tile(q, (16, 1))
 
 
-def test_hold_lift_holds_the_command_once_the_hand_has_risen_while_touching():
+def _lift_at_home(cfg: AgentConfig, max_steps: int):
+    """Run the agent on SPEC with a ``Lifter`` between home and 6 cm above it, the fingertips
+    reporting a three-finger hold throughout: (result, robot, lifter)."""
     ik = ArmIK()
     home = home_qpos()
     pos, rot = ik.site_poses(home)
     high = ik.solve(home, pos + np.array([0.0, 0.0, 0.06]), rot).q
+    e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=max_steps, collision_force_n=1e9))
+    try:
+        robot = InjectedHold(e, at=0)
+        robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+        lifter = Lifter(home, high)
+        result = SpaceDexAgent(lifter, cfg).run(robot, seed=0)
+    finally:
+        e.close()
+    return result, robot, lifter
+
+
+def test_hold_lift_holds_the_command_once_the_hand_has_risen_while_touching():
+    ik = ArmIK()
+    home = home_qpos()
+    pos = ik.site_poses(home)[0]
 
     def run(hold_lift_m: float):
-        e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=80, collision_force_n=1e9))
-        try:
-            robot = InjectedHold(e, at=0)  # fingertips touching throughout
-            robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
-            lifter = Lifter(home, high)
-            cfg = AgentConfig(planner="cpu", hold_lift_m=hold_lift_m)
-            result = SpaceDexAgent(lifter, cfg).run(robot, seed=0)
-            end = ik.site_poses(robot.observe()["proprio"])[0]
-        finally:
-            e.close()
-        return result.subtasks[0], np.stack(robot.actions), lifter.calls, end
+        cfg = AgentConfig(planner="cpu", hold_lift_m=hold_lift_m)
+        result, robot, lifter = _lift_at_home(cfg, max_steps=80)
+        end = ik.site_poses(robot.observe()["proprio"])[0]
+        return result.subtasks[0], np.stack(robot.actions), lifter, end
 
-    task, actions, calls, end = run(0.045)
+    task, actions, lifter, end = run(0.045)
+    calls, high = lifter.calls, lifter.poses[1]
     assert task.lift_held_from is not None and 16 < task.lift_held_from <= 32  # the 2nd chunk
     np.testing.assert_array_equal(actions[task.lift_held_from - 1 :], np.broadcast_to(
         high, actions[task.lift_held_from - 1 :].shape))  # fmt: skip
     assert calls == 2 and len(actions) == 80  # the policy was not asked again
     assert end[2] - pos[2] > 0.045  # and the hand stayed up
-    task, actions, calls, end = run(0.0)
-    assert task.lift_held_from is None and calls == 5 and end[2] - pos[2] < 0.045
+    task, actions, lifter, end = run(0.0)
+    assert task.lift_held_from is None and lifter.calls == 5 and end[2] - pos[2] < 0.045
     np.testing.assert_array_equal(actions[32:48], np.broadcast_to(home, (16, len(home))))
 
 
 def test_aside_on_hold_carries_a_lifted_blocker_out_at_once():
-    ik = ArmIK()
     home = home_qpos()
-    pos, rot = ik.site_poses(home)
-    high = ik.solve(home, pos + np.array([0.0, 0.0, 0.06]), rot).q
 
     def run(aside_on_hold: bool):
-        e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=200, collision_force_n=1e9))
-        try:
-            robot = InjectedHold(e, at=0)  # a three-finger hold throughout
-            robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
-            cfg = AgentConfig(
-                planner="cpu", hold_lift_m=0.045, remove_max_steps=60, aside_on_hold=aside_on_hold
-            )
-            result = SpaceDexAgent(Lifter(home, high), cfg).run(robot, seed=0)
-        finally:
-            e.close()
+        cfg = AgentConfig(
+            planner="cpu", hold_lift_m=0.045, remove_max_steps=60, aside_on_hold=aside_on_hold
+        )
+        result, robot, _ = _lift_at_home(cfg, max_steps=200)
         return result.subtasks, np.stack(robot.actions)
 
     (removal, target), actions = run(True)
@@ -579,19 +581,10 @@ def test_aside_on_hold_needs_the_lift_hold():
 
 def test_behind_the_shelf_guard_the_place_aside_still_ends_at_home():
     # The guard's rate limit (0.1 rad per step) once clipped the 20-step blend home, and the
-    # target's grasp started with the arm up to 2.6 rad from home.
-    ik = ArmIK()
+    # target's grasp started with the arm up to 3.4 rad from home.
     home = home_qpos()
-    pos, rot = ik.site_poses(home)
-    high = ik.solve(home, pos + np.array([0.0, 0.0, 0.06]), rot).q
-    e = TieredShelfGraspEnv(SimConfig(image_size=32, max_steps=220, collision_force_n=1e9))
-    try:
-        robot = InjectedHold(e, at=0)
-        robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
-        cfg = AgentConfig(planner="cpu", hold_lift_m=0.045, remove_max_steps=60, shelf_guard=True)
-        result = SpaceDexAgent(Lifter(home, high), cfg).run(robot, seed=0)
-    finally:
-        e.close()
+    cfg = AgentConfig(planner="cpu", hold_lift_m=0.045, remove_max_steps=60, shelf_guard=True)
+    result, robot, _ = _lift_at_home(cfg, max_steps=220)
     removal, target = result.subtasks
     assert removal.outcome == "done_at_limit" and target.outcome not in ("not_started", "skipped")
     actions = np.stack(robot.actions)

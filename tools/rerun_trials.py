@@ -47,7 +47,12 @@ def main() -> None:
     stored["agent"] = {**stored["agent"], **parse_overrides(a.agent_set)}
     cfg = EvalConfig.from_dict(stored)
     _, specs = resolve_trials(cfg.seed_set, cfg.seeds, cfg.split, cfg.trials)
-    wanted = {int(t) for t in a.trials.split(",") if t.strip()}
+    try:
+        wanted = {int(t) for t in a.trials.split(",") if t.strip()}
+    except ValueError:
+        raise InputError(
+            f"trials {a.trials!r}: expected a comma list of indices, e.g. 1,5,63"
+        ) from None
     unknown = wanted - {s.index for s in specs}
     if unknown:
         raise InputError(f"trials {sorted(unknown)} are not in {cfg.seed_set or cfg.seeds}")
