@@ -3,6 +3,7 @@
 Outputs in OUT/:
 
     config.json              resolved TrainConfig (policy config nested) and the data directory
+    provenance.jsonl         code commit, library versions and CPU of each start or resume
     train_log.jsonl          one line per ``log_every`` steps: step, epoch, losses, lr, samples/s
     checkpoints/step_NNNNNNN policy checkpoints (save_pretrained: config.json + model.safetensors)
     latest/                  the newest policy checkpoint (what ``load_policy(OUT)`` loads)
@@ -34,6 +35,7 @@ from spacedex.config import Config, check_choice, check_range, get_preset, parse
 from spacedex.errors import ConfigError, InputError, SpaceDexError, run_job
 from spacedex.io import append_jsonl, atomic_write_json, atomic_write_text, read_jsonl
 from spacedex.policy.config import PolicyConfig
+from spacedex.provenance import log_provenance
 
 # Fields that change how long or how fast a run goes, never what it computes.
 RESUMABLE_CHANGES = ("max_steps", "epochs", "cache_images_gb", "num_workers", "num_threads")
@@ -189,6 +191,7 @@ def train(
         if main_proc:
             out.mkdir(parents=True, exist_ok=True)
             atomic_write_json(out / "config.json", resolved)
+            log_provenance(out, processes=accelerator.num_processes)
         stats = load_stats(data_dir, horizon=cfg.policy.horizon)
     set_seed(cfg.seed)  # the same seed on every process: identical initial weights
     dataset = SequenceDataset.from_config(data_dir, cfg.policy)

@@ -14,6 +14,7 @@ from spacedex.evaluation.config import STEPS_PER_BLOCKER
 from spacedex.evaluation.failures import FAILURE_CLASSES
 from spacedex.evaluation.report import build_summary
 from spacedex.evaluation.runner import TRIALS_FILE, evaluate, load_records
+from spacedex.provenance import PROVENANCE_FILE, cpu_model, log_provenance, read_provenance
 
 REQUIRED = {
     "trial_id", "scene_seed", "object", "category", "layer", "shelf_variant", "chosen_view",
@@ -76,6 +77,11 @@ def test_evaluate_writes_records_report_and_resumes_after_a_kill(tmp_path, count
     counted.clear()
     evaluate(cfg, out, progress=False)
     assert counted == []  # nothing left to run
+    # One provenance record per start that ran trials: the first run and the resume.
+    starts = read_provenance(out)
+    assert len(starts) == 2 and all(r["cpu"] and r["mujoco"] for r in starts)
+    assert json.loads((out / "results.json").read_text())["provenance"] == starts
+    assert "- ran on: " in (out / "report.md").read_text()
 
 
 def test_resume_refuses_different_settings(tmp_path):
@@ -230,8 +236,23 @@ def test_compare_paired_significance_and_refuses_mismatched_seeds(tmp_path):
     other = _fake_run(tmp_path, "other", [i.replace("unseen/", "train/") for i in ids], [True] * 30)
     with pytest.raises(InputError, match="trial seeds differ"):
         write_comparison([a, other], None)
+    assert result["machine_differences"] == [] and "Not run on the same machine" not in text
     with pytest.raises(InputError, match="at least two"):
         write_comparison([a], None)
+
+
+def test_compare_warns_when_the_runs_ran_on_different_cpus(tmp_path):
+    ids = [f"unseen/{i}/cuboid/L1/oak_plain" for i in range(4)]
+    a = _fake_run(tmp_path, "here", ids, [True, False, True, False])
+    b = _fake_run(tmp_path, "there", ids, [True, True, False, False])
+    log_provenance(a)
+    log_provenance(b)
+    lines = (b / PROVENANCE_FILE).read_text().replace(cpu_model(), "Some Other CPU")
+    (b / PROVENANCE_FILE).write_text(lines)
+    result, text = write_comparison([a, b], None)
+    (line,) = result["machine_differences"]
+    assert line == f"cpu differs (here: {cpu_model()}; there: Some Other CPU)"
+    assert "**Not run on the same machine**" in text and line in text
 
 
 @pytest.mark.slow

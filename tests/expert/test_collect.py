@@ -18,6 +18,7 @@ from spacedex.data import DatasetReader, SequenceDataset
 from spacedex.errors import InputError
 from spacedex.expert import collect as C
 from spacedex.io import read_jsonl
+from spacedex.provenance import read_provenance
 
 # Tiny settings: the expert rarely finishes in 15 steps, so failures are kept to get frames.
 TINY = {"resolution": 32, "max_steps": 15, "keep_failures": True, "recovery_fraction": 0.5}
@@ -47,6 +48,7 @@ def test_resumed_collection_equals_a_straight_run(tmp_path) -> None:
     assert [m["seed"] for m in DatasetReader(tmp_path / "a").episodes] == [0, 1, 2, 3]
     again = C.collect(_cfg(tmp_path / "a", 4), progress=False)
     assert again["attempts_this_run"] == 0 and again["episodes_written"] == 4
+    assert [r["workers"] for r in read_provenance(tmp_path / "a")] == [1, 1, 1]  # one per start
     # Kept failures are flagged and left out of training by default.
     r = DatasetReader(tmp_path / "a")
     failed = [i for i, m in enumerate(r.episodes) if not m["success"]]

@@ -15,6 +15,7 @@ from policy_helpers import PLAIN_SETS, make_obs  # noqa: E402
 from spacedex.errors import ConfigError  # noqa: E402
 from spacedex.io import read_jsonl  # noqa: E402
 from spacedex.policy import load_policy  # noqa: E402
+from spacedex.provenance import read_provenance  # noqa: E402
 from spacedex.train import (  # noqa: E402
     TrainConfig,
     build_config,
@@ -89,6 +90,7 @@ def test_cli_resume_continues_step_count(tmp_path, data_dir) -> None:
     steps = [r["step"] for r in read_jsonl(out / "train_log.jsonl")]
     assert steps == list(range(1, 13))
     assert json.loads((out / "state" / "latest.json").read_text())["step"] == 12
+    assert [r["processes"] for r in read_provenance(out)] == [1, 1]  # the start and the resume
     assert sorted(p.name for p in (out / "state").iterdir()) == ["latest.json", "step_0000012"]
     policy = load_policy(out)
     a = policy.predict_chunk(make_obs(policy.cfg), seed=0)

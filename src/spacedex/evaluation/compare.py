@@ -31,6 +31,7 @@ from spacedex.evaluation.report import (
     collision_places,
 )
 from spacedex.io import atomic_write_json, atomic_write_text, read_jsonl
+from spacedex.provenance import machine_differences, read_provenance
 
 
 def load_run(directory: str | Path) -> dict[str, Any]:
@@ -44,6 +45,8 @@ def load_run(directory: str | Path) -> dict[str, Any]:
     trials = Path(directory) / "trials.jsonl"
     if "collision_places" not in s and trials.is_file():  # written before the field existed
         s["collision_places"] = collision_places(read_jsonl(trials))
+    if "provenance" not in s:
+        s["provenance"] = read_provenance(directory)
     return s
 
 
@@ -89,6 +92,9 @@ def compare_runs(runs: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
         "seed_set": runs[ref]["seed_set"],
         "overall": {n: runs[n]["overall"] for n in names},
         "tests_vs_reference": tests,
+        "machine_differences": machine_differences(
+            {n: runs[n].get("provenance") or [] for n in names}
+        ),
     }
 
 
@@ -114,6 +120,15 @@ def render_comparison(runs: Mapping[str, Mapping[str, Any]], result: Mapping[str
             f"[{100 * lo:+.1f}, {100 * hi:+.1f}] | {t['a_only']} / {t['b_only']} | "
             f"{t['p_value']:.4f} | {'yes' if t['significant'] else 'no'} |"
         )
+    mixed = machine_differences({n: s.get("provenance") or [] for n, s in runs.items()})
+    if mixed:
+        L += [
+            "",
+            "**Not run on the same machine**, so a trial can differ for that reason alone "
+            "(MuJoCo and torch round differently across CPUs and versions): "
+            + "; ".join(mixed)
+            + ".",
+        ]
     if all(s.get("collision_places") for s in runs.values()):
         L += collision_place_table({n: s["collision_places"] for n, s in runs.items()})
     L.append("")

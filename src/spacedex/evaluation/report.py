@@ -26,6 +26,7 @@ from spacedex.evaluation.plots import (
     plot_tactile_profiles,
 )
 from spacedex.io import atomic_write_json, atomic_write_text
+from spacedex.provenance import machine_differences, read_provenance
 
 LAYERS = (1, 2, 3)
 
@@ -298,6 +299,23 @@ def failure_by_category_table(s: dict) -> list[str]:
     return lines
 
 
+def _provenance_lines(starts: Sequence[dict]) -> list[str]:
+    if not starts:
+        return []
+    last = starts[-1]
+    code = f"commit `{last['commit'][:10]}`" if last.get("commit") else "no git checkout"
+    if last.get("dirty"):
+        code += " with uncommitted changes"
+    line = (
+        f"- ran on: {last.get('cpu')} ({last.get('cpu_count')} cores), spacedex "
+        f"{last.get('spacedex')} ({code}), MuJoCo {last.get('mujoco')}, torch {last.get('torch')}"
+    )
+    mixed = machine_differences({"this run": list(starts)})
+    if len(starts) > 1:
+        line += f"; {len(starts)} starts" + (f" -- {'; '.join(mixed)}" if mixed else "")
+    return [line]
+
+
 def render_report(
     s: dict, cfg: dict, plots: dict[str, str], tactile: dict, videos: list[str]
 ) -> str:
@@ -308,6 +326,7 @@ def render_report(
         f"image {cfg['image_size']} px, max {cfg['max_steps']} steps per trial "
         f"(+{upgrade_identity(cfg)['steps_per_blocker']} per blocker)",
         f"- overall success: **{_fmt(s['overall'])}** (% [95% Wilson interval])",
+        *_provenance_lines(s.get("provenance") or []),
         *(
             [
                 f"- **{len(s['errors'])} trial(s) raised an error** (counted as failures; "
@@ -496,6 +515,7 @@ def write_report(
     summary["tactile_figure"] = tactile
     summary["videos"] = videos
     summary["config"] = cfg.to_dict()
+    summary["provenance"] = read_provenance(out)
     atomic_write_json(out / "results.json", summary)
     atomic_write_text(
         out / "report.md", render_report(summary, cfg.to_dict(), rel, tactile, videos)

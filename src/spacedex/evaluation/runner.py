@@ -7,6 +7,7 @@
   killed run loses at most the trial in flight, and a rerun with the same config skips every
   trial already recorded (a torn last line is dropped before appending);
 * ``results.json``, ``report.md``, ``plots/*.png`` and ``videos/*.mp4`` (see report.py);
+* ``provenance.jsonl`` -- code commit, library versions and CPU of each start or resume;
 * ``errors.log`` -- the traceback of every trial that raised. Such a trial is recorded as a
   failure of class ``error`` and the evaluation goes on; a rerun retries it.
 
@@ -41,6 +42,7 @@ from spacedex.evaluation.policies import (
 )
 from spacedex.evaluation.seeds import TrialSpec, resolve_trials
 from spacedex.io import append_jsonl, atomic_write_json, atomic_write_text, read_jsonl
+from spacedex.provenance import log_provenance
 from spacedex.workers import spawn_executor
 
 TRIALS_FILE = "trials.jsonl"
@@ -225,6 +227,8 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict[st
     )
     n_workers = min(cfg.workers, max(len(todo), 1))
     threads = cfg.torch_threads or max(1, (os.cpu_count() or 1) // n_workers)
+    if todo:
+        log_provenance(out, workers=n_workers, torch_threads=threads)
     try:
         if n_workers == 1:
             if todo:

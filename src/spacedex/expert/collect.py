@@ -25,7 +25,8 @@ complete episode). Re-running with the same arguments resumes: logged or stored 
 attempted again, and because attempts run in seed order and each is deterministic, a collection
 interrupted and resumed stores the same episodes as one that ran straight through. The settings
 that change what an episode holds are kept in ``DIR/collect_config.json``; a resume with other
-values is refused. The run ends by printing one JSON line (counts, success rates by category
+values is refused. Each start or resume appends the code commit, library versions and CPU to
+``DIR/provenance.jsonl``. The run ends by printing one JSON line (counts, success rates by category
 and layer, wall time).
 """
 
@@ -47,6 +48,7 @@ import numpy as np
 
 from spacedex.errors import InputError, run_job
 from spacedex.io import append_jsonl, pin_settings, read_jsonl
+from spacedex.provenance import log_provenance
 from spacedex.workers import spawn_pool
 
 LOG_NAME = "collection_log.jsonl"
@@ -388,6 +390,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     control_hz = SimConfig().control_hz
     with DatasetWriter(cfg.out, cfg.resolution, control_hz) as writer:
         pin_settings(cfg.out / CONFIG_NAME, cfg.settings(), RESUME_KEYS, RESUME_DEFAULTS)
+        log_provenance(cfg.out, workers=cfg.workers)
         stored = writer.root.attrs["episodes"][: writer.n_episodes]
         logged = {int(r["seed"]) for r in read_jsonl(log_path)}
         # The log line follows the commit: a kill between the two leaves a stored, unlogged

@@ -1,0 +1,101 @@
+"""Where a run ran: the code version, the library versions and the CPU.
+
+Evaluation, training and collection each append one record to ``provenance.jsonl`` in their
+output directory at every start or resume, so a run resumed under other code keeps both. The CPU
+matters: MuJoCo and torch sum in a different order on different CPUs, so the same config and
+seed can take another trajectory on another machine, and a paired comparison across machines
+compares more than the methods.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from spacedex.io import append_jsonl, read_jsonl
+
+PROVENANCE_FILE = "provenance.jsonl"
+LIBRARIES = ("mujoco", "torch", "numpy", "diffusers", "transformers", "accelerate")
+# Fields whose difference between two runs makes their trials not strictly comparable.
+MACHINE_FIELDS = ("cpu", "mujoco", "torch")
+
+
+def _git(args: list[str], cwd: Path) -> str | None:
+    try:
+        done = subprocess.run(
+            ["git", *args], cwd=cwd, capture_output=True, text=True, timeout=10, check=True
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None  # not a checkout (an installed wheel) or no git on this machine
+    return done.stdout.strip()
+
+
+def cpu_model() -> str:
+    """The CPU's marketing name (Linux /proc/cpuinfo; elsewhere what platform reports)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _version(name: str) -> str | None:
+    try:
+        return metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def provenance() -> dict[str, Any]:
+    """This process's code commit (and whether the checkout had uncommitted changes), library
+    versions, Python, CPU and core count."""
+    import spacedex
+
+    src = Path(spacedex.__file__).resolve().parent
+    commit = _git(["rev-parse", "HEAD"], src)
+    status = _git(["status", "--porcelain", "--untracked-files=no"], src) if commit else None
+    return {
+        "started": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "spacedex": spacedex.__version__,
+        "commit": commit,
+        "dirty": bool(status) if commit else None,
+        "python": sys.version.split()[0],
+        **{lib: _version(lib) for lib in LIBRARIES},
+        "cpu": cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "platform": platform.platform(),
+    }
+
+
+def log_provenance(out: str | Path, **extra: Any) -> dict[str, Any]:
+    """Append this process's provenance (plus ``extra``, e.g. the worker count) to ``out``."""
+    rec = {**provenance(), **extra}
+    append_jsonl(Path(out) / PROVENANCE_FILE, rec)
+    return rec
+
+
+def read_provenance(out: str | Path) -> list[dict[str, Any]]:
+    """Every start of the run in ``out``, oldest first; empty for a run made before this file."""
+    return read_jsonl(Path(out) / PROVENANCE_FILE)
+
+
+def machine_differences(runs: dict[str, list[dict[str, Any]]]) -> list[str]:
+    """One line per MACHINE_FIELDS value that differs across the runs (or within one run's
+    restarts); runs without provenance are left out, as nothing is known of them."""
+    known = {name: recs for name, recs in runs.items() if recs}
+    lines = []
+    for field in MACHINE_FIELDS:
+        seen = {name: sorted({str(r.get(field)) for r in recs}) for name, recs in known.items()}
+        values = {v for vs in seen.values() for v in vs}
+        if len(values) > 1:
+            where = "; ".join(f"{name}: {', '.join(vs)}" for name, vs in seen.items())
+            lines.append(f"{field} differs ({where})")
+    return lines
