@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from spacedex.agent import (
+    PLACE_ASIDE_MARK,
+    REMOVED,
     AgentConfig,
     CollisionDetector,
     RobotInterface,
@@ -101,6 +103,8 @@ def test_full_short_trial_writes_a_valid_record(env, policy, tmp_path):
     assert rec["success"] is False and rec["failure"] is not None
     began = rec["subtasks"][-1]["outcome"] not in ("skipped", "not_started")
     assert (rec["target_moved_m"] is not None) == began  # a blocked scene
+    placed = any(s["outcome"] in REMOVED for s in rec["subtasks"][:-1])
+    assert (rec["target_moved_at_aside_m"] is not None) == (began and placed)
     assert (tmp_path / "t.mp4").stat().st_size > 0
     assert isinstance(SimRobot(env), RobotInterface)
 
@@ -587,6 +591,8 @@ def test_behind_the_shelf_guard_the_place_aside_still_ends_at_home():
     result, robot, _ = _lift_at_home(cfg, max_steps=220)
     removal, target = result.subtasks
     assert removal.outcome == "done_at_limit" and target.outcome not in ("not_started", "skipped")
+    name = robot.unwrapped.world.scene.objects[0].name
+    assert robot.moved_at_mark(name, PLACE_ASIDE_MARK) is not None  # marked as the carry began
     actions = np.stack(robot.actions)
     np.testing.assert_allclose(actions[removal.steps - 1, :7], home[:7], atol=1e-3)
     blend = actions[removal.steps - cfg.aside_segment_steps : removal.steps, :7]
@@ -606,6 +612,14 @@ def test_sim_robot_reports_how_a_target_was_disturbed_before_its_grasp(env):
     adr = u.model.jnt_qposadr[u.model.body_jntadr[body]]
     u.data.qpos[adr + 3 : adr + 7] = [np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0]
     mujoco.mj_forward(u.model, u.data)
+    assert robot.moved_at_mark(target, "aside") is None  # never marked
+    robot.mark("aside")
     robot.set_goal(u.world.scene.objects[0].name, final=True)
     moved, tipped = robot.moved_before_its_subtask(target)
     assert tipped == pytest.approx(90.0, abs=2.0) and moved < 0.1
+    # A mark keeps the poses of its first call: a second one, after the target is put back
+    # upright and shifted 5 cm, changes nothing.
+    u.data.qpos[adr : adr + 7] = [*(u.data.qpos[adr : adr + 3] + [0.05, 0, 0]), 1, 0, 0, 0]
+    mujoco.mj_forward(u.model, u.data)
+    robot.mark("aside")
+    assert robot.moved_at_mark(target, "aside") == pytest.approx((moved, tipped))

@@ -165,6 +165,7 @@ class AgentConfig(Config):
 
 # Removal outcomes after which the blocker is out of the way (placed aside).
 REMOVED = ("done", "done_at_limit", "done_on_hold")
+PLACE_ASIDE_MARK = "place_aside"  # the robot's pose mark at the first place-aside
 
 
 def takes_seed(policy: Any) -> bool:
@@ -207,8 +208,9 @@ class RobotInterface(Protocol):
     ``segmentation(view)`` (the sim segmenter/tracker), ``set_goal(name, final)`` (tell the
     simulator which object the current sub-task is about, for its success bookkeeping),
     ``shelf_variant`` (the shelf model used for place-aside IK), ``head_depth(view)`` (depth
-    and calibration of a head camera, for goal-vector policies) and ``policy_context`` (what a
-    privileged policy's ``reset`` receives, e.g. the simulator).
+    and calibration of a head camera, for goal-vector policies), ``mark(label)`` (keep the
+    objects' poses at a phase boundary, for the failure analysis) and ``policy_context`` (what
+    a privileged policy's ``reset`` receives, e.g. the simulator).
     """
 
     def observe(self) -> dict[str, Any]: ...
@@ -226,10 +228,12 @@ class SimRobot:
         self._obs: dict[str, Any] | None = None
         self.info: dict[str, Any] = {}
         self.last: StepFeedback = StepFeedback()
-        # Object poses (position, rotation) at reset and when each one's sub-task began: the
-        # simulator's truth of what a removal did to the target, for the failure analysis.
+        # Object poses (position, rotation) at reset, when each one's sub-task began, and at
+        # the agent's marks (the first place-aside): the simulator's truth of what a removal
+        # did to the target, and in which phase, for the failure analysis.
         self._poses_at_reset: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._poses_at_goal: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._poses_at_mark: dict[str, dict[int, tuple[np.ndarray, np.ndarray]]] = {}
 
     @property
     def unwrapped(self) -> Any:
@@ -240,24 +244,39 @@ class SimRobot:
         self.last = StepFeedback()
         self.frames = []
         self._frame()
-        n_objects = len(self.unwrapped.world.object_body_ids)
-        self._poses_at_reset = {i: self._pose(i) for i in range(n_objects)}
+        self._poses_at_reset = self._all_poses()
         self._poses_at_goal = {}
+        self._poses_at_mark = {}
         return self._obs, self.info
+
+    def _all_poses(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        return {i: self._pose(i) for i in range(len(self.unwrapped.world.object_body_ids))}
 
     def _pose(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         u = self.unwrapped
         body = u.world.object_body_ids[index]
         return u.data.xipos[body].copy(), u.data.ximat[body].reshape(3, 3).copy()
 
+    def mark(self, label: str) -> None:
+        """Keep every object's pose under ``label``; the first mark of a label wins."""
+        self._poses_at_mark.setdefault(label, self._all_poses())
+
     def moved_before_its_subtask(self, name: str) -> tuple[float, float] | None:
         """How far (m) object ``name`` (body or name) had moved since reset when its sub-task
         began, and by how much (degrees) its own up axis had tipped; None if that sub-task
         never began."""
         index = self.unwrapped.object_index(name)
-        if index not in self._poses_at_goal:
+        return self._moved(index, self._poses_at_goal.get(index))
+
+    def moved_at_mark(self, name: str, label: str) -> tuple[float, float] | None:
+        """As ``moved_before_its_subtask``, at the first ``mark(label)``; None if never marked."""
+        index = self.unwrapped.object_index(name)
+        return self._moved(index, self._poses_at_mark.get(label, {}).get(index))
+
+    def _moved(self, index: int, pose: tuple | None) -> tuple[float, float] | None:
+        if pose is None:
             return None
-        (p0, r0), (p1, r1) = self._poses_at_reset[index], self._poses_at_goal[index]
+        (p0, r0), (p1, r1) = self._poses_at_reset[index], pose
         tipped = np.degrees(np.arccos(np.clip(float(r0[:, 2] @ r1[:, 2]), -1.0, 1.0)))
         return float(np.linalg.norm(p1 - p0)), float(tipped)
 
@@ -893,6 +912,9 @@ class SpaceDexAgent:
     # -- place aside ----------------------------------------------------------------------
     def _place_aside(self, res: SubTaskResult) -> None:
         """Pull the held blocker straight out, swing beside the shelf, release, go home."""
+        mark = getattr(self._robot, "mark", None)
+        if callable(mark):  # what the blocker's grasp did to the target, apart from the carry
+            mark(PLACE_ASIDE_MARK)
         with self._scripted(res, "aside_failed"):
             self._scripted_place_aside(res)
 

@@ -132,19 +132,27 @@ def blocked_stages(records: Sequence[dict]) -> dict[str, int]:
 DISTURBED_MOVE_M, DISTURBED_TIP_DEG = 0.02, 30.0
 
 
+def _disturbed(moved: float | None, tipped: float | None) -> bool:
+    return moved is not None and (moved > DISTURBED_MOVE_M or tipped > DISTURBED_TIP_DEG)
+
+
 def disturbed_targets(records: Sequence[dict]) -> dict[str, int]:
-    """Blocked trials whose target's grasp began, by whether the removals had disturbed it
-    (records written before 2026-12-20 lack the fields and count in neither)."""
+    """Blocked trials whose target's grasp began, by whether the removals had disturbed it;
+    the disturbed ones by whether the blocker's grasp had already done it when the first
+    place-aside began (``by_grasp``) or the carry and the way home did (``after_grasp``).
+    Records written before 2026-12-20 (2026-12-21 for the split) count in neither."""
     began = [r for r in records if r.get("target_moved_m") is not None]
-    hit = [
-        r
-        for r in began
-        if r["target_moved_m"] > DISTURBED_MOVE_M or r["target_tipped_deg"] > DISTURBED_TIP_DEG
-    ]
+    hit = [r for r in began if _disturbed(r["target_moved_m"], r["target_tipped_deg"])]
+    split = [r for r in hit if r.get("target_moved_at_aside_m") is not None]
+    by_grasp = sum(
+        _disturbed(r["target_moved_at_aside_m"], r["target_tipped_at_aside_deg"]) for r in split
+    )
     grasped = sum(bool(r["success"]) for r in hit)
     return {
         "grasp_began": len(began),
         "disturbed": len(hit),
+        "disturbed_by_grasp": by_grasp,
+        "disturbed_after_grasp": len(split) - by_grasp,
         "disturbed_succeeded": grasped,
         "undisturbed_succeeded": sum(bool(r["success"]) for r in began) - grasped,
     }
@@ -383,6 +391,13 @@ def render_report(
             f"moved the target more than {DISTURBED_MOVE_M * 100:.0f} cm or tipped it more than "
             f"{DISTURBED_TIP_DEG:.0f}° in {d['disturbed']} ({d['disturbed_succeeded']} grasped); "
             f"{d['undisturbed_succeeded']} of the other {undisturbed} were grasped."
+            + (
+                f" Of the disturbed, {d['disturbed_by_grasp']} already were when the first "
+                f"place-aside began (the blocker's grasp), {d['disturbed_after_grasp']} only "
+                "after it (the carry out and the way home)."
+                if d.get("disturbed_by_grasp", 0) + d.get("disturbed_after_grasp", 0)
+                else ""
+            )
         )
     rec = s["recoveries"]
     L += [

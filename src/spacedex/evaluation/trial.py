@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from spacedex.agent import SimRobot, SpaceDexAgent
+from spacedex.agent import PLACE_ASIDE_MARK, SimRobot, SpaceDexAgent
 from spacedex.evaluation.failures import classify
 from spacedex.evaluation.seeds import TrialSpec
 from spacedex.evaluation.video import write_video
@@ -42,6 +42,8 @@ def run_trial(
     failure = classify(r, u.cfg.success_lift_m)
     # What the removals did to the target before its grasp began (blocked trials only).
     moved = robot.moved_before_its_subtask(scene.subtasks[-1]) if scene.blockers else None
+    # ... and what the blocker's grasp alone had done, when the first place-aside began.
+    grasped = robot.moved_at_mark(scene.subtasks[-1], PLACE_ASIDE_MARK) if moved else None
     plan = r["plan"]
     return {
         "version": RECORD_VERSION,
@@ -76,6 +78,8 @@ def run_trial(
         "goal_touched": bool(r["touched"]),
         "target_moved_m": None if moved is None else round(moved[0], 4),
         "target_tipped_deg": None if moved is None else round(moved[1], 1),
+        "target_moved_at_aside_m": None if grasped is None else round(grasped[0], 4),
+        "target_tipped_at_aside_deg": None if grasped is None else round(grasped[1], 1),
         "guarded_steps": int(r.get("guarded_steps", 0)),
         "control_hz": float(u.cfg.control_hz),
         "tactile_trace": r["tactile_trace"],
