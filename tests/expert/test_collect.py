@@ -93,6 +93,9 @@ def test_bad_arguments_and_changed_settings_are_refused(tmp_path, capsys) -> Non
         (["--episodes", "1", "--action-noise", "-0.1"], "--action-noise -0.1"),
         (["--episodes", "1", "--cleared-fraction", "1.5"], "--cleared-fraction 1.5"),
         (["--episodes", "1", "--entry-rise", "0.5"], "--entry-rise 0.5"),
+        (["--episodes", "1", "--expert-set", "alongg=0.01"], "['alongg']: not SideGraspConfig"),
+        (["--episodes", "1", "--expert-set", "along=far"], "along='far': expected a float"),
+        (["--episodes", "1", "--expert-set", "entry_rise=0.01"], "use --entry-rise"),
     ]:
         assert C.main(["--out", str(tmp_path / "x"), *argv]) == 2
         err = capsys.readouterr().err
@@ -106,6 +109,27 @@ def test_bad_arguments_and_changed_settings_are_refused(tmp_path, capsys) -> Non
         C.collect(_cfg(tmp_path / "d", 2, max_steps=5, action_noise=0.01), progress=False)
     with pytest.raises(InputError, match="entry_rise: 0.0 stored, 0.03 asked"):
         C.collect(_cfg(tmp_path / "d", 2, max_steps=5, entry_rise=0.03), progress=False)
+    with pytest.raises(InputError, match=r"expert_overrides: \{\} stored, \{'along': 0.01\} asked"):
+        C.collect(_cfg(tmp_path / "d", 2, max_steps=5, expert_overrides={"along": 0.01}), progress=False)  # fmt: skip
+
+
+def test_expert_overrides_move_the_planned_grasp(tmp_path) -> None:
+    from spacedex.sim.config import SimConfig
+    from spacedex.sim.env import TieredShelfGraspEnv
+
+    env = TieredShelfGraspEnv(SimConfig(image_size=16, render_depth=False))
+    try:
+        env.reset(seed=0, options={"split": "train"})
+        grasp = {}
+        for along in (-0.015, 0.01):
+            expert = C.make_expert(0, None, 0.0, {"along": along})
+            assert expert.cfg.along == along and expert.cfg.entry_rise == 0.0
+            grasp[along] = expert.plan(env.unwrapped).waypoints[-1][1]
+    finally:
+        env.close()
+    # The fingers point into the shelf (+x): a larger ``along`` grasps that much shallower.
+    assert grasp[-0.015][0] - grasp[0.01][0] == pytest.approx(0.025, abs=1e-9)
+    assert C.expert_config(0.0, {"glide_back": [0.0]}).glide_back == (0.0,)  # JSON list -> tuple
 
 
 # Train seeds 2 and 4 are blocked: a rigid blocker in 2, a deformable one (flex shell) in 4.

@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from spacedex.config import parse_overrides
 from spacedex.errors import InputError, run_job
 from spacedex.io import append_jsonl, pin_settings, read_jsonl
 from spacedex.provenance import log_provenance
@@ -62,10 +63,10 @@ META_KEYS = (
 # Settings that change an episode's content: a resume must use the same values.
 RESUME_KEYS = (
     "expert", "split", "resolution", "max_steps", "recovery_fraction", "keep_failures",
-    "action_noise", "entry_rise",
+    "action_noise", "entry_rise", "expert_overrides",
 )  # fmt: skip
 # What a resume assumes for settings that datasets collected before them do not record.
-RESUME_DEFAULTS = {"action_noise": 0.0, "entry_rise": 0.0}
+RESUME_DEFAULTS = {"action_noise": 0.0, "entry_rise": 0.0, "expert_overrides": {}}
 NOISE_CORRELATION = 0.9  # per control step: the noise wanders over ~10 steps, like a drift
 
 
@@ -84,6 +85,7 @@ class CollectConfig:
     action_noise: float = 0.0
     cleared_fraction: float = 0.0
     entry_rise: float = 0.0  # m, SideGraspConfig.entry_rise
+    expert_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)  # SideGraspConfig
 
     def settings(self) -> dict[str, Any]:
         return {
@@ -95,6 +97,7 @@ class CollectConfig:
             "keep_failures": self.keep_failures,
             "action_noise": self.action_noise,
             "entry_rise": self.entry_rise,
+            "expert_overrides": dict(self.expert_overrides),
         }
 
 
@@ -132,6 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--entry-rise", type=float, default=0.0,
                    help="m the expert's hand crosses the shelf front above its grasp height, "
                    "descending once past the lip (SideGraspConfig.entry_rise); 0: level")  # fmt: skip
+    p.add_argument("--expert-set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                   help="SideGraspConfig fields for the expert, e.g. along=0.01 (see "
+                   "spacedex.expert.side_grasp)")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -162,20 +168,55 @@ def parse_args(argv: list[str]) -> tuple[CollectConfig, bool]:
         print("spacedex collect: warning: --cleared-fraction 1 demonstrates every blocked seed "
               "cleared, so the episodes collected now hold no blocker removal", file=sys.stderr)  # fmt: skip
     start, stop = _parse_seeds(a.seeds)
+    overrides = parse_overrides(a.expert_set)
+    expert_config(a.entry_rise, overrides)  # refuse a bad field or value before any attempt
     cfg = CollectConfig(
         Path(a.out), a.episodes, a.split, start, stop, a.recovery_fraction, a.resolution,
         a.workers, a.keep_failures, a.max_steps, a.action_noise, a.cleared_fraction,
-        a.entry_rise,
+        a.entry_rise, overrides,
     )  # fmt: skip
     return cfg, not a.no_progress
 
 
 # -- one episode ----------------------------------------------------------------------------
-def make_expert(seed: int, perturbation: str | None, entry_rise: float = 0.0):
-    from spacedex.expert.recovery import RecoveryWrapper
-    from spacedex.expert.side_grasp import SideGrasp, SideGraspConfig
+def expert_config(entry_rise: float = 0.0, overrides: dict[str, Any] | None = None):
+    """The expert's SideGraspConfig; an unknown field or a bad value is named."""
+    from spacedex.expert.side_grasp import SideGraspConfig
 
-    expert = SideGrasp(SideGraspConfig(entry_rise=entry_rise))
+    overrides = dict(overrides or {})
+    fields = {f.name for f in dataclasses.fields(SideGraspConfig)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise InputError(f"--expert-set {unknown}: not SideGraspConfig fields; expected some of {sorted(fields)}")  # fmt: skip
+    if "entry_rise" in overrides:
+        raise InputError("--expert-set entry_rise: use --entry-rise")
+    defaults = SideGraspConfig()
+    for key, value in overrides.items():
+        want = getattr(defaults, key)
+        if isinstance(want, tuple) and isinstance(value, list):
+            overrides[key] = value = tuple(value)
+        elif isinstance(want, float) and isinstance(value, int) and not isinstance(value, bool):
+            overrides[key] = value = float(value)
+        if type(value) is not type(want):
+            raise InputError(
+                f"--expert-set {key}={value!r}: expected a {type(want).__name__} like {want!r}"
+            )
+    try:
+        return SideGraspConfig(entry_rise=entry_rise, **overrides)
+    except (TypeError, ValueError) as e:
+        raise InputError(f"--expert-set {overrides}: {e}") from e
+
+
+def make_expert(
+    seed: int,
+    perturbation: str | None,
+    entry_rise: float = 0.0,
+    overrides: dict[str, Any] | None = None,
+):
+    from spacedex.expert.recovery import RecoveryWrapper
+    from spacedex.expert.side_grasp import SideGrasp
+
+    expert = SideGrasp(expert_config(entry_rise, overrides))
     return RecoveryWrapper(expert, perturbation, rng_seed=seed) if perturbation else expert
 
 
@@ -245,6 +286,7 @@ def run_episode(
     action_noise: float = 0.0,
     cleared_fraction: float = 0.0,
     entry_rise: float = 0.0,
+    expert_overrides: dict[str, Any] | None = None,
 ) -> tuple[dict, dict | None]:
     """One expert attempt. Returns (log record, frames or None when the expert raised).
 
@@ -281,7 +323,7 @@ def run_episode(
         "perturbation_step": None,
         "perturbation_planned": planned,
     }
-    expert = make_expert(seed, planned, entry_rise)
+    expert = make_expert(seed, planned, entry_rise, expert_overrides)
     noise = ArmNoise(action_noise, seed, N_ARM) if action_noise > 0 else None
     run = roll_expert(env, expert, obs, noise=noise)
     if run.error is not None:  # a crash of the script is a failed attempt, logged with its cause
@@ -359,13 +401,14 @@ def _env(resolution: int, max_steps: int):
 
 
 def _attempt(
-    job: tuple[int, str, float, int, int, float, float, float],
+    job: tuple[int, str, float, int, int, float, float, float, dict],
 ) -> tuple[dict, dict | None]:
-    seed, split, frac, resolution, max_steps, noise, cleared, rise = job
+    seed, split, frac, resolution, max_steps, noise, cleared, rise, overrides = job
     env = _env(resolution, max_steps)
     return run_episode(
-        env, seed, split, frac, action_noise=noise, cleared_fraction=cleared, entry_rise=rise
-    )
+        env, seed, split, frac, action_noise=noise, cleared_fraction=cleared, entry_rise=rise,
+        expert_overrides=overrides,
+    )  # fmt: skip
 
 
 # -- the collection loop ----------------------------------------------------------------------
@@ -416,7 +459,8 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
                 if seed is None:
                     return False
                 job = (seed, cfg.split, cfg.recovery_fraction, cfg.resolution, cfg.max_steps,
-                       cfg.action_noise, cfg.cleared_fraction, cfg.entry_rise)  # fmt: skip
+                       cfg.action_noise, cfg.cleared_fraction, cfg.entry_rise,
+                       cfg.expert_overrides)  # fmt: skip
                 pending.append(pool.apply_async(_attempt, (job,)) if pool else job)
                 return True
 
