@@ -132,6 +132,30 @@ def test_expert_overrides_move_the_planned_grasp(tmp_path) -> None:
     assert C.expert_config(0.0, {"glide_back": [0.0]}).glide_back == (0.0,)  # JSON list -> tuple
 
 
+def test_blocker_along_moves_only_the_blockers_grasp() -> None:
+    from spacedex.sim.config import SimConfig
+    from spacedex.sim.env import TieredShelfGraspEnv
+
+    env = TieredShelfGraspEnv(SimConfig(image_size=16, render_depth=False))
+    try:
+        env.reset(seed=BLOCKED_SEEDS[0], options={"split": "train"})
+        u = env.unwrapped
+        blocker, target = u.world.scene.subtasks[0], u.world.scene.subtasks[-1]
+        assert blocker != target
+        grasps = {}
+        for overrides in ({}, {"blocker_along": 0.01}):
+            expert = C.make_expert(0, None, 0.0, overrides)
+            for goal in (blocker, target):
+                u.set_goal(goal)
+                grasps[goal, bool(overrides)] = expert.plan(u).waypoints[-1][1]
+    finally:
+        env.close()
+    assert grasps[blocker, False][0] - grasps[blocker, True][0] == pytest.approx(0.025, abs=1e-9)
+    np.testing.assert_array_equal(grasps[target, False], grasps[target, True])
+    with pytest.raises(InputError, match="blocker_along='x': expected a number"):
+        C.expert_config(0.0, {"blocker_along": "x"})
+
+
 # Train seeds 2 and 4 are blocked: a rigid blocker in 2, a deformable one (flex shell) in 4.
 BLOCKED_SEEDS = (2, 4)
 

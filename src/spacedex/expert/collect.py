@@ -193,14 +193,16 @@ def expert_config(entry_rise: float = 0.0, overrides: dict[str, Any] | None = No
     defaults = SideGraspConfig()
     for key, value in overrides.items():
         want = getattr(defaults, key)
+        if want is None and isinstance(value, int | float) and not isinstance(value, bool):
+            overrides[key] = float(value)  # an optional number (e.g. blocker_along)
+            continue
         if isinstance(want, tuple) and isinstance(value, list):
             overrides[key] = value = tuple(value)
         elif isinstance(want, float) and isinstance(value, int) and not isinstance(value, bool):
             overrides[key] = value = float(value)
         if type(value) is not type(want):
-            raise InputError(
-                f"--expert-set {key}={value!r}: expected a {type(want).__name__} like {want!r}"
-            )
+            expected = "a number" if want is None else f"a {type(want).__name__} like {want!r}"
+            raise InputError(f"--expert-set {key}={value!r}: expected {expected}")
     try:
         return SideGraspConfig(entry_rise=entry_rise, **overrides)
     except (TypeError, ValueError) as e:

@@ -49,6 +49,10 @@ class SideGraspConfig:
     # and the divider (120-seed probe: 105/120 with +0.006, 112/120 with -0.008).
     palm_gap: float = -0.008
     along: float = -0.015  # m: target centre this far behind grasp_site along the fingers
+    # ``along`` for a blocker's grasp (None: the same). The scene leaves 0.8-3 cm between a
+    # blocker and the target behind it, and the fingertips, 10 cm past grasp_site, pushed that
+    # target in 20 of 49 blocked trials at -0.015; at 0.01 for every grasp, in 12 of 52.
+    blocker_along: float | None = None
     lateral: float = 0.04  # m: enter this far off the target's side, then close in
     # Thumb-down family (targets too short for the thumb-up palm, ``scene.grasp_side``).
     low_min_height: float = 0.05  # m: the palm's lower edge, now on the thumb side, stays clear
@@ -181,7 +185,9 @@ class SideGrasp:
             z = max(centre[2], floor + cfg.min_height)
             highest = board + goal.extents[2] - cfg.top_margin
             family, rotation = "side", SIDE_ROTATION
-        x = centre[0] - cfg.along
+        blocker = env.goal_index != 0  # scene object 0 is the target
+        along = cfg.blocker_along if blocker and cfg.blocker_along is not None else cfg.along
+        x = centre[0] - along
         y = centre[1] + side * (half_y + cfg.palm_gap - PALM_FACE_TO_SITE)
         pitch, z = self._wrist_pitch(env, x, z, max(z, highest), floor)
         grasp = np.array([x, y, z])
