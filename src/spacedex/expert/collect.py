@@ -136,7 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="m the expert's hand crosses the shelf front above its grasp height, "
                    "descending once past the lip (SideGraspConfig.entry_rise); 0: level")  # fmt: skip
     p.add_argument("--expert-set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
-                   help="SideGraspConfig fields for the expert, e.g. along=0.01 (see "
+                   help="SideGraspConfig fields for the expert, e.g. blocker_along=0.01 (see "
                    "spacedex.expert.side_grasp)")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
