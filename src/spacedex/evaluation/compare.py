@@ -120,7 +120,7 @@ def render_comparison(runs: Mapping[str, Mapping[str, Any]], result: Mapping[str
             f"[{100 * lo:+.1f}, {100 * hi:+.1f}] | {t['a_only']} / {t['b_only']} | "
             f"{t['p_value']:.4f} | {'yes' if t['significant'] else 'no'} |"
         )
-    mixed = machine_differences({n: s.get("provenance") or [] for n, s in runs.items()})
+    mixed = result["machine_differences"]
     if mixed:
         L += [
             "",

@@ -318,8 +318,8 @@ def _provenance_lines(starts: Sequence[dict]) -> list[str]:
         f"- ran on: {last.get('cpu')} ({last.get('cpu_count')} cores), spacedex "
         f"{last.get('spacedex')} ({code}), MuJoCo {last.get('mujoco')}, torch {last.get('torch')}"
     )
-    mixed = machine_differences({"this run": list(starts)})
     if len(starts) > 1:
+        mixed = machine_differences({"this run": list(starts)})
         line += f"; {len(starts)} starts" + (f" -- {'; '.join(mixed)}" if mixed else "")
     return [line]
 
