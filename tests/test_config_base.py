@@ -30,6 +30,21 @@ def test_validation_names_the_bad_value():
         SimConfig.from_dict({"image_size": "big"})
 
 
+def test_optional_fields_are_checked_as_their_type_or_none():
+    import dataclasses
+
+    from spacedex.config import Config
+
+    @dataclasses.dataclass(frozen=True)
+    class Opt(Config):
+        depth: float | None = None
+
+    assert Opt().override(depth=1).depth == 1.0 and isinstance(Opt().override(depth=1).depth, float)
+    assert Opt(depth=0.5).override(depth=None).depth is None
+    with pytest.raises(ConfigError, match="Opt.depth='deep' has type str; expected float or None"):
+        Opt().override(depth="deep")
+
+
 def test_presets():
     assert get_preset("sim", "paper").image_size == 518
     assert get_preset("sim", "cpu").image_size == 128

@@ -102,7 +102,15 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
             return tuple(_coerce(args[0], v, where) for v in value)
         return tuple(_coerce(a, v, where) for a, v in zip(args, value, strict=False))
     if origin in (typing.Union, types.UnionType):
-        return value
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None and len(args) < len(typing.get_args(tp)):
+            return None
+        if len(args) == 1:  # ``X | None``: checked as X, named as optional
+            try:
+                return _coerce(args[0], value, where)
+            except ConfigError as e:
+                raise ConfigError(f"{e} or None") from None
+        return value  # wider unions are left to the config's own validate()
     if tp is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     if tp in (int, float, str, bool) and not isinstance(value, tp):

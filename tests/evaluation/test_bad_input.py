@@ -133,6 +133,18 @@ def test_weights_that_do_not_match_their_config_fail_with_the_checkpoint_named(t
         load_eval_policy(str(ckpt), {})
 
 
+def test_expert_policy_settings_are_typed_and_named() -> None:
+    assert load_eval_policy("expert", {"blocker_along": 0.01}).cfg.blocker_along == 0.01
+    assert load_eval_policy("expert", {"glide_back": [0.0]}).cfg.glide_back == (0.0,)
+    for overrides, match in [
+        ({"alongg": 0.01}, "--policy-set for the expert: .*unknown key 'alongg'; valid keys: "),
+        ({"along": "deep"}, "along='deep' has type str; expected float"),
+        ({"entry_rise": 0.5}, "entry_rise=0.5 must be <= 0.1"),
+    ]:
+        with pytest.raises(InputError, match=match):
+            load_eval_policy("expert", overrides)
+
+
 def test_unknown_seed_set(tmp_path, no_trials):
     with pytest.raises(InputError, match=r"unknown seed set 'unseen-1000'; expected one of \["):
         evaluate(tiny_eval_config(seed_set="unseen-1000"), tmp_path / "ev", progress=False)

@@ -93,8 +93,11 @@ def test_bad_arguments_and_changed_settings_are_refused(tmp_path, capsys) -> Non
         (["--episodes", "1", "--action-noise", "-0.1"], "--action-noise -0.1"),
         (["--episodes", "1", "--cleared-fraction", "1.5"], "--cleared-fraction 1.5"),
         (["--episodes", "1", "--entry-rise", "0.5"], "--entry-rise 0.5"),
-        (["--episodes", "1", "--expert-set", "alongg=0.01"], "['alongg']: not SideGraspConfig"),
-        (["--episodes", "1", "--expert-set", "along=far"], "along='far': expected a float"),
+        (["--episodes", "1", "--expert-set", "alongg=0.01"], "unknown key 'alongg'; valid keys: ["),
+        (
+            ["--episodes", "1", "--expert-set", "along=far"],
+            "along='far' has type str; expected float",
+        ),
         (["--episodes", "1", "--expert-set", "entry_rise=0.01"], "use --entry-rise"),
     ]:
         assert C.main(["--out", str(tmp_path / "x"), *argv]) == 2
@@ -152,7 +155,7 @@ def test_blocker_along_moves_only_the_blockers_grasp() -> None:
         env.close()
     assert grasps[blocker, False][0] - grasps[blocker, True][0] == pytest.approx(0.025, abs=1e-9)
     np.testing.assert_array_equal(grasps[target, False], grasps[target, True])
-    with pytest.raises(InputError, match="blocker_along='x': expected a number"):
+    with pytest.raises(InputError, match="blocker_along='x' has type str; expected float or None"):
         C.expert_config(0.0, {"blocker_along": "x"})
 
 

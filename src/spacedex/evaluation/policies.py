@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from spacedex.errors import InputError
+from spacedex.errors import ConfigError, InputError
 
 RANDOM_PREFIX = "random:"
 AGENT_SETTINGS = "agent.json"
@@ -48,16 +48,12 @@ def describe_policy(spec: str) -> str:
 def load_eval_policy(spec: str, overrides: dict[str, Any] | None = None, env: Any = None) -> Any:
     overrides = dict(overrides or {})
     if spec == "expert":
-        import dataclasses
-
         from spacedex.expert.side_grasp import SideGrasp, SideGraspConfig
 
         try:
-            return SideGrasp(dataclasses.replace(SideGraspConfig(), **overrides))
-        except TypeError as e:
-            raise InputError(
-                f"--policy-set for the expert: {e}; fields: {[f.name for f in dataclasses.fields(SideGraspConfig)]}"
-            ) from e
+            return SideGrasp(SideGraspConfig().override(**overrides))
+        except ConfigError as e:
+            raise InputError(f"--policy-set for the expert: {e}") from e
     if spec == "prior-expert":
         from spacedex.expert.expert import ScriptedExpert
 

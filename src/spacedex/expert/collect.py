@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from spacedex.config import parse_overrides
-from spacedex.errors import InputError, run_job
+from spacedex.errors import ConfigError, InputError, run_job
 from spacedex.io import append_jsonl, pin_settings, read_jsonl
 from spacedex.provenance import log_provenance
 from spacedex.workers import spawn_pool
@@ -184,29 +184,12 @@ def expert_config(entry_rise: float = 0.0, overrides: dict[str, Any] | None = No
     from spacedex.expert.side_grasp import SideGraspConfig
 
     overrides = dict(overrides or {})
-    fields = {f.name for f in dataclasses.fields(SideGraspConfig)}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise InputError(f"--expert-set {unknown}: not SideGraspConfig fields; expected some of {sorted(fields)}")  # fmt: skip
     if "entry_rise" in overrides:
         raise InputError("--expert-set entry_rise: use --entry-rise")
-    defaults = SideGraspConfig()
-    for key, value in overrides.items():
-        want = getattr(defaults, key)
-        if want is None and isinstance(value, int | float) and not isinstance(value, bool):
-            overrides[key] = float(value)  # an optional number (e.g. blocker_along)
-            continue
-        if isinstance(want, tuple) and isinstance(value, list):
-            overrides[key] = value = tuple(value)
-        elif isinstance(want, float) and isinstance(value, int) and not isinstance(value, bool):
-            overrides[key] = value = float(value)
-        if type(value) is not type(want):
-            expected = "a number" if want is None else f"a {type(want).__name__} like {want!r}"
-            raise InputError(f"--expert-set {key}={value!r}: expected {expected}")
     try:
-        return SideGraspConfig(entry_rise=entry_rise, **overrides)
-    except (TypeError, ValueError) as e:
-        raise InputError(f"--expert-set {overrides}: {e}") from e
+        return SideGraspConfig(entry_rise=entry_rise).override(**overrides)
+    except ConfigError as e:
+        raise InputError(f"--expert-set: {e}") from e
 
 
 def make_expert(

@@ -20,7 +20,7 @@ from collections.abc import Generator
 
 import numpy as np
 
-from spacedex.config import check, check_range
+from spacedex.config import Config, check, check_range
 from spacedex.expert.ik import ArmIK
 from spacedex.sim.robot import FINGERS, JOINTS, N_ARM, WRIST_TO_SITE, home_qpos
 from spacedex.sim.scene import grasp_side
@@ -41,7 +41,7 @@ _FINGER_JOINTS = {f: [JOINTS.index(j) for j in JOINTS[N_ARM:] if j.startswith(f)
 
 
 @dataclasses.dataclass(frozen=True)
-class SideGraspConfig:
+class SideGraspConfig(Config):
     min_height: float = 0.056  # m above the board: keeps the upright palm's lower edge clear
     # m between palm face and the target's side before closing; negative: the palm is driven
     # 8 mm into the side and presses it against the closing fingers. With +6 mm the curling
@@ -107,7 +107,7 @@ class SideGraspConfig:
     # down the Cartesian transit; gliding to a pose 14 cm off hit the shelf (seed 12).
     glide_reach: float = 0.07
 
-    def __post_init__(self) -> None:
+    def validate(self) -> None:
         check_range("glide_clearance", self.glide_clearance, 0.0)
         check_range("glide_reach", self.glide_reach, 0.0)
         check_range("entry_rise", self.entry_rise, 0.0, 0.1)
