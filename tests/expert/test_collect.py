@@ -93,6 +93,7 @@ def test_bad_arguments_and_changed_settings_are_refused(tmp_path, capsys) -> Non
         (["--episodes", "1", "--action-noise", "-0.1"], "--action-noise -0.1"),
         (["--episodes", "1", "--cleared-fraction", "1.5"], "--cleared-fraction 1.5"),
         (["--episodes", "1", "--entry-rise", "0.5"], "--entry-rise 0.5"),
+        (["--episodes", "1", "--removed-fraction", "-1"], "--removed-fraction -1"),
         (["--episodes", "1", "--expert-set", "alongg=0.01"], "unknown key 'alongg'; valid keys: ["),
         (
             ["--episodes", "1", "--expert-set", "along=far"],
@@ -224,6 +225,50 @@ def test_cleared_demos_extend_a_dataset_and_rebuild_to_their_first_frame(tmp_pat
         assert np.array_equal(masks, stored.astype(bool))
     finally:
         env.close()
+
+
+def test_removed_demos_start_at_home_after_the_experts_removal_and_store_their_goals(
+    tmp_path, monkeypatch
+) -> None:
+    import spacedex.data.goals as G
+    from spacedex.sim.robot import home_qpos
+
+    out = tmp_path / "r"
+    summary = C.collect(
+        _cfg(out, 1, seed_start=2, seed_stop=3, max_steps=300, removed_fraction=1.0),
+        progress=False,
+    )
+    assert summary["removed_episodes"] == 1
+    r = DatasetReader(out)
+    meta = r.episodes[0]
+    assert meta["removed"] and not meta["cleared"] and meta["success"]
+    assert meta["removal_steps"] > 0 and meta["target_moved_m"] >= 0.0
+    env = C._env(32, 12)
+    env.reset(seed=2, options={"split": "train"})
+    assert meta["object"] == env.unwrapped.world.scene.objects[0].name  # the target, not a blocker
+    first = r.episode_range(0)[0]
+    np.testing.assert_allclose(r.read("proprio", first, 0)[:7], home_qpos()[:7], atol=1e-4)
+    # The goals come from the episode, never from a rebuilt scene; a rebuild is refused.
+    view = int(np.argmax(r.read("head_mask", first, 0).sum(axis=(1, 2))))
+    monkeypatch.setattr(G, "_rebuild_env", lambda: pytest.fail("rebuilt a removed demo"))
+    goals = G.episode_goals(r, np.array([0]), np.array([view]), shelf=True)
+    np.testing.assert_array_equal(goals[0], np.float32(meta["goal_vectors"][f"{view}/shelf"]))
+    with pytest.raises(InputError, match="starts after a real removal"):
+        G.rebuild_first_frame(env, r, 0)
+
+
+def test_first_frame_goals_are_the_measured_goal_of_each_visible_view() -> None:
+    from spacedex.data.goals import first_frame_goals, measure_goal
+
+    env = C._env(32, 12)
+    obs = C.start_first_subtask(env, BLOCKED_SEEDS[0], "train", cleared=True)
+    goals = first_frame_goals(env, obs["head_mask"])
+    visible = [v for v in range(3) if obs["head_mask"][v].any()]
+    assert visible and sorted(goals) == sorted([f"{v}" for v in visible] + [f"{v}/shelf" for v in visible])  # fmt: skip
+    for v in visible:
+        for shelf in (False, True):
+            want = measure_goal(env, v, 32, obs["head_mask"][v], shelf=shelf)
+            np.testing.assert_array_equal(goals[f"{v}/shelf" if shelf else f"{v}"], want)
 
 
 def test_action_noise_moves_the_arm_but_stores_the_experts_targets() -> None:

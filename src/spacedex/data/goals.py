@@ -6,6 +6,8 @@ rebuilt scene: the depth image of the episode's training view, the mask stored i
 for that view (what the policy sees), and the goal's name. The vectors are kept in
 ``DIR/goal_vectors.json`` by (episode, view, seed) and only missing ones are measured; a key
 ending in ``/shelf`` holds a vector with the ``SHELF_FIELDS`` appended to the ``goal_fields``.
+A demo that starts after a real removal (``removed``) cannot be rebuilt from its seed: its
+vectors were measured while it was collected and are stored with the episode.
 """
 
 from __future__ import annotations
@@ -51,6 +53,14 @@ def episode_goals(
     def key(e: int, v: int) -> str:  # the seed too: a recollected dataset misses the cache
         return f"{int(e)}/{int(v)}/{r.episodes[int(e)]['seed']}" + ("/shelf" if shelf else "")
 
+    for e, v in zip(episodes, views, strict=True):
+        stored = r.episodes[int(e)].get("goal_vectors")
+        if stored is None:
+            continue
+        name = f"{int(v)}/shelf" if shelf else f"{int(v)}"
+        if name not in stored:
+            raise InputError(f"{r.directory}: episode {int(e)}'s first frame shows no goal in head view {int(v)}: no goal vector")  # fmt: skip
+        known[key(e, v)] = stored[name]
     todo = [(e, v) for e, v in zip(episodes, views, strict=True) if key(e, v) not in known]
     if todo:
         env = _rebuild_env()
@@ -99,6 +109,33 @@ def measure_goal(
     return goal_vector(depth, mask, u.head_camera(cam), u.goal, shelf=bay)
 
 
+def first_frame_goals(env, masks: np.ndarray) -> dict[str, list[float]]:
+    """The goal vector of ``env``'s goal now in each head view where its mask shows it, with
+    (key ``"v/shelf"``) and without (``"v"``) the shelf fields, on depth at the masks' size;
+    ``masks`` (views, H, W) as observed. For an episode's meta where its first frame cannot be
+    rebuilt."""
+    from spacedex.perception.goal import goal_vector
+    from spacedex.sim.cameras import CameraRig
+    from spacedex.sim.config import HEAD_CAMERAS
+
+    u = getattr(env, "unwrapped", env)
+    masks = np.asarray(masks)
+    bay = (u.world.scene.shelf_variant, float(u.cfg.shelf_front_x))
+    rig = CameraRig(u.model, masks.shape[-1], u.world.seg_lookup)
+    out: dict[str, list[float]] = {}
+    try:
+        for v, cam in enumerate(HEAD_CAMERAS):
+            if not masks[v].any():
+                continue
+            depth, camera = rig.depth(u.data, cam), u.head_camera(cam)
+            for key, shelf in ((f"{v}", None), (f"{v}/shelf", bay)):
+                goal = goal_vector(depth, masks[v], camera, u.goal, shelf=shelf)
+                out[key] = goal.tolist()
+    finally:
+        rig.close()
+    return out
+
+
 def _rebuild_env():
     from spacedex.sim.config import SimConfig
     from spacedex.sim.env import TieredShelfGraspEnv
@@ -116,6 +153,12 @@ def rebuild_first_frame(env, reader: DatasetReader, episode: int) -> None:
     from spacedex.expert.collect import start_first_subtask
 
     meta = reader.episodes[episode]
+    if meta.get("removed"):
+        raise InputError(
+            f"{reader.directory}: episode {episode} (seed {meta['seed']}) starts after a real "
+            "removal (spacedex collect --removed-fraction); its first frame is not a function "
+            "of its seed and cannot be rebuilt"
+        )
     start_first_subtask(
         env, int(meta["seed"]), meta.get("split", "train"), meta.get("cleared", False)
     )

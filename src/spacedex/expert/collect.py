@@ -19,6 +19,14 @@ instead of as the first blocker's removal. Their records carry ``cleared: true``
 settings above it may change between runs on one directory: a dataset can be extended with
 cleared demos.
 
+``--removed-fraction F`` (default 0): about F of the other blocked seeds (deterministic per seed)
+are demonstrated as the target's grasp after the expert removed the blockers for real
+(:func:`remove_for_real`): the target stands where those grasps left it, pushed or knocked over
+at times, as a learned controller's removal leaves it and a cleared demo never shows. Their
+records carry ``removed: true``, how far the target had moved and tipped, and the goal vectors
+of their first frame (which, unlike a cleared demo's, cannot be rebuilt from the seed). Like
+``--cleared-fraction`` it may change between runs on one directory.
+
 Every attempt, stored or not, is logged to ``DIR/collection_log.jsonl``. Episodes are committed
 one at a time, in seed order, through ``spacedex.data.DatasetWriter`` (a killed run keeps every
 complete episode). Re-running with the same arguments resumes: logged or stored seeds are not
@@ -40,7 +48,7 @@ import sys
 import time
 import traceback
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -58,8 +66,10 @@ EXPERT_NAME = "side_grasp"
 FRAME_KEYS = ("head_rgb", "head_mask", "wrist_rgb", "tactile_raw", "tactile", "proprio")
 META_KEYS = (
     "instruction", "object", "category", "layer", "shelf_variant", "seed", "success",
-    "perturbation", "perturbation_step", "split", "failure", "steps", "cleared",
+    "perturbation", "perturbation_step", "split", "failure", "steps", "cleared", "removed",
 )  # fmt: skip
+# Stored with an episode when its record has them (demos after a real removal).
+REMOVED_META_KEYS = ("target_moved_m", "target_tipped_deg", "removal_steps", "goal_vectors")
 # Settings that change an episode's content: a resume must use the same values.
 RESUME_KEYS = (
     "expert", "split", "resolution", "max_steps", "recovery_fraction", "keep_failures",
@@ -86,6 +96,7 @@ class CollectConfig:
     cleared_fraction: float = 0.0
     entry_rise: float = 0.0  # m, SideGraspConfig.entry_rise
     expert_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)  # SideGraspConfig
+    removed_fraction: float = 0.0
 
     def settings(self) -> dict[str, Any]:
         return {
@@ -132,6 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cleared-fraction", type=float, default=0.0,
                    help="share of blocked scenes demonstrated as the target's grasp after the "
                    "blockers were put aside, instead of the first blocker's removal")  # fmt: skip
+    p.add_argument("--removed-fraction", type=float, default=0.0,
+                   help="share of the other blocked scenes demonstrated as the target's grasp "
+                   "after the expert removed the blockers for real")  # fmt: skip
     p.add_argument("--entry-rise", type=float, default=0.0,
                    help="m the expert's hand crosses the shelf front above its grasp height, "
                    "descending once past the lip (SideGraspConfig.entry_rise); 0: level")  # fmt: skip
@@ -164,6 +178,8 @@ def parse_args(argv: list[str]) -> tuple[CollectConfig, bool]:
         raise InputError(f"--max-steps {a.max_steps}: expected a positive integer")
     if not 0.0 <= a.action_noise <= 0.2:
         raise InputError(f"--action-noise {a.action_noise}: expected 0 .. 0.2 rad")
+    if not 0.0 <= a.removed_fraction <= 1.0:
+        raise InputError(f"--removed-fraction {a.removed_fraction}: expected a number in [0, 1]")
     if a.cleared_fraction == 1.0:
         print("spacedex collect: warning: --cleared-fraction 1 demonstrates every blocked seed "
               "cleared, so the episodes collected now hold no blocker removal", file=sys.stderr)  # fmt: skip
@@ -173,7 +189,7 @@ def parse_args(argv: list[str]) -> tuple[CollectConfig, bool]:
     cfg = CollectConfig(
         Path(a.out), a.episodes, a.split, start, stop, a.recovery_fraction, a.resolution,
         a.workers, a.keep_failures, a.max_steps, a.action_noise, a.cleared_fraction,
-        a.entry_rise, overrides,
+        a.entry_rise, overrides, a.removed_fraction,
     )  # fmt: skip
     return cfg, not a.no_progress
 
@@ -245,6 +261,48 @@ def choose_cleared(seed: int, fraction: float) -> bool:
     return (zlib.crc32(f"cleared-{seed}".encode()) % 10_000) / 10_000 < fraction
 
 
+def choose_removed(seed: int, fraction: float) -> bool:
+    """As :func:`choose_cleared`, on its own draw (a seed chosen for both starts cleared)."""
+    return (zlib.crc32(f"removed-{seed}".encode()) % 10_000) / 10_000 < fraction
+
+
+def remove_for_real(env, make_remover: Callable[[], Any], max_steps: int) -> tuple[int, str | None]:
+    """From :func:`start_first_subtask` on a blocked scene, as the agent removes blockers: a
+    fresh ``make_remover()`` grasps each blocker in turn (at most ``max_steps`` control steps);
+    each held one is taken out of the scene where the agent releases it and the robot is put
+    home. The target is then the goal, standing wherever those grasps left it. Returns the
+    removals' control steps and None, or the steps so far and why a removal failed."""
+    from spacedex.agent import AgentConfig, release_point
+
+    u = env.unwrapped
+    subtasks = u.world.scene.subtasks
+    release, steps = AgentConfig().aside_release, 0
+    for body, after in zip(subtasks[:-1], subtasks[1:], strict=True):
+        if u.world.object_bodies[u.goal_index] != body:
+            u.set_goal(body)
+        run = roll_expert(env, make_remover(), u.observe(), max_steps=max_steps)
+        steps += run.steps
+        if run.error is not None:
+            return steps, "removal_expert_error"
+        if not run.info["is_success"]:
+            return steps, f"removal_{run.info['failure']}"
+        held = u.data.xipos[u.world.object_body_ids[u.world.object_bodies.index(body)]].copy()
+        u.set_goal(after)
+        u.put_aside(body, release_point(release, held))
+        u.put_robot_home()
+    return steps, None
+
+
+def _target_change(env, start: tuple[np.ndarray, np.ndarray]) -> tuple[float, float]:
+    """How far (m) the target moved since ``start`` (its position and rotation) and how far
+    (degrees) its up axis tipped."""
+    u = env.unwrapped
+    body = u.world.object_body_ids[0]
+    pos, rot = u.data.xipos[body], u.data.ximat[body].reshape(3, 3)
+    cos = float(np.clip(start[1][:, 2] @ rot[:, 2], -1.0, 1.0))
+    return float(np.linalg.norm(pos - start[0])), float(np.degrees(np.arccos(cos)))
+
+
 class ArmNoise:
     """Seeded AR(1) noise on the arm joints, stationary std ``sigma``; the hand is untouched."""
 
@@ -272,6 +330,7 @@ def run_episode(
     cleared_fraction: float = 0.0,
     entry_rise: float = 0.0,
     expert_overrides: dict[str, Any] | None = None,
+    removed_fraction: float = 0.0,
 ) -> tuple[dict, dict | None]:
     """One expert attempt. Returns (log record, frames or None when the expert raised).
 
@@ -279,7 +338,8 @@ def run_episode(
     kind or None forces it (tests). A perturbation whose trigger phase is never reached (the
     episode ended first) is recorded as none: it is not a recovery demo. ``action_noise`` > 0
     executes the expert's arm targets plus :class:`ArmNoise` and stores the targets without it.
-    ``cleared_fraction`` of the seeds start cleared (:func:`start_first_subtask`) when blocked.
+    ``cleared_fraction`` of the seeds start cleared (:func:`start_first_subtask`) when blocked,
+    ``removed_fraction`` of the others after a real removal (:func:`remove_for_real`).
     """
     from spacedex.expert.recovery import choose_perturbation
     from spacedex.sim.robot import N_ARM
@@ -290,8 +350,24 @@ def run_episode(
     t0 = time.perf_counter()
     cleared = choose_cleared(seed, cleared_fraction)
     obs = start_first_subtask(env, seed, split, cleared)
-    scene = env.unwrapped.world.scene
-    goal = scene.objects[env.unwrapped.goal_index]
+    u = env.unwrapped
+    scene = u.world.scene
+    removed = not cleared and len(scene.subtasks) > 1 and choose_removed(seed, removed_fraction)
+    extra: dict[str, Any] = {}
+    if removed:
+        body = u.world.object_body_ids[0]
+        start = u.data.xipos[body].copy(), u.data.ximat[body].reshape(3, 3).copy()
+        remover = lambda: make_expert(seed, None, entry_rise, expert_overrides)  # noqa: E731
+        steps, failure = remove_for_real(env, remover, u.max_steps)
+        moved, tipped = _target_change(env, start)
+        extra = {"removal_steps": steps, "target_moved_m": round(moved, 5),
+                 "target_tipped_deg": round(tipped, 3)}  # fmt: skip
+        if failure is None:
+            from spacedex.data.goals import first_frame_goals
+
+            obs = u.observe()
+            extra["goal_vectors"] = first_frame_goals(env, obs["head_mask"])
+    goal = scene.objects[u.goal_index]
     record: dict[str, Any] = {
         "instruction": obs["instruction"],
         "object": goal.name,
@@ -300,6 +376,8 @@ def run_episode(
         "scene_target": scene.target,
         "subtask": "grasp" if goal.body == scene.objects[0].body else "remove",
         "cleared": cleared and len(scene.subtasks) > 1,
+        "removed": removed,
+        **extra,
         "shelf_variant": scene.shelf_variant,
         "seed": int(seed),
         "split": split,
@@ -308,6 +386,10 @@ def run_episode(
         "perturbation_step": None,
         "perturbation_planned": planned,
     }
+    if removed and "goal_vectors" not in extra:  # a removal failed: no demo of the target
+        record.update(failure=failure, steps=steps, phase="removal")
+        record["wall_s"] = round(time.perf_counter() - t0, 3)
+        return record, None
     expert = make_expert(seed, planned, entry_rise, expert_overrides)
     noise = ArmNoise(action_noise, seed, N_ARM) if action_noise > 0 else None
     run = roll_expert(env, expert, obs, noise=noise)
@@ -386,13 +468,13 @@ def _env(resolution: int, max_steps: int):
 
 
 def _attempt(
-    job: tuple[int, str, float, int, int, float, float, float, dict],
+    job: tuple[int, str, float, int, int, float, float, float, dict, float],
 ) -> tuple[dict, dict | None]:
-    seed, split, frac, resolution, max_steps, noise, cleared, rise, overrides = job
+    seed, split, frac, resolution, max_steps, noise, cleared, rise, overrides, removed = job
     env = _env(resolution, max_steps)
     return run_episode(
         env, seed, split, frac, action_noise=noise, cleared_fraction=cleared, entry_rise=rise,
-        expert_overrides=overrides,
+        expert_overrides=overrides, removed_fraction=removed,
     )  # fmt: skip
 
 
@@ -445,7 +527,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
                     return False
                 job = (seed, cfg.split, cfg.recovery_fraction, cfg.resolution, cfg.max_steps,
                        cfg.action_noise, cfg.cleared_fraction, cfg.entry_rise,
-                       cfg.expert_overrides)  # fmt: skip
+                       cfg.expert_overrides, cfg.removed_fraction)  # fmt: skip
                 pending.append(pool.apply_async(_attempt, (job,)) if pool else job)
                 return True
 
@@ -461,7 +543,8 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
                 attempts_now += 1
                 store = frames is not None and (record["success"] or cfg.keep_failures)
                 if store:
-                    writer.add_episode(frames, {k: record[k] for k in META_KEYS})
+                    meta = {k: record[k] for k in (*META_KEYS, *REMOVED_META_KEYS) if k in record}
+                    writer.add_episode(frames, meta)
                     kept += 1
                 append_jsonl(log_path, {**record, "stored": store})
                 successes_now += int(record["success"])
@@ -510,6 +593,7 @@ def summarize(
         "failed_episodes_stored": sum(not m["success"] for m in episodes),
         "recovery_episodes": sum(m.get("perturbation") is not None for m in episodes),
         "cleared_episodes": sum(bool(m.get("cleared")) for m in episodes),
+        "removed_episodes": sum(bool(m.get("removed")) for m in episodes),
         "frames": n_frames,
         "attempts": len(log),
         "attempts_this_run": attempts_now,
@@ -522,6 +606,7 @@ def summarize(
         "action_noise": cfg.action_noise,
         "entry_rise": cfg.entry_rise,
         "cleared_fraction": cfg.cleared_fraction,
+        "removed_fraction": cfg.removed_fraction,
         "workers": cfg.workers,
         "wall_s": round(wall_s, 2),
     }

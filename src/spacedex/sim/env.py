@@ -266,6 +266,20 @@ class TieredShelfGraspEnv(gym.Env):
         mujoco.mj_forward(m, d)
         mujoco.mj_step(m, d, nstep=round(_SETTLE_S / self.cfg.physics_dt))
 
+    def put_robot_home(self) -> None:
+        """Put the robot at home, at rest and commanded there, as the agent's place-aside
+        leaves it, and let the scene settle for the reset's settling time. The episode's step
+        count starts again: what follows is a new demonstration (``spacedex collect
+        --removed-fraction``, after a real removal)."""
+        m, d, robot = self.model, self.data, self.world.robot
+        q = home_qpos()
+        d.qpos[robot.qpos] = q
+        d.qvel[robot.qvel] = 0.0
+        d.ctrl[robot.actuators] = q
+        mujoco.mj_forward(m, d)
+        mujoco.mj_step(m, d, nstep=round(_SETTLE_S / self.cfg.physics_dt))
+        self._steps = 0
+
     def observe(self) -> dict[str, Any]:
         """The observation now, without stepping (after ``set_goal`` its mask is the new goal's)."""
         return self._observe()
