@@ -149,6 +149,8 @@ def test_bad_input_is_refused_before_any_work(tmp_path, capsys):
     assert "--episodes 0: expected a positive integer" in capsys.readouterr().err
     assert main(["--out", str(out), "--entry-rise", "0.5"]) == 2
     assert "--entry-rise 0.5: expected 0 .. 0.1 m" in capsys.readouterr().err
+    assert main(["--out", str(out), "--removed-fraction", "2"]) == 2
+    assert "--removed-fraction 2.0: expected a number in [0, 1]" in capsys.readouterr().err
     assert main(["--out", str(out), "--train-workers", "0"]) == 2
     assert "--train-workers 0: expected a positive integer" in capsys.readouterr().err
     assert main(["--out", str(out), "--data", str(tmp_path / "none")]) == 2

@@ -143,6 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recovery-fraction", type=float, default=0.05, help="share of recovery demos")
     p.add_argument("--cleared-fraction", type=float, default=0.0,
                    help="share of blocked scenes demonstrated as the target's grasp after removal")  # fmt: skip
+    p.add_argument("--removed-fraction", type=float, default=0.0,
+                   help="share of the other blocked scenes demonstrated as the target's grasp after the expert's real removal")  # fmt: skip
     p.add_argument("--entry-rise", type=float, default=0.0,
                    help="m the expert crosses the shelf front above its grasp (the shipped checkpoint's demos: 0.03)")  # fmt: skip
     p.add_argument("--collect-seeds", default=None, help="scene seeds A:B for collection (default 0:20*episodes)")  # fmt: skip
@@ -237,6 +239,7 @@ class Reproduction:
             "preset": a.preset, "data": str(self.data.resolve()), "collects": self.collects,
             "collect": {"episodes": a.episodes, "recovery_fraction": a.recovery_fraction,
                         "cleared_fraction": a.cleared_fraction, "entry_rise": a.entry_rise,
+                        "removed_fraction": a.removed_fraction,
                         "seeds": self._collect_seeds(), "max_steps": a.collect_max_steps,
                         "image_size": a.image_size, "keep_failures": a.keep_failures},
             "seed_set": self.seed_set, "n_trials": len(self.specs), "eval": self.base.to_dict(),
@@ -269,6 +272,7 @@ class Reproduction:
         argv = ["--out", str(self.data), "--episodes", str(a.episodes), "--seeds",
                 self._collect_seeds(), "--recovery-fraction", str(a.recovery_fraction),
                 "--cleared-fraction", str(a.cleared_fraction), "--entry-rise", str(a.entry_rise),
+                "--removed-fraction", str(a.removed_fraction),
                 "--image-size", str(a.image_size), "--max-steps", str(a.collect_max_steps),
                 "--workers", str(a.collect_workers)] + (["--keep-failures"] if a.keep_failures else [])  # fmt: skip
         rc = collect_mod.main(argv)

@@ -178,8 +178,6 @@ def parse_args(argv: list[str]) -> tuple[CollectConfig, bool]:
         raise InputError(f"--max-steps {a.max_steps}: expected a positive integer")
     if not 0.0 <= a.action_noise <= 0.2:
         raise InputError(f"--action-noise {a.action_noise}: expected 0 .. 0.2 rad")
-    if not 0.0 <= a.removed_fraction <= 1.0:
-        raise InputError(f"--removed-fraction {a.removed_fraction}: expected a number in [0, 1]")
     if a.cleared_fraction == 1.0:
         print("spacedex collect: warning: --cleared-fraction 1 demonstrates every blocked seed "
               "cleared, so the episodes collected now hold no blocker removal", file=sys.stderr)  # fmt: skip
@@ -223,11 +221,14 @@ def make_expert(
 
 def check_demo_mix(a: argparse.Namespace) -> None:
     """The flags that shape what the demos hold, as ``spacedex collect`` and ``spacedex
-    reproduce`` both take them: --recovery-fraction, --cleared-fraction, --entry-rise."""
+    reproduce`` both take them: --recovery-fraction, --cleared-fraction, --removed-fraction,
+    --entry-rise."""
     if not 0.0 <= a.recovery_fraction <= 1.0:
         raise InputError(f"--recovery-fraction {a.recovery_fraction}: expected a number in [0, 1]")
     if not 0.0 <= a.cleared_fraction <= 1.0:
         raise InputError(f"--cleared-fraction {a.cleared_fraction}: expected a number in [0, 1]")
+    if not 0.0 <= a.removed_fraction <= 1.0:
+        raise InputError(f"--removed-fraction {a.removed_fraction}: expected a number in [0, 1]")
     if not 0.0 <= a.entry_rise <= 0.1:
         raise InputError(f"--entry-rise {a.entry_rise}: expected 0 .. 0.1 m")
 
