@@ -84,6 +84,22 @@ def test_evaluate_writes_records_report_and_resumes_after_a_kill(tmp_path, count
     assert "- ran on: " in (out / "report.md").read_text()
 
 
+def test_a_finished_run_lists_its_trials_in_order_one_line_each(tmp_path, counted):
+    out = tmp_path / "ev"
+    cfg = tiny_eval_config(trials=2)
+    evaluate(cfg, out, progress=False)
+    first, second = (out / TRIALS_FILE).read_text().splitlines(keepends=True)
+    # As workers leave it: out of order, and trial 0 recorded twice (an error, then its retry).
+    errored = json.dumps({**json.loads(first), "success": False, "failure": "error"}) + "\n"
+    (out / TRIALS_FILE).write_text(errored + second + first)
+    counted.clear()
+    evaluate(cfg, out, progress=False)
+    assert counted == []
+    lines = [json.loads(x) for x in (out / TRIALS_FILE).read_text().splitlines()]
+    assert [r["index"] for r in lines] == [0, 1]
+    assert lines[0] == json.loads(first)
+
+
 def test_resume_refuses_different_settings(tmp_path):
     out = tmp_path / "ev"
     evaluate(tiny_eval_config(trials=1), out, progress=False)

@@ -5,7 +5,10 @@
 * ``config.json`` -- the resolved EvalConfig plus the trial list (ids), written first;
 * ``trials.jsonl`` -- one record per finished trial, appended and fsync'ed as each finishes; a
   killed run loses at most the trial in flight, and a rerun with the same config skips every
-  trial already recorded (a torn last line is dropped before appending);
+  trial already recorded (a torn last line is dropped before appending). Workers finish out of
+  order, so when the run ends the file is rewritten in trial order, one line per trial (the
+  last record of each; tracebacks of retried trials stay in ``errors.log``): line k of two
+  finished runs is then the same trial;
 * ``results.json``, ``report.md``, ``plots/*.png`` and ``videos/*.mp4`` (see report.py);
 * ``provenance.jsonl`` -- code commit, library versions and CPU of each start or resume;
 * ``errors.log`` -- the traceback of every trial that raised. Such a trial is recorded as a
@@ -23,6 +26,7 @@ policy; the parent alone writes records, so appends never interleave.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -121,8 +125,6 @@ def _repair_jsonl(path: Path) -> None:
 
 
 def _check_same_run(out: Path, cfg: EvalConfig, trial_ids: Sequence[str]) -> None:
-    import json
-
     path = out / CONFIG_FILE
     if not path.exists() or not load_records(out):
         return  # nothing recorded yet (e.g. a run refused before its first trial): start afresh
@@ -246,4 +248,12 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict[st
     finally:
         bar.close()
     records = load_records(out, ids)
+    _write_in_trial_order(path, records)
     return write_report(out, records, cfg, set_name)
+
+
+def _write_in_trial_order(path: Path, records: list[dict]) -> None:
+    """Rewrite ``trials.jsonl`` as ``records`` (sorted, one per trial), atomically, if it differs."""
+    text = "".join(json.dumps(r) + "\n" for r in records)
+    if path.exists() and path.read_text(encoding="utf-8") != text:
+        atomic_write_text(path, text)
