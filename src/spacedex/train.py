@@ -263,12 +263,13 @@ def train(
         info = json.loads(pointer.read_text())
         accelerator.load_state(str(out / "state" / info["dir"]))
         step = int(info["step"])
-        # Drop log lines of steps whose state was lost with the kill.
-        if main_proc:
-            kept = [r for r in read_jsonl(out / "train_log.jsonl") if r.get("step", 0) <= step]
-            text = "".join(json.dumps(r) + "\n" for r in kept)
-            atomic_write_text(out / "train_log.jsonl", text)
-        accelerator.wait_for_everyone()
+    # Drop log lines of steps whose state was lost with a kill (all of them when the kill came
+    # before the first state was saved), so the log never repeats a step.
+    log_path = out / "train_log.jsonl"
+    if main_proc and log_path.exists():
+        kept = [r for r in read_jsonl(log_path) if r.get("step", 0) <= step]
+        atomic_write_text(log_path, "".join(json.dumps(r) + "\n" for r in kept))
+    accelerator.wait_for_everyone()
 
     def save(at: int) -> None:
         # Called on every process: save_state writes each process's RNG state.

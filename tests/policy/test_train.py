@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -62,6 +63,17 @@ def test_loss_decreases(tmp_path, data_dir) -> None:
     losses = [r["loss"] for r in log]
     assert len(losses) == 40
     assert np.mean(losses[-8:]) < 0.75 * np.mean(losses[:8])
+
+
+def test_a_run_killed_before_its_first_state_restarts_its_log(tmp_path, data_dir) -> None:
+    from spacedex.config import parse_overrides
+
+    cfg = build_config("cpu", parse_overrides(TINY), max_steps=3)
+    out = tmp_path / "run"
+    train(cfg, data_dir, out, progress=False)
+    shutil.rmtree(out / "state")  # as if killed after step 3's log line, before any state
+    train(cfg, data_dir, out, progress=False)
+    assert [r["step"] for r in read_jsonl(out / "train_log.jsonl")] == [1, 2, 3]
 
 
 def test_cli_resume_continues_step_count(tmp_path, data_dir) -> None:
