@@ -1,9 +1,10 @@
 """The scripted side grasp lifts a bottle off the bottom layer with real contacts."""
 
+import mujoco
 import numpy as np
 import pytest
 
-from spacedex.expert.side_grasp import SideGrasp
+from spacedex.expert.side_grasp import SideGrasp, lying_half_extents
 from spacedex.sim.config import SimConfig
 from spacedex.sim.env import TieredShelfGraspEnv
 
@@ -199,3 +200,64 @@ def test_bad_glide_settings_are_refused_by_name(field, value, match):
 
     with pytest.raises(ConfigError, match=match):
         SideGraspConfig(**{field: value})
+
+
+def _quat_about(axis: str, angle: float) -> np.ndarray:
+    q = np.zeros(4)
+    q[0], q["xyz".index(axis) + 1] = np.cos(angle / 2), np.sin(angle / 2)
+    return q
+
+
+def test_lying_extents_are_none_upright_and_the_bounds_of_a_toppled_body():
+    from types import SimpleNamespace
+
+    bottle = SimpleNamespace(category="cylinder", extents=(0.06, 0.06, 0.14))
+    box = SimpleNamespace(category="cuboid", extents=(0.04, 0.08, 0.12))
+    apple = SimpleNamespace(category="spherical", extents=(0.07, 0.07, 0.07))
+
+    def rot(axis, angle):
+        m = np.zeros(9)
+        mujoco.mju_quat2Mat(m, _quat_about(axis, angle))
+        return m.reshape(3, 3)
+
+    assert lying_half_extents(bottle, rot("x", np.radians(25))) is None  # still standing
+    assert lying_half_extents(apple, rot("x", np.pi / 2)) is None  # round: no way up
+    # On its side along x, and rolled about its own axis: a cylinder's bounds do not change.
+    along_x = (0.07, 0.03, 0.03)
+    assert np.allclose(lying_half_extents(bottle, rot("y", np.pi / 2)), along_x)
+    rolled = rot("y", np.pi / 2) @ rot("z", 0.7)
+    assert np.allclose(lying_half_extents(bottle, rolled), along_x)
+    # A box on its side: its 8 cm side now stands up.
+    assert np.allclose(lying_half_extents(box, rot("x", np.pi / 2)), (0.02, 0.06, 0.04))
+
+
+def test_a_toppled_narrow_bottle_is_grasped_as_it_lies():
+    """Scene seed 8, layer 1: a 5.5 cm bottle knocked over onto its side, along x (as a removal
+    may leave it). Planned as upright (a 12 cm bottle), the thumb-up palm closed above it and
+    timed out; planned as it lies, it is low, so the thumb-down family lifts it. Its lift
+    counts from where it lies, not from where it stood before it fell."""
+    env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False))
+    try:
+        obs, info = env.reset(seed=8, options={"category": "cylinder", "layer": 1})
+        m, d = env.model, env.data
+        name, body = env.world.object_bodies[0], env.world.object_body_ids[0]
+        target = env.world.scene.objects[0]
+        adr = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{name}/joint")]
+        board = env.world.shelf.layer(target.layer).board_top_z
+        d.qpos[adr + 2] += board + target.extents[0] / 2 + 0.002 - d.xipos[body][2]
+        d.qpos[adr + 3 : adr + 7] = _quat_about("y", np.pi / 2)
+        mujoco.mj_forward(m, d)  # it falls onto its side while the robot is put home
+        env.put_robot_home()  # as after a real removal: a new demo, counted from here
+        assert abs(d.xmat[body].reshape(3, 3)[2, 2]) < 0.1
+        policy = SideGrasp()
+        policy.reset(env)
+        obs, _, _, _, info = env.step(policy.act(env.observe()))
+        assert abs(info["goal_lift"]) < 0.005
+        while True:
+            obs, _, terminated, truncated, info = env.step(policy.act(obs))
+            if terminated or truncated:
+                break
+        assert policy.family == "low"
+        assert info["is_success"], info["failure"]
+    finally:
+        env.close()

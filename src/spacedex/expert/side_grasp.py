@@ -37,6 +37,7 @@ WRIST_HALF = 0.068  # m: farthest reach of the j6 housing (r 0.046, half-length 
 # m: the hand's highest point above grasp_site while it enters (5-10 cm measured over six train
 # seeds of both families, AABBs of the wrist and hand geoms): bounds ``entry_rise`` under the ceiling.
 HAND_ABOVE_SITE = 0.10
+TIPPED_DEG = 30.0  # degrees: a target tilted further is planned as it lies (lying_half_extents)
 _FINGER_JOINTS = {f: [JOINTS.index(j) for j in JOINTS[N_ARM:] if j.startswith(f) and not j.endswith("rot")] for f in FINGERS}  # fmt: skip
 
 
@@ -167,13 +168,21 @@ class SideGrasp:
         """The grasp family and waypoints for the current goal, from its pose right now."""
         cfg, w, d = self.cfg, env.world, env.data
         goal = w.scene.objects[env.goal_index]
-        centre = d.xipos[w.object_body_ids[env.goal_index]].copy()
-        half_x, half_y = half_extents(goal.category, goal.extents, goal.yaw)
+        body = w.object_body_ids[env.goal_index]
+        centre = d.xipos[body].copy()
         board = w.shelf.layer(goal.layer).board_top_z
         floor = board + get_variant(w.scene.shelf_variant).lip_height  # what the hand passes over
+        # A target toppled by the removals is planned as it lies; upright, as it was drawn.
+        lying = lying_half_extents(goal, d.xmat[body].reshape(3, 3))
+        if lying is None:
+            half_y, height = half_extents(goal.category, goal.extents, goal.yaw)[1], goal.extents[2]
+            top = board + height
+        else:
+            half_y, height = lying[1], 2 * lying[2]
+            top = centre[2] + lying[2]
         hand = home_qpos()[N_ARM:].copy()
         hand[0] = 0.0  # thumb_rot: thumb straight out of the palm
-        side = grasp_side(goal.category, goal.extents[2])
+        side = grasp_side(goal.category, height)
         if side > 0:  # thumb down: the thumb and the index finger reach low on the target
             z = max(floor + cfg.low_min_height, centre[2] + cfg.low_thumb_drop)
             highest = centre[2] + cfg.low_thumb_drop + 0.01
@@ -183,7 +192,7 @@ class SideGrasp:
             hand[0] = cfg.low_thumb_rot
         else:
             z = max(centre[2], floor + cfg.min_height)
-            highest = board + goal.extents[2] - cfg.top_margin
+            highest = top - cfg.top_margin
             family, rotation = "side", SIDE_ROTATION
         blocker = env.goal_index != 0  # scene object 0 is the target
         along = cfg.blocker_along if blocker and cfg.blocker_along is not None else cfg.along
@@ -425,6 +434,22 @@ def front_gaps(env) -> tuple[float, float]:
             low = min(low, centre[2] - half[2] - floor)
             high = min(high, layer.ceiling_bottom_z - (centre[2] + half[2]))
     return float(low), float(high)
+
+
+def lying_half_extents(obj, rotation: np.ndarray) -> tuple[float, float, float] | None:
+    """Half sizes along world x, y and z of ``obj`` (a scene object) lying as ``rotation`` turns
+    its body: the bounds of its box. None while it stands (tilted at most ``TIPPED_DEG``) or is
+    round: its drawn footprint still holds. Planned upright, a toppled bottle put the palm
+    inside it and the grasp above it."""
+    if obj.category == "spherical" or rotation[2, 2] >= np.cos(np.radians(TIPPED_DEG)):
+        return None
+    half = np.asarray(obj.extents, dtype=float) / 2
+    if obj.category == "cylinder":  # exact for a cylinder: its box would add the corners
+        axis = rotation[:, 2]
+        hx, hy, hz = half[0] * np.sqrt(1.0 - axis**2) + half[2] * np.abs(axis)
+    else:
+        hx, hy, hz = np.abs(rotation) @ half
+    return float(hx), float(hy), float(hz)
 
 
 def half_extents(category: str, extents, yaw: float) -> tuple[float, float]:

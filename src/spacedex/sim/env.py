@@ -238,9 +238,8 @@ class TieredShelfGraspEnv(gym.Env):
         index = self.object_index(body_or_name)
         self._handled.add(self._goal)
         self._goal = index
-        self._goal_rest_z = float(self.data.xipos[self.world.object_body_ids[index]][2])
         self._terminate_on_success = terminate_on_success
-        self._held_for, self._lifted, self._dropped, self._touched = 0.0, False, False, False
+        self._start_goal()
 
     def put_aside(self, body_or_name: str, point: Sequence[float]) -> None:
         """Take an object off the shelf as if a robot had carried it away: its body is moved
@@ -270,7 +269,8 @@ class TieredShelfGraspEnv(gym.Env):
         """Put the robot at home, at rest and commanded there, as the agent's place-aside
         leaves it, and let the scene settle for the reset's settling time. The episode's step
         count starts again: what follows is a new demonstration (``spacedex collect
-        --removed-fraction``, after a real removal)."""
+        --removed-fraction``, after a real removal), so the goal's lift is counted from where it
+        has settled: a target that toppled as the hand left counted from its upright height."""
         m, d, robot = self.model, self.data, self.world.robot
         q = home_qpos()
         d.qpos[robot.qpos] = q
@@ -279,6 +279,12 @@ class TieredShelfGraspEnv(gym.Env):
         mujoco.mj_forward(m, d)
         mujoco.mj_step(m, d, nstep=round(_SETTLE_S / self.cfg.physics_dt))
         self._steps = 0
+        self._start_goal()
+
+    def _start_goal(self) -> None:
+        """The goal's grasp starts now: its lift counts from its height here, nothing held yet."""
+        self._goal_rest_z = float(self.data.xipos[self.world.object_body_ids[self._goal]][2])
+        self._held_for, self._lifted, self._dropped, self._touched = 0.0, False, False, False
 
     def observe(self) -> dict[str, Any]:
         """The observation now, without stepping (after ``set_goal`` its mask is the new goal's)."""
