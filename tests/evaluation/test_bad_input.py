@@ -184,4 +184,7 @@ def test_trial_that_raises_is_recorded_and_the_rest_go_on(tmp_path, monkeypatch)
     monkeypatch.setattr(runner.TrialWorker, "run", counting)
     summary = evaluate(cfg, out, progress=False)
     assert ran == [0] and summary["failures"]["error"] == 0 and not summary["errors"]
-    assert len((out / TRIALS_FILE).read_text().splitlines()) == 3
+    # The finished run lists each trial once, in order; the first attempt's traceback stays.
+    lines = [json.loads(x) for x in (out / TRIALS_FILE).read_text().splitlines()]
+    assert [r["index"] for r in lines] == [0, 1] and lines[0]["failure"] != "error"
+    assert "boom in trial zero" in (out / ERRORS_FILE).read_text()
