@@ -222,9 +222,10 @@ def test_occluded_trials_are_split_by_the_subtask_they_ended_in():
 def test_targets_disturbed_by_a_removal_are_counted_apart():
     from spacedex.evaluation.report import disturbed_targets
 
-    def rec(success, moved=None, tipped=None, at_aside=(None, None)):
+    def rec(success, moved=None, tipped=None, at_aside=(None, None), category="cuboid"):
         return {"success": success, "target_moved_m": moved, "target_tipped_deg": tipped,
-                "target_moved_at_aside_m": at_aside[0], "target_tipped_at_aside_deg": at_aside[1]}  # fmt: skip
+                "target_moved_at_aside_m": at_aside[0], "target_tipped_at_aside_deg": at_aside[1],
+                "category": category}  # fmt: skip
 
     recs = [
         rec(True, 0.005, 2.0, (0.001, 0.5)),
@@ -232,13 +233,15 @@ def test_targets_disturbed_by_a_removal_are_counted_apart():
         rec(False, 0.15, 90.0, (0.12, 85.0)),  # knocked over by the blocker's grasp
         rec(True, 0.03, 5.0, (0.002, 1.0)),  # pushed 3 cm by the carry, still grasped
         rec(False, 0.001, 45.0),  # tipped in place, no place-aside (the blocker was abandoned)
+        rec(True, 0.05, 120.0, (0.05, 120.0), "spherical"),  # a rolled fruit: not toppled
         rec(False),  # unblocked, or its grasp never began
         {"success": True, "target_moved_m": 0.2, "target_tipped_deg": 0.0},  # before the split
         {"success": True},  # a record from before the fields
     ]
     assert disturbed_targets(recs) == {
-        "grasp_began": 6, "disturbed": 4, "disturbed_by_grasp": 1, "disturbed_after_grasp": 1,
-        "disturbed_succeeded": 2, "undisturbed_succeeded": 1,
+        "grasp_began": 7, "disturbed": 5, "toppled": 2, "toppled_succeeded": 0,
+        "disturbed_by_grasp": 2, "disturbed_after_grasp": 1, "disturbed_succeeded": 3,
+        "undisturbed_succeeded": 1,
     }  # fmt: skip
 
 
@@ -356,6 +359,7 @@ def test_report_counts_targets_the_removals_disturbed():
     text = render_report(s, cfg, {}, {}, [])
     assert "whose target's grasp began" in text and "in 1 (0 grasped); 1 of the other 1" in text
     assert "first place-aside" not in text  # these records carry no split
+    assert "1 of the disturbed lay toppled (tipped past 30°, fruit aside; 0 grasped)" in text
     recs[1] |= {"target_moved_at_aside_m": 0.1, "target_tipped_at_aside_deg": 80.0}
     text = render_report(build_summary(recs, "m", "custom", ids), cfg, {}, {}, [])
     assert "Of the disturbed, 1 already were when the first place-aside began" in text

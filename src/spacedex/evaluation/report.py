@@ -148,9 +148,17 @@ def disturbed_targets(records: Sequence[dict]) -> dict[str, int]:
         _disturbed(r["target_moved_at_aside_m"], r["target_tipped_at_aside_deg"]) for r in split
     )
     grasped = sum(bool(r["success"]) for r in hit)
+    # Tipped and not round: a start whose grasp no demo of an upright target shows.
+    toppled = [
+        r
+        for r in hit
+        if r["target_tipped_deg"] > DISTURBED_TIP_DEG and r["category"] != "spherical"
+    ]
     return {
         "grasp_began": len(began),
         "disturbed": len(hit),
+        "toppled": len(toppled),
+        "toppled_succeeded": sum(bool(r["success"]) for r in toppled),
         "disturbed_by_grasp": by_grasp,
         "disturbed_after_grasp": len(split) - by_grasp,
         "disturbed_succeeded": grasped,
@@ -396,6 +404,12 @@ def render_report(
                 f"place-aside began (the blocker's grasp), {d['disturbed_after_grasp']} only "
                 "after it (the carry out and the way home)."
                 if d.get("disturbed_by_grasp", 0) + d.get("disturbed_after_grasp", 0)
+                else ""
+            )
+            + (
+                f" {d['toppled']} of the disturbed lay toppled (tipped past "
+                f"{DISTURBED_TIP_DEG:.0f}°, fruit aside; {d['toppled_succeeded']} grasped)."
+                if d.get("toppled")
                 else ""
             )
         )
