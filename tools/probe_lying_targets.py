@@ -13,6 +13,7 @@ expert uses ``--entry-rise 0.03`` and the overrides (default: the ba240 recipe's
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -49,11 +50,10 @@ def probe_seed(env, seed: int, overrides: dict) -> dict | None:
     if failure is not None or side_grasp.lying_half_extents(target, rot) is None:
         return rec
     snap = u.snapshot()
-    for plan, patch in (("as_lying", None), ("as_upright", lambda *a: None)):
+    for plan in ("as_lying", "as_upright"):
         obs = u.restore(snap)
-        with mock.patch.object(
-            side_grasp, "lying_half_extents", patch or side_grasp.lying_half_extents
-        ):
+        upright = mock.patch.object(side_grasp, "lying_half_extents", lambda *a: None)
+        with upright if plan == "as_upright" else contextlib.nullcontext():
             expert = make_expert(seed, None, ENTRY_RISE, overrides)
             run = roll_expert(env, expert, obs)
         rec[plan] = {
@@ -65,6 +65,8 @@ def probe_seed(env, seed: int, overrides: dict) -> dict | None:
 
 
 def main(argv: list[str]) -> None:
+    if len(argv) < 2 or not (argv[0].isdigit() and argv[1].isdigit()):
+        sys.exit(f"expected FIRST LAST seeds (integers), got {argv!r}\n{__doc__}")
     first, last = int(argv[0]), int(argv[1])
     out = Path(argv[2]) if len(argv) > 2 else None
     overrides = json.loads(argv[3]) if len(argv) > 3 else {"blocker_along": 0.01}

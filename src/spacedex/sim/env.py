@@ -371,10 +371,9 @@ class TieredShelfGraspEnv(gym.Env):
         )
         self._rest_z = np.array([d.xipos[b][2] for b in self.world.object_body_ids])
         self._goal = 0
-        self._goal_rest_z = float(self._rest_z[0])
         self._handled: set[int] = set()
         self._terminate_on_success = True
-        self._held_for, self._lifted, self._dropped, self._touched = 0.0, False, False, False
+        self._start_goal()
         self._steps = 0
         self.max_steps = self.cfg.max_steps + self.cfg.steps_per_blocker * len(scene.blockers)
         self._failure: str | None = None
