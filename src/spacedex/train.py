@@ -103,14 +103,15 @@ class EpochSampler(Sampler[int]):
         return self.n - self.skip
 
 
-def _check_resume_config(out: Path, resolved: dict[str, Any]) -> None:
-    path = out / "config.json"
+def resume_differences(out: str | Path, resolved: dict[str, Any]) -> list[str]:
+    """Fields of the run in ``out`` that a resume with ``resolved`` (a run's config.json
+    layout) would change, other than RESUMABLE_CHANGES; [] when it has no run yet."""
+    path = Path(out) / "config.json"
     if not path.is_file():
-        return
+        return []
     old = json.loads(path.read_text())
-    keys = sorted(set(old) | set(resolved))
     diff = []
-    for k in keys:
+    for k in sorted(set(old) | set(resolved)):
         if k == "train":
             a, b = old.get(k, {}), resolved.get(k, {})
             diff += [
@@ -120,6 +121,11 @@ def _check_resume_config(out: Path, resolved: dict[str, Any]) -> None:
             ]
         elif old.get(k) != resolved.get(k):
             diff.append(k)
+    return diff
+
+
+def _check_resume_config(out: Path, resolved: dict[str, Any]) -> None:
+    diff = resume_differences(out, resolved)
     if diff:
         raise ConfigError(
             f"{out} holds a run with different settings ({', '.join(diff)}); resume with the same "

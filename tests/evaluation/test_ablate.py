@@ -21,6 +21,8 @@ from spacedex.errors import InputError  # noqa: E402
 from spacedex.evaluation.ablate import (  # noqa: E402
     DONE_FILE,
     ablate_main,
+    check_reused,
+    parse_reuse,
     parse_variants,
     plan_runs,
     preset_for,
@@ -116,6 +118,47 @@ def test_resume_skips_finished_training_and_resumes_changed_runs(tmp_path, data_
     fake_train.clear()
     train_variants(runs, data_dir, progress=False)
     assert fake_train == [("no_separation", 3)]
+
+
+def test_reuse_takes_a_run_trained_elsewhere(tmp_path, data_dir, fake_train, capsys):
+    mine = tmp_path / "mine"
+    reuse = parse_reuse([f"full={mine}"], ["full", "no_recovery"])
+    runs = plan_runs(tmp_path / "o", "cpu", ["full", "no_recovery"], max_steps=3, reuse=reuse)
+    assert runs[0].train_dir == mine and runs[0].reused and not runs[1].reused
+    with pytest.raises(InputError, match="no training run there"):
+        check_reused(runs, data_dir)
+    # What `spacedex train` leaves: the run, and a config.json in the marker's layout.
+    train_mod.train(runs[0].train_cfg, data_dir, mine)
+    (mine / "config.json").write_text(json.dumps(runs[0].done_marker(data_dir)))
+    check_reused(runs, data_dir)
+    assert [r.status(data_dir) for r in runs] == ["trained", "train"]
+    fake_train.clear()
+    out = train_variants(runs, data_dir, progress=False)
+    assert fake_train == [("no_recovery", 3)]
+    assert out["full"] == {"step": 3, "skipped": True} and not (mine / DONE_FILE).exists()
+    assert not (tmp_path / "o" / "train" / "full").exists()
+
+    # A longer schedule resumes the reused run in place; another config is refused up front.
+    longer = plan_runs(tmp_path / "o", "cpu", ["full", "no_recovery"], max_steps=6, reuse=reuse)
+    check_reused(longer, data_dir)
+    assert longer[0].status(data_dir) == "resume"
+    other = plan_runs(tmp_path / "o", "cpu", ["full", "no_recovery"], {"lr": 3e-4}, 3, reuse)
+    with pytest.raises(InputError, match=r"differs from the 'full' variant's config in \['train.lr'\]"):  # fmt: skip
+        check_reused(other, data_dir)
+    argv = ["--data", str(data_dir), "--out", str(tmp_path / "o"), "--variants",
+            "full,no_recovery", "--max-steps", "3", "--seed-set", "smoke-8", "--plan",
+            "--reuse", f"full={mine}"]  # fmt: skip
+    assert ablate_main(argv) == 0
+    plan = json.loads(capsys.readouterr().out)
+    assert [(r["key"], r["status"], r["train_dir"]) for r in plan["runs"]] == [
+        ("full", "trained", str(mine)), ("no_recovery", "trained", str(tmp_path / "o" / "train" / "no_recovery"))]  # fmt: skip
+
+    for bad, match in (("full", "expected KEY=DIR"), ("full=", "expected KEY=DIR"),
+                       ("dexgraspvla=x", "not among the variants")):  # fmt: skip
+        with pytest.raises(InputError, match=match):
+            parse_reuse([bad], ["full", "no_recovery"])
+    with pytest.raises(InputError, match="names 'full' twice"):
+        parse_reuse(["full=a", "full=b"], ["full", "no_recovery"])
 
 
 def test_plan_flag_prints_runs_and_runs_nothing(tmp_path, data_dir, fake_train, capsys):

@@ -3,7 +3,8 @@ baseline from one config, evaluate them all on the same paired trials, write one
 
     spacedex ablate --data DIR --out DIR [--preset-family cpu|paper] [--max-steps N]
                     [--variants full,no_separation,...] [--seed-set NAME | --seeds A:B]
-                    [--trials N] [--workers K] [--train-workers K] [--train-set KEY=VALUE ...] [--plan]
+                    [--trials N] [--workers K] [--train-workers K] [--train-set KEY=VALUE ...]
+                    [--reuse KEY=DIR ...] [--plan]
 
 Variants (``VARIANTS``; policy preset ``cpu``/``paper`` for the full model, ``cpu_<key>`` /
 ``<key>`` for the others, see ``spacedex.policy.config.ABLATIONS``):
@@ -29,6 +30,10 @@ fields is refused. Outputs in OUT/:
     eval/ablation.md|json  run_ablation's Table IV
     ablation.md|json       the combined report: Table IV with the paper's numbers, Table II
                            layout per variant, paired tests, training summary
+
+``--reuse full=DIR`` takes a variant's training run from DIR, a ``spacedex train`` output made
+with the same config and data (checked before anything runs), instead of training it again
+into ``train/<key>/``; a run that stopped short of ``--max-steps`` is resumed there.
 
 Resumable at both levels: a rerun skips a variant whose ``ablate_done.json`` matches its
 config (and resumes an unfinished run from its last saved state: the train loop does that), and
@@ -82,21 +87,33 @@ class VariantRun:
     train_dir: Path
     eval_dir: Path
     paper_sr: float
+    reused: bool = False  # train_dir is a run made elsewhere (--reuse)
 
     def done_marker(self, data_dir: Path) -> dict[str, Any]:
+        """The run's config.json layout (spacedex train writes the same two keys)."""
         return {"train": self.train_cfg.to_dict(), "data": str(Path(data_dir).resolve())}
+
+    def last_step(self) -> int:
+        return int((_read_json(self.train_dir / "state" / "latest.json") or {}).get("step", 0))
 
     def is_trained(self, data_dir: Path) -> bool:
         """Finished with exactly this config (a changed max_steps, say, means resume)."""
-        path = self.train_dir / DONE_FILE
-        if not path.is_file() or not (self.train_dir / "latest" / "model.safetensors").is_file():
+        if not (self.train_dir / "latest" / "model.safetensors").is_file():
             return False
-        try:
-            done = json.loads(path.read_text())
-        except json.JSONDecodeError:
-            return False
+        done = _read_json(self.train_dir / DONE_FILE)
+        if done is None:
+            # No marker (a run of `spacedex train`, or killed before the marker): its own
+            # config, finished when its last state is at max_steps.
+            done = _read_json(self.train_dir / "config.json")
+            if not self.train_cfg.max_steps or self.last_step() < self.train_cfg.max_steps:
+                return False
         mine = self.done_marker(data_dir)
-        return {k: done.get(k) for k in mine} == mine
+        return done is not None and {k: done.get(k) for k in mine} == mine
+
+    def summary(self) -> dict[str, Any]:
+        """The summary of a finished run: the marker's, else its last step."""
+        done = _read_json(self.train_dir / DONE_FILE) or {}
+        return done.get("summary") or {"step": self.last_step()}
 
     def status(self, data_dir: Path) -> str:
         if self.is_trained(data_dir):
@@ -104,6 +121,13 @@ class VariantRun:
         if (self.train_dir / "state" / "latest.json").is_file():
             return "resume"
         return "train"
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
 
 
 def parse_variants(text: str | None) -> list[str]:
@@ -138,20 +162,57 @@ def _check_overrides(overrides: dict[str, Any], keys: Sequence[str]) -> None:
             )
 
 
+def parse_reuse(items: Sequence[str], keys: Sequence[str]) -> dict[str, Path]:
+    """``--reuse KEY=DIR`` arguments as {variant key: run directory}."""
+    reuse: dict[str, Path] = {}
+    for item in items:
+        key, sep, path = item.partition("=")
+        if not sep or not path:
+            raise InputError(f"--reuse {item!r}: expected KEY=DIR, e.g. full=outputs/dit")
+        if key not in keys:
+            raise InputError(f"--reuse {item!r}: {key!r} is not among the variants {list(keys)}")
+        if key in reuse:
+            raise InputError(f"--reuse names {key!r} twice")
+        reuse[key] = Path(path)
+    return reuse
+
+
+def check_reused(runs: Sequence[VariantRun], data_dir: str | Path) -> None:
+    """Each reused run was made with its variant's config and this dataset (a resume of it
+    may only change what ``spacedex train`` lets a resume change)."""
+    from spacedex.train import resume_differences
+
+    for r in runs:
+        if not r.reused:
+            continue
+        if not (r.train_dir / "config.json").is_file():
+            raise InputError(
+                f"--reuse {r.key}={r.train_dir}: no training run there (no config.json)"
+            )
+        diff = resume_differences(r.train_dir, r.done_marker(Path(data_dir)))
+        if diff:
+            raise InputError(
+                f"--reuse {r.key}={r.train_dir}: that run differs from the {r.key!r} variant's "
+                f"config in {diff} (variant preset {r.preset!r}; the data is --data's)"
+            )
+
+
 def plan_runs(
     out: str | Path,
     family: str,
     keys: Sequence[str],
     overrides: dict[str, Any] | None = None,
     max_steps: int | None = None,
+    reuse: dict[str, Path] | None = None,
 ) -> list[VariantRun]:
-    """One VariantRun per variant, the full model first."""
+    """One VariantRun per variant, the full model first; ``reuse`` {key: run dir} moves a
+    variant's training run out of ``out``."""
     from spacedex.evaluation.compare import safe_name
     from spacedex.train import build_config
 
     overrides = dict(overrides or {})
     _check_overrides(overrides, keys)
-    out = Path(out)
+    out, reuse = Path(out), dict(reuse or {})
     runs = []
     for key in keys:
         preset = preset_for(family, key)
@@ -162,9 +223,10 @@ def plan_runs(
                 name=name,
                 preset=preset,
                 train_cfg=build_config(preset, overrides, max_steps),
-                train_dir=out / "train" / key,
+                train_dir=reuse.get(key, out / "train" / key),
                 eval_dir=out / "eval" / safe_name(name),
                 paper_sr=paper,
+                reused=key in reuse,
             )
         )
     return runs
@@ -228,8 +290,7 @@ def train_variants(
     todo = []
     for r in runs:
         if r.is_trained(data_dir):
-            done = json.loads((r.train_dir / DONE_FILE).read_text())["summary"]
-            out[r.key] = {**done, "skipped": True}
+            out[r.key] = {**r.summary(), "skipped": True}
         else:
             todo.append(r)
             if progress:
@@ -343,11 +404,13 @@ def run_ablate(
     max_steps: int | None = None,
     progress: bool = True,
     train_workers: int = 1,
+    reuse: dict[str, Path] | None = None,
 ) -> dict[str, Any]:
     """Train (or resume) every variant, ``train_workers`` at a time, evaluate each on ``base``'s
     trials, write the report.
 
-    ``base`` is an EvalConfig; its ``policy`` and ``method`` are replaced per variant.
+    ``base`` is an EvalConfig; its ``policy`` and ``method`` are replaced per variant;
+    ``reuse`` {key: run dir} takes those variants' training runs from elsewhere.
     """
     from spacedex.evaluation.compare import load_run, run_ablation
     from spacedex.evaluation.policies import check_policy_fits, sim_dims
@@ -356,11 +419,12 @@ def run_ablate(
 
     data_dir, out = Path(data_dir), Path(out)
     keys = parse_variants(",".join(keys) if keys else None)
-    runs = plan_runs(out, family, keys, overrides, max_steps)
+    runs = plan_runs(out, family, keys, overrides, max_steps, reuse)
     # Everything that can be checked before hours of training: the trial set, the dataset,
-    # and that each variant's policy fits the evaluation's simulator.
+    # the reused runs, and that each variant's policy fits the evaluation's simulator.
     set_name, specs = resolve_trials(base.seed_set, base.seeds, base.split, base.trials)
     counts = _check_data(data_dir, runs)
+    check_reused(runs, data_dir)
     dims = sim_dims(base.sim_config())
     for r in runs:
         check_policy_fits(r.preset, r.train_cfg.policy, dims)
@@ -407,6 +471,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--train-workers", type=int, default=1, help="variants trained at once, in parallel processes")  # fmt: skip
     p.add_argument("--train-set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                    help="TrainConfig overrides for every variant, e.g. lr=3e-4 policy.d_model=128")  # fmt: skip
+    p.add_argument("--reuse", action="append", default=[], metavar="KEY=DIR",
+                   help="take a variant's training run from DIR (a spacedex train output with "
+                   "the same config and data) instead of training it, e.g. full=outputs/dit")  # fmt: skip
     g = p.add_mutually_exclusive_group()
     g.add_argument("--seed-set", default=None, help=f"named trial set: {', '.join(SEED_SETS)}")
     g.add_argument("--seeds", default=None, help="explicit trial indices A:B (base 0)")
@@ -445,12 +512,14 @@ def ablate_main(argv: Sequence[str]) -> int:
     base = base_eval_config(args)
     overrides = parse_overrides(args.train_set)
     keys = parse_variants(args.variants)
+    reuse = parse_reuse(args.reuse, keys)
     if args.plan:
         from spacedex.evaluation.seeds import resolve_trials
 
         set_name, specs = resolve_trials(base.seed_set, base.seeds, base.split, base.trials)
-        runs = plan_runs(args.out, args.preset_family, keys, overrides, args.max_steps)
+        runs = plan_runs(args.out, args.preset_family, keys, overrides, args.max_steps, reuse)
         data = Path(args.data)
+        check_reused(runs, data)
         print(json.dumps({
             "seed_set": set_name, "n_trials": len(specs),
             "runs": [{"key": r.key, "name": r.name, "preset": r.preset, "status": r.status(data),
@@ -460,7 +529,7 @@ def ablate_main(argv: Sequence[str]) -> int:
         return 0
     result = run_ablate(
         args.data, args.out, base, args.preset_family, keys, overrides, args.max_steps,
-        progress=not args.no_progress, train_workers=args.train_workers,
+        progress=not args.no_progress, train_workers=args.train_workers, reuse=reuse,
     )  # fmt: skip
     print(result["report"])
     print(f"report: {Path(args.out) / 'ablation.md'}")
