@@ -8,22 +8,14 @@ import json
 import numpy as np
 import pytest
 
-from spacedex.agent import (
-    PLACE_ASIDE_MARK,
-    REMOVED,
-    AgentConfig,
-    CollisionDetector,
-    RobotInterface,
-    SimRobot,
-    SlipDetector,
-    SpaceDexAgent,
-    StepFeedback,
-)
+from spacedex.agent import PLACE_ASIDE_MARK, REMOVED, AgentConfig, SpaceDexAgent
+from spacedex.detectors import CollisionDetector, SlipDetector
 from spacedex.errors import ConfigError, InputError
 from spacedex.evaluation.policies import load_eval_policy
 from spacedex.evaluation.seeds import trial_spec
 from spacedex.evaluation.trial import run_trial
 from spacedex.expert.ik import ArmIK
+from spacedex.robot_interface import RobotInterface, SimRobot, StepFeedback
 from spacedex.sim.config import SimConfig
 from spacedex.sim.env import TieredShelfGraspEnv
 from spacedex.sim.robot import home_qpos

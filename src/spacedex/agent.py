@@ -1,7 +1,7 @@
 """The SpaceDex agent: plan once, then run each sub-task with a receding-horizon controller and
 local recovery (paper Sec. III-A and III-D).
 
-    robot = SimRobot(env)                          # or any RobotInterface (a real robot adapter)
+    robot = SimRobot(env)        # spacedex.robot_interface; or any RobotInterface (a real robot)
     robot.reset(seed=3, options={"split": "unseen"})
     agent = SpaceDexAgent(policy)                  # anything with predict_chunk(obs)
     result = agent.run(robot, seed=3)              # AgentResult: plan, sub-tasks, recoveries
@@ -44,15 +44,17 @@ import dataclasses
 import inspect
 import time
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
-from typing import Any, Protocol, runtime_checkable
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
 from spacedex.config import Config, check, check_range
+from spacedex.data.schema import HEAD_VIEWS
+from spacedex.detectors import CollisionDetector, SlipDetector
 from spacedex.errors import InputError
+from spacedex.robot_interface import RobotInterface, StepFeedback
 
-HEAD_VIEWS = ("left", "front", "right")
 N_ARM = 7
 
 
@@ -172,240 +174,6 @@ def takes_seed(policy: Any) -> bool:
     """Whether ``policy.predict_chunk`` accepts ``seed=`` (a diffusion policy's initial noise);
     scripted and state policies are deterministic and do not."""
     return "seed" in inspect.signature(policy.predict_chunk).parameters
-
-
-# -- the robot interface -----------------------------------------------------------------------
-
-
-@dataclasses.dataclass
-class StepFeedback:
-    """What the robot reports after one action. Real adapters fill what they can sense."""
-
-    events: tuple[str, ...] = ()  # e.g. "shelf_contact", "goal_held"
-    shelf_contact_force: float = 0.0  # N; 0 where the robot cannot sense it
-    terminated: bool = False  # the episode is over (success or a terminal failure)
-    truncated: bool = False  # the step budget ran out
-    success: bool = False
-    failure: str | None = None  # the robot's / simulator's own failure label, if any
-    info: Mapping[str, Any] = dataclasses.field(default_factory=dict)
-
-    @property
-    def done(self) -> bool:
-        return self.terminated or self.truncated
-
-
-@runtime_checkable
-class RobotInterface(Protocol):
-    """The agent's only view of a robot, simulated or real.
-
-    ``observe()`` returns the current observation dict: ``head_rgb`` (3, H, W, 3) uint8 in
-    ``HEAD_VIEWS`` order, ``wrist_rgb`` (h, w, 3) uint8, ``tactile`` (5,) reduced fingertip forces
-    (N), ``proprio`` (22,) joint positions (7 arm + 15 hand), ``instruction`` (str, optional).
-    ``apply(action)`` sends 22 joint-position targets for one control period and returns a
-    :class:`StepFeedback`.
-
-    Optional capabilities, used when present: ``scene_truth()`` (the planner's sim back-end),
-    ``segmentation(view)`` (the sim segmenter/tracker), ``set_goal(name, final)`` (tell the
-    simulator which object the current sub-task is about, for its success bookkeeping),
-    ``shelf_variant`` (the shelf model used for place-aside IK), ``head_depth(view)`` (depth
-    and calibration of a head camera, for goal-vector policies), ``mark(label)`` (keep the
-    objects' poses at a phase boundary, for the failure analysis) and ``policy_context`` (what
-    a privileged policy's ``reset`` receives, e.g. the simulator).
-    """
-
-    def observe(self) -> dict[str, Any]: ...
-
-    def apply(self, action: np.ndarray) -> StepFeedback: ...
-
-
-class SimRobot:
-    """RobotInterface over ``TieredShelfGraspEnv``; optionally keeps rendered frames for video."""
-
-    def __init__(self, env: Any, record_frames: bool = False) -> None:
-        self.env = env
-        self.record_frames = record_frames
-        self.frames: list[np.ndarray] = []
-        self._obs: dict[str, Any] | None = None
-        self.info: dict[str, Any] = {}
-        self.last: StepFeedback = StepFeedback()
-        # Object poses (position, rotation) at reset, when each one's sub-task began, and at
-        # the agent's marks (the first place-aside): the simulator's truth of what a removal
-        # did to the target, and in which phase, for the failure analysis.
-        self._poses_at_reset: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._poses_at_goal: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._poses_at_mark: dict[str, dict[int, tuple[np.ndarray, np.ndarray]]] = {}
-
-    @property
-    def unwrapped(self) -> Any:
-        return getattr(self.env, "unwrapped", self.env)
-
-    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
-        self._obs, self.info = self.env.reset(seed=seed, options=options)
-        self.last = StepFeedback()
-        self.frames = []
-        self._frame()
-        self._poses_at_reset = self._all_poses()
-        self._poses_at_goal = {}
-        self._poses_at_mark = {}
-        return self._obs, self.info
-
-    def _all_poses(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        return {i: self._pose(i) for i in range(len(self.unwrapped.world.object_body_ids))}
-
-    def _pose(self, index: int) -> tuple[np.ndarray, np.ndarray]:
-        u = self.unwrapped
-        body = u.world.object_body_ids[index]
-        return u.data.xipos[body].copy(), u.data.ximat[body].reshape(3, 3).copy()
-
-    def mark(self, label: str) -> None:
-        """Keep every object's pose under ``label``; the first mark of a label wins."""
-        self._poses_at_mark.setdefault(label, self._all_poses())
-
-    def moved_before_its_subtask(self, name: str) -> tuple[float, float] | None:
-        """How far (m) object ``name`` (body or name) had moved since reset when its sub-task
-        began, and by how much (degrees) its own up axis had tipped; None if that sub-task
-        never began."""
-        index = self.unwrapped.object_index(name)
-        return self._moved(index, self._poses_at_goal.get(index))
-
-    def moved_at_mark(self, name: str, label: str) -> tuple[float, float] | None:
-        """As ``moved_before_its_subtask``, at the first ``mark(label)``; None if never marked."""
-        index = self.unwrapped.object_index(name)
-        return self._moved(index, self._poses_at_mark.get(label, {}).get(index))
-
-    def _moved(self, index: int, pose: tuple | None) -> tuple[float, float] | None:
-        if pose is None:
-            return None
-        (p0, r0), (p1, r1) = self._poses_at_reset[index], pose
-        tipped = np.degrees(np.arccos(np.clip(float(r0[:, 2] @ r1[:, 2]), -1.0, 1.0)))
-        return float(np.linalg.norm(p1 - p0)), float(tipped)
-
-    def observe(self) -> dict[str, Any]:
-        if self._obs is None:
-            raise InputError("SimRobot.observe() before reset()")
-        return self._obs
-
-    def apply(self, action: np.ndarray) -> StepFeedback:
-        if self.last.done:
-            raise InputError("SimRobot.apply() after the episode ended; reset() first")
-        self._obs, _, terminated, truncated, info = self.env.step(np.asarray(action, np.float32))
-        self.info = info
-        self.last = StepFeedback(
-            events=tuple(info.get("events", ())),
-            shelf_contact_force=float(info.get("shelf_contact_force", 0.0)),
-            terminated=bool(terminated),
-            truncated=bool(truncated),
-            success=bool(info.get("is_success", False)),
-            failure=info.get("failure"),
-            info=info,
-        )
-        self._frame()
-        return self.last
-
-    def _frame(self) -> None:
-        if self.record_frames:
-            frame = self.env.render()
-            if frame is None:
-                raise InputError("record_frames needs an env made with render_mode='rgb_array'")
-            self.frames.append(frame)
-
-    # optional capabilities
-    def scene_truth(self) -> Any:
-        return self.unwrapped.scene_truth()
-
-    def segmentation(self, view: str) -> np.ndarray:
-        obs = self.observe()
-        if "head_seg" not in obs:
-            raise InputError("the sim tracker needs SimConfig.render_segmentation=True")
-        return obs["head_seg"][HEAD_VIEWS.index(view)]
-
-    def head_depth(self, view: str) -> tuple[np.ndarray, Any]:
-        """(depth (H, W) of head camera ``view``, its calibration) now."""
-        obs = self.observe()
-        if "head_depth" not in obs:
-            raise InputError("a goal-vector policy needs SimConfig.render_depth=True")
-        return obs["head_depth"][HEAD_VIEWS.index(view)], self.unwrapped.head_camera(view)
-
-    def set_goal(self, name: str, final: bool) -> None:
-        index = self.unwrapped.object_index(name)
-        self._poses_at_goal[index] = self._pose(index)
-        self.unwrapped.set_goal(name, terminate_on_success=final)
-
-    @property
-    def shelf_variant(self) -> str:
-        return self.unwrapped.world.scene.shelf_variant
-
-    @property
-    def shelf_front_x(self) -> float:
-        return float(self.unwrapped.cfg.shelf_front_x)
-
-    @property
-    def policy_context(self) -> Any:
-        return self.unwrapped
-
-
-# -- recovery detectors --------------------------------------------------------------------------
-
-
-class SlipDetector:
-    """Force collapse while held, from the reduced (5,) fingertip forces.
-
-    ``update`` returns True on the step a slip is detected, then starts over (a new hold must
-    form before the next slip can fire).
-    """
-
-    def __init__(
-        self, contact_force_n: float, min_fingers: int, min_steps: int, drop_ratio: float
-    ) -> None:
-        self.contact_force_n, self.min_fingers = contact_force_n, min_fingers
-        self.min_steps, self.drop_ratio = min_steps, drop_ratio
-        self.slip_peak = self.slip_total = 0.0
-        self.fingers = 0  # fingertips in contact at the last update
-        self.reset()
-
-    def reset(self) -> None:
-        self.hold_run = 0  # consecutive steps with a multi-finger contact
-        self.held = False
-        self.peak = 0.0  # largest total force during the current hold
-
-    def update(self, tactile: np.ndarray) -> bool:
-        f = np.asarray(tactile, dtype=float).reshape(-1)
-        total = float(f.sum())
-        fingers = self.fingers = int((f > self.contact_force_n).sum())
-        if fingers >= self.min_fingers:
-            self.hold_run += 1
-            if self.hold_run >= self.min_steps:
-                self.held = True
-        else:
-            self.hold_run = 0
-        if self.held:
-            self.peak = max(self.peak, total)
-            if total < self.drop_ratio * self.peak:
-                self.slip_peak, self.slip_total = self.peak, total  # kept for the log
-                self.reset()
-                return True
-        return False
-
-
-class CollisionDetector:
-    """Arm-shelf contact from the robot's force signal: too hard, or too long."""
-
-    def __init__(self, force_n: float, persist_steps: int) -> None:
-        self.force_n, self.persist_steps = force_n, persist_steps
-        self.reset()
-
-    def reset(self) -> None:
-        self.run = 0
-        self.peak = 0.0
-
-    def update(self, shelf_force: float, events: Sequence[str] = ()) -> bool:
-        touching = shelf_force > 0.0 or "shelf_contact" in events
-        self.run = self.run + 1 if touching else 0
-        self.peak = max(self.peak, float(shelf_force)) if touching else 0.0
-        if (touching and shelf_force >= self.force_n) or self.run >= self.persist_steps:
-            self.reset()
-            return True
-        return False
 
 
 # -- results ------------------------------------------------------------------------------------

@@ -121,13 +121,14 @@ def run_agent_demo(
     trial ``trial`` of unseen-100; writes demo.mp4 (unless ``video`` is False), plan_overlay.png
     and summary.json. ``agent_overrides`` change ``AgentConfig`` fields (e.g.
     ``{"policy_seed": 1}``)."""
-    from spacedex.agent import AgentConfig, SimRobot, SpaceDexAgent
+    from spacedex.agent import AgentConfig, SpaceDexAgent
     from spacedex.errors import InputError
     from spacedex.evaluation.config import STEPS_PER_BLOCKER
     from spacedex.evaluation.policies import agent_settings, check_loaded_policy, load_eval_policy
     from spacedex.evaluation.seeds import SEED_SETS, trial_spec
     from spacedex.evaluation.video import write_video
     from spacedex.perception.overlay import draw_overlay
+    from spacedex.robot_interface import SimRobot
     from spacedex.sim.config import HEAD_CAMERAS
     from spacedex.sim.env import TieredShelfGraspEnv
 

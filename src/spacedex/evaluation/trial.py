@@ -13,10 +13,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from spacedex.agent import PLACE_ASIDE_MARK, SimRobot, SpaceDexAgent
+from spacedex.agent import PLACE_ASIDE_MARK, SpaceDexAgent
 from spacedex.evaluation.failures import classify
 from spacedex.evaluation.seeds import TrialSpec
 from spacedex.evaluation.video import write_video
+from spacedex.robot_interface import SimRobot
 
 RECORD_VERSION = 1
 

@@ -10,11 +10,11 @@ from __future__ import annotations
 import dataclasses
 
 from spacedex.config import Config, check, check_choice, check_range, register_preset
+from spacedex.data.schema import HEAD_VIEWS
 
 BACKENDS = ("sim", "openai", "transformers")
 SEGMENTERS = ("sim", "sam")
 TRACKERS = ("sim", "sam_propagation")
-HEAD_VIEWS = ("left", "front", "right")
 RELATION_SOURCES = ("all", "chosen")
 
 
