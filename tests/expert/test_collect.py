@@ -100,6 +100,8 @@ def test_bad_arguments_and_changed_settings_are_refused(tmp_path, capsys) -> Non
             "along='far' has type str; expected float",
         ),
         (["--episodes", "1", "--expert-set", "entry_rise=0.01"], "use --entry-rise"),
+        (["--episodes", "1", "--sim-set", "shelf_paint=purple"], "shelf_paint='purple'"),
+        (["--episodes", "1", "--sim-set", "image_size=64"], "collect sets these itself"),
     ]:
         assert C.main(["--out", str(tmp_path / "x"), *argv]) == 2
         err = capsys.readouterr().err
@@ -115,6 +117,11 @@ def test_bad_arguments_and_changed_settings_are_refused(tmp_path, capsys) -> Non
         C.collect(_cfg(tmp_path / "d", 2, max_steps=5, entry_rise=0.03), progress=False)
     with pytest.raises(InputError, match=r"expert_overrides: \{\} stored, \{'along': 0.01\} asked"):
         C.collect(_cfg(tmp_path / "d", 2, max_steps=5, expert_overrides={"along": 0.01}), progress=False)  # fmt: skip
+    with pytest.raises(InputError, match=r"sim_overrides: \{\} stored, \{'shelf_paint': 'random'\} asked"):  # fmt: skip
+        C.collect(_cfg(tmp_path / "d", 2, max_steps=5, sim_overrides={"shelf_paint": "random"}), progress=False)  # fmt: skip
+    # The simulator of the attempts is the one asked for.
+    assert C._env(32, 12, {"shelf_paint": "random"}).unwrapped.cfg.shelf_paint == "random"
+    assert C._env(32, 12).unwrapped.cfg.shelf_paint == "variant"
 
 
 def test_expert_overrides_move_the_planned_grasp(tmp_path) -> None:

@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from spacedex.errors import InputError
+from spacedex.errors import ConfigError, InputError
 from spacedex.sim.config import CATEGORIES, SimConfig
 from spacedex.sim.objects import get_object, objects_for
 from spacedex.sim.scene import (
@@ -19,6 +19,7 @@ from spacedex.sim.scene import (
     SceneSpec,
     build_scene,
     grasp_side,
+    random_paint,
     sample_scene,
 )
 from spacedex.sim.shelf import SHELF_VARIANTS, get_variant, shelf_layout
@@ -205,3 +206,36 @@ def _footprint(o) -> tuple[float, float]:
     from spacedex.sim.scene import _half_footprint
 
     return _half_footprint(get_object(o.key), o.yaw)
+
+
+def test_shelf_paint_overrides_change_only_the_colour() -> None:
+    scene = sample_scene(0, "unseen", cfg=CFG, shelf_variant="graphite_compact")
+    oak = get_variant("oak_plain").rgba
+
+    def shelf_geoms(cfg: SimConfig, scene=scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        spec = mujoco.MjSpec()
+        build_scene(scene, spec, cfg)
+        m = spec.compile()
+        ids = [i for i in range(m.ngeom) if (m.geom(i).name or "").startswith("shelf/")]
+        return m.geom_rgba[ids], m.geom_size[ids], m.geom_friction[ids]
+
+    rgba, size, friction = shelf_geoms(CFG)
+    np.testing.assert_allclose(rgba, np.tile(get_variant("graphite_compact").rgba, (len(rgba), 1)))
+    rgba2, size2, friction2 = shelf_geoms(SimConfig(shelf_rgba=oak))
+    np.testing.assert_allclose(rgba2, np.tile(oak, (len(rgba2), 1)))
+    np.testing.assert_array_equal(size2, size)  # the same shelf, only its paint differs
+    np.testing.assert_array_equal(friction2, friction)
+    with pytest.raises(ConfigError, match=r"shelf_rgba=\(1.5, 0.0, 0.0\)"):
+        SimConfig(shelf_rgba=(1.5, 0.0, 0.0))
+
+    # Random paint: train scenes get their seed's colour, the unseen split keeps its finish.
+    paint = SimConfig(shelf_paint="random")
+    np.testing.assert_allclose(shelf_geoms(paint)[0][0], get_variant("graphite_compact").rgba)
+    train = sample_scene(5, "train", cfg=CFG)
+    rgba3, size3, _ = shelf_geoms(paint, train)
+    np.testing.assert_allclose(rgba3, np.tile(random_paint(5), (len(rgba3), 1)))
+    np.testing.assert_array_equal(size3, shelf_geoms(CFG, train)[1])
+    assert random_paint(5) == random_paint(5) != random_paint(6)
+    assert sample_scene(5, "train", cfg=paint) == train  # the scene's own draws are unchanged
+    colours = np.array([random_paint(s)[:3] for s in range(200)])
+    assert colours.min() >= 0.0 and colours.max() <= 1.0 and colours.std(axis=0).min() > 0.1

@@ -73,10 +73,12 @@ REMOVED_META_KEYS = ("target_moved_m", "target_tipped_deg", "removal_steps", "go
 # Settings that change an episode's content: a resume must use the same values.
 RESUME_KEYS = (
     "expert", "split", "resolution", "max_steps", "recovery_fraction", "keep_failures",
-    "action_noise", "entry_rise", "expert_overrides",
+    "action_noise", "entry_rise", "expert_overrides", "sim_overrides",
 )  # fmt: skip
 # What a resume assumes for settings that datasets collected before them do not record.
-RESUME_DEFAULTS = {"action_noise": 0.0, "entry_rise": 0.0, "expert_overrides": {}}
+RESUME_DEFAULTS = {"action_noise": 0.0, "entry_rise": 0.0, "expert_overrides": {}, "sim_overrides": {}}  # fmt: skip
+# SimConfig fields that collect's own flags set (--resolution, --max-steps) or that it fixes.
+SIM_FIELDS_OWNED = ("image_size", "max_steps", "render_depth")
 NOISE_CORRELATION = 0.9  # per control step: the noise wanders over ~10 steps, like a drift
 
 
@@ -97,6 +99,7 @@ class CollectConfig:
     entry_rise: float = 0.0  # m, SideGraspConfig.entry_rise
     expert_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)  # SideGraspConfig
     removed_fraction: float = 0.0
+    sim_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)  # SimConfig
 
     def settings(self) -> dict[str, Any]:
         return {
@@ -109,6 +112,7 @@ class CollectConfig:
             "action_noise": self.action_noise,
             "entry_rise": self.entry_rise,
             "expert_overrides": dict(self.expert_overrides),
+            "sim_overrides": dict(self.sim_overrides),
         }
 
 
@@ -152,6 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--expert-set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                    help="SideGraspConfig fields for the expert, e.g. blocker_along=0.01 (see "
                    "spacedex.expert.side_grasp)")  # fmt: skip
+    p.add_argument("--sim-set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                   help="SimConfig fields of the simulator, e.g. shelf_paint=random")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -184,10 +190,17 @@ def parse_args(argv: list[str]) -> tuple[CollectConfig, bool]:
     start, stop = _parse_seeds(a.seeds)
     overrides = parse_overrides(a.expert_set)
     expert_config(a.entry_rise, overrides)  # refuse a bad field or value before any attempt
+    sim_overrides = parse_overrides(a.sim_set)
+    owned = sorted(set(sim_overrides) & set(SIM_FIELDS_OWNED))
+    if owned:
+        raise InputError(
+            f"--sim-set {owned}: collect sets these itself (--resolution, --max-steps)"
+        )
+    sim_config(a.resolution, a.max_steps, sim_overrides)  # likewise for the simulator's
     cfg = CollectConfig(
         Path(a.out), a.episodes, a.split, start, stop, a.recovery_fraction, a.resolution,
         a.workers, a.keep_failures, a.max_steps, a.action_noise, a.cleared_fraction,
-        a.entry_rise, overrides, a.removed_fraction,
+        a.entry_rise, overrides, a.removed_fraction, sim_overrides,
     )  # fmt: skip
     return cfg, not a.no_progress
 
@@ -456,23 +469,31 @@ def roll_expert(
 _ENV_CACHE: dict = {}
 
 
-def _env(resolution: int, max_steps: int):
+def sim_config(resolution: int, max_steps: int, overrides: dict[str, Any] | None = None):
+    """The simulator collection runs; an unknown field or a bad value is named."""
+    from spacedex.sim.config import SimConfig
+
+    cfg = SimConfig(image_size=resolution, render_depth=False, max_steps=max_steps)
+    return cfg.override(**overrides) if overrides else cfg
+
+
+def _env(resolution: int, max_steps: int, overrides: dict[str, Any] | None = None):
     """One env per process, kept between attempts (building the renderer is slow)."""
-    env = _ENV_CACHE.get((resolution, max_steps))
+    overrides = overrides or {}
+    key = (resolution, max_steps, json.dumps(overrides, sort_keys=True))
+    env = _ENV_CACHE.get(key)
     if env is None:
-        from spacedex.sim.config import SimConfig
         from spacedex.sim.env import TieredShelfGraspEnv
 
-        cfg = SimConfig(image_size=resolution, render_depth=False, max_steps=max_steps)
-        env = _ENV_CACHE[(resolution, max_steps)] = TieredShelfGraspEnv(cfg)
+        env = _ENV_CACHE[key] = TieredShelfGraspEnv(sim_config(resolution, max_steps, overrides))
     return env
 
 
 def _attempt(
-    job: tuple[int, str, float, int, int, float, float, float, dict, float],
+    job: tuple[int, str, float, int, int, float, float, float, dict, float, dict],
 ) -> tuple[dict, dict | None]:
-    seed, split, frac, resolution, max_steps, noise, cleared, rise, overrides, removed = job
-    env = _env(resolution, max_steps)
+    seed, split, frac, resolution, max_steps, noise, cleared, rise, overrides, removed, sim = job
+    env = _env(resolution, max_steps, sim)
     return run_episode(
         env, seed, split, frac, action_noise=noise, cleared_fraction=cleared, entry_rise=rise,
         expert_overrides=overrides, removed_fraction=removed,
@@ -528,7 +549,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
                     return False
                 job = (seed, cfg.split, cfg.recovery_fraction, cfg.resolution, cfg.max_steps,
                        cfg.action_noise, cfg.cleared_fraction, cfg.entry_rise,
-                       cfg.expert_overrides, cfg.removed_fraction)  # fmt: skip
+                       cfg.expert_overrides, cfg.removed_fraction, cfg.sim_overrides)  # fmt: skip
                 pending.append(pool.apply_async(_attempt, (job,)) if pool else job)
                 return True
 

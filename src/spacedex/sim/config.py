@@ -46,6 +46,12 @@ class SimConfig(Config):
     max_distractors: int = 4
     max_deformables: int = 1  # per scene: each flex object makes a scene ~20-50x slower
     shelf_front_x: float = 0.38
+    # Paint every shelf this colour instead of its variant's (a diagnostic: is the held-out
+    # shelf hard for its look or for its shape?). None keeps each variant's own finish.
+    shelf_rgba: tuple[float, float, float, float] | None = None
+    # "random": each train-split scene's shelf gets a colour drawn from its seed (appearance
+    # randomisation for demos); unseen-split scenes always keep their variant's finish.
+    shelf_paint: str = "variant"
     # Where the robot's base flange stands (world frame); the arm's reach sets what is graspable.
     robot_base: tuple[float, float, float] = ROBOT_BASE
 
@@ -79,6 +85,12 @@ class SimConfig(Config):
             f"of shelf_front_x={self.shelf_front_x}",
         )
         check_range("robot_base z", self.robot_base[2], 0.0, 1.2)
+        check_choice("shelf_paint", self.shelf_paint, ["variant", "random"])
+        if self.shelf_rgba is not None:
+            check(
+                len(self.shelf_rgba) == 4 and all(0.0 <= c <= 1.0 for c in self.shelf_rgba),
+                f"shelf_rgba={self.shelf_rgba!r}: expected (r, g, b, a), each in [0, 1]",
+            )
 
     @property
     def n_substeps(self) -> int:

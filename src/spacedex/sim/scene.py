@@ -17,6 +17,7 @@ then tested both on a known and on a new shelf).
 
 from __future__ import annotations
 
+import colorsys
 import dataclasses
 import itertools
 import math
@@ -41,6 +42,7 @@ from spacedex.sim.shelf import (
 
 RELATIONS = ("in_front_of", "beside", "on_top_of")
 SCENE_SEED = 7_2025
+PAINT_SEED = 3_1415
 GAP = 0.006  # minimum free gap between footprints (m)
 WALL_MARGIN = 0.01  # keep clear of side walls, divider and back panel
 FRONT_MARGIN = 0.03  # keep objects off the very front edge of the board
@@ -526,11 +528,24 @@ def _place_blocker(
     return False
 
 
+def random_paint(seed: int) -> tuple[float, float, float, float]:
+    """A shelf colour from ``seed`` alone (its own stream: the scene's draws are unchanged):
+    any hue, saturation up to 0.7, value 0.15-0.85, from near-black to pale, grey to vivid."""
+    rng = np.random.default_rng([PAINT_SEED, seed])
+    h, s, v = rng.uniform(0.0, 1.0), rng.uniform(0.0, 0.7), rng.uniform(0.15, 0.85)
+    return (*colorsys.hsv_to_rgb(h, s, v), 1.0)
+
+
 def build_scene(scene: SceneSpec, spec: mujoco.MjSpec, cfg: SimConfig | None = None) -> ShelfLayout:
     """Add the shelf and every object of ``scene`` to ``spec`` (robot and cameras come from
     others). Physics options are left to the caller: see ``scene.needs_discrete_integrator``."""
     cfg = cfg or SimConfig()
-    layout = add_shelf(spec, get_variant(scene.shelf_variant), cfg.shelf_front_x)
+    variant = get_variant(scene.shelf_variant)
+    if cfg.shelf_rgba is not None:
+        variant = dataclasses.replace(variant, rgba=tuple(cfg.shelf_rgba))
+    elif cfg.shelf_paint == "random" and scene.split == "train":
+        variant = dataclasses.replace(variant, rgba=random_paint(scene.seed))
+    layout = add_shelf(spec, variant, cfg.shelf_front_x)
     for o in scene.objects:
         add_object(spec, get_object(o.key), o.body, o.position, o.yaw)
     return layout
