@@ -355,8 +355,12 @@ def test_report_counts_targets_the_removals_disturbed():
     ]  # fmt: skip
     s = build_summary(recs, "m", "custom", ids)
     assert s["disturbed_targets"]["disturbed"] == 1
+    by = s["shelf_by_occlusion"]["oak_plain"]
+    assert (by["unoccluded"]["successes"], by["unoccluded"]["trials"]) == (0, 1)
+    assert (by["occluded"]["successes"], by["occluded"]["trials"]) == (1, 2)
     cfg = {"policy": "p", "planner": "sim", "image_size": 32, "max_steps": 10, "agent": {}}
     text = render_report(s, cfg, {}, {}, [])
+    assert "| `oak_plain` | 0 / 1 | 1 / 2 |" in text
     assert "whose target's grasp began" in text and "in 1 (0 grasped); 1 of the other 1" in text
     assert "first place-aside" not in text  # these records carry no split
     assert "1 of the disturbed lay toppled (tipped past 30°, fruit aside; 0 grasped)" in text

@@ -186,6 +186,15 @@ def build_summary(
         "per_category": _rates(group_rates(recs, "category", CATEGORY_ORDER)),
         "per_layer": _rates(group_rates(recs, "layer", LAYERS)),
         "per_shelf_variant": _rates(group_rates(recs, "shelf_variant", variants)),
+        "shelf_by_occlusion": {
+            v: {
+                k: rate(
+                    r["success"] for r in recs if r["shelf_variant"] == v and r["occluded"] is occ
+                ).to_dict()
+                for k, occ in (("unoccluded", False), ("occluded", True))
+            }
+            for v in variants
+        },  # fmt: skip
         "occlusion": {
             "occluded": rate(r["success"] for r in recs if r["occluded"]).to_dict(),
             "unoccluded": rate(r["success"] for r in recs if r["occluded"] is False).to_dict(),
@@ -388,6 +397,13 @@ def render_report(
     ]
     for v, r in s["per_shelf_variant"].items():
         L.append(f"| shelf `{v}` | {r['trials']} | {_fmt(r)} |")
+    if s.get("shelf_by_occlusion"):  # summaries written before 2026-12-20 lack it
+        L += ["", "| Shelf | unoccluded: successes / trials | occluded |", "|---|---|---|"]
+        for v, r in s["shelf_by_occlusion"].items():
+            free, occ = r["unoccluded"], r["occluded"]
+            L.append(
+                f"| `{v}` | {free['successes']} / {free['trials']} | {occ['successes']} / {occ['trials']} |"
+            )
     if "occluded_ended_in" in s:  # summaries written before 2026-12-17 lack it
         ended = ", ".join(f"{k}: {v}" for k, v in s["occluded_ended_in"].items())
         L += ["", f"Occluded trials by the sub-task they ended in: {ended}."]
