@@ -151,6 +151,10 @@ def test_bad_input_is_refused_before_any_work(tmp_path, capsys):
     assert "--entry-rise 0.5: expected 0 .. 0.1 m" in capsys.readouterr().err
     assert main(["--out", str(out), "--removed-fraction", "2"]) == 2
     assert "--removed-fraction 2.0: expected a number in [0, 1]" in capsys.readouterr().err
+    assert main(["--out", str(out), "--expert-set", "alongg=0.01"]) == 2
+    assert "unknown key 'alongg'" in capsys.readouterr().err
+    assert main(["--out", str(out), "--collect-sim-set", "shelf_paint=purple"]) == 2
+    assert "shelf_paint='purple'" in capsys.readouterr().err
     assert main(["--out", str(out), "--train-workers", "0"]) == 2
     assert "--train-workers 0: expected a positive integer" in capsys.readouterr().err
     assert main(["--out", str(out), "--data", str(tmp_path / "none")]) == 2
@@ -184,3 +188,22 @@ def test_given_dataset_skips_collection(tmp_path, monkeypatch):
         )
         reproduce(args)
     assert json.loads((out / STAGES_FILE).read_text())["train"]["status"] == "failed"
+
+
+def test_demo_settings_reach_the_collect_stage(tmp_path, monkeypatch):
+    import spacedex.expert.collect as collect_mod
+
+    seen: list[list[str]] = []
+    monkeypatch.setattr(collect_mod, "main", lambda argv: seen.append(argv) or 1)
+    out = tmp_path / "o"
+    argv = _argv(out, "--stages", "collect", "--entry-rise", "0.03", "--expert-set",
+                 "blocker_along=0.01", "--collect-sim-set", "shelf_paint=random")  # fmt: skip
+    assert main(argv) == 2  # the stubbed collect fails, after it was called once
+    (called,) = seen
+    tail = " ".join(called)
+    assert "--entry-rise 0.03" in tail and "--expert-set blocker_along=0.01" in tail
+    assert "--sim-set shelf_paint=random" in tail
+    plan = json.loads((out / "reproduce.json").read_text())["collect"]
+    assert plan["expert_set"] == ["blocker_along=0.01"] and plan["sim_set"] == [
+        "shelf_paint=random"
+    ]

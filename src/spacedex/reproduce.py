@@ -147,6 +147,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="share of the other blocked scenes demonstrated as the target's grasp after the expert's real removal")  # fmt: skip
     p.add_argument("--entry-rise", type=float, default=0.0,
                    help="m the expert crosses the shelf front above its grasp (the shipped checkpoint's demos: 0.03)")  # fmt: skip
+    p.add_argument("--expert-set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                   help="SideGraspConfig fields for the expert's demos, e.g. blocker_along=0.01")  # fmt: skip
+    p.add_argument("--collect-sim-set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                   help="SimConfig fields of the collecting simulator, e.g. shelf_paint=random")  # fmt: skip
     p.add_argument("--collect-seeds", default=None, help="scene seeds A:B for collection (default 0:20*episodes)")  # fmt: skip
     p.add_argument("--collect-max-steps", type=int, default=300, help="control steps per demo")
     p.add_argument("--collect-workers", type=int, default=1, help="collection processes")
@@ -175,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _check_args(a: argparse.Namespace) -> None:
-    from spacedex.expert.collect import check_demo_mix
+    from spacedex.expert.collect import check_demo_mix, demo_overrides
 
     if a.episodes < 1:
         raise InputError(f"--episodes {a.episodes}: expected a positive integer")
@@ -184,6 +188,7 @@ def _check_args(a: argparse.Namespace) -> None:
     if a.trials is not None and a.trials < 1:
         raise InputError(f"--trials {a.trials}: expected a positive integer")
     check_demo_mix(a)  # the collect stage's own checks, before any work
+    demo_overrides(a.entry_rise, a.expert_set, a.collect_sim_set)
     if a.collect_max_steps < 1 or a.eval_max_steps < 1:
         raise InputError("--collect-max-steps and --eval-max-steps must be positive integers")
     if a.train_workers < 1:
@@ -239,7 +244,8 @@ class Reproduction:
             "preset": a.preset, "data": str(self.data.resolve()), "collects": self.collects,
             "collect": {"episodes": a.episodes, "recovery_fraction": a.recovery_fraction,
                         "cleared_fraction": a.cleared_fraction, "entry_rise": a.entry_rise,
-                        "removed_fraction": a.removed_fraction,
+                        "removed_fraction": a.removed_fraction, "expert_set": a.expert_set,
+                        "sim_set": a.collect_sim_set,
                         "seeds": self._collect_seeds(), "max_steps": a.collect_max_steps,
                         "image_size": a.image_size, "keep_failures": a.keep_failures},
             "seed_set": self.seed_set, "n_trials": len(self.specs), "eval": self.base.to_dict(),
@@ -275,6 +281,8 @@ class Reproduction:
                 "--removed-fraction", str(a.removed_fraction),
                 "--image-size", str(a.image_size), "--max-steps", str(a.collect_max_steps),
                 "--workers", str(a.collect_workers)] + (["--keep-failures"] if a.keep_failures else [])  # fmt: skip
+        argv += ["--expert-set", *a.expert_set] if a.expert_set else []
+        argv += ["--sim-set", *a.collect_sim_set] if a.collect_sim_set else []
         rc = collect_mod.main(argv)
         if rc != 0:
             raise SpaceDexError(f"collect stage failed (spacedex collect {' '.join(argv)} -> {rc})")

@@ -48,7 +48,7 @@ import sys
 import time
 import traceback
 import zlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -188,15 +188,7 @@ def parse_args(argv: list[str]) -> tuple[CollectConfig, bool]:
         print("spacedex collect: warning: --cleared-fraction 1 demonstrates every blocked seed "
               "cleared, so the episodes collected now hold no blocker removal", file=sys.stderr)  # fmt: skip
     start, stop = _parse_seeds(a.seeds)
-    overrides = parse_overrides(a.expert_set)
-    expert_config(a.entry_rise, overrides)  # refuse a bad field or value before any attempt
-    sim_overrides = parse_overrides(a.sim_set)
-    owned = sorted(set(sim_overrides) & set(SIM_FIELDS_OWNED))
-    if owned:
-        raise InputError(
-            f"--sim-set {owned}: collect sets these itself (--resolution, --max-steps)"
-        )
-    sim_config(a.resolution, a.max_steps, sim_overrides)  # likewise for the simulator's
+    overrides, sim_overrides = demo_overrides(a.entry_rise, a.expert_set, a.sim_set)
     cfg = CollectConfig(
         Path(a.out), a.episodes, a.split, start, stop, a.recovery_fraction, a.resolution,
         a.workers, a.keep_failures, a.max_steps, a.action_noise, a.cleared_fraction,
@@ -244,6 +236,24 @@ def check_demo_mix(a: argparse.Namespace) -> None:
         raise InputError(f"--removed-fraction {a.removed_fraction}: expected a number in [0, 1]")
     if not 0.0 <= a.entry_rise <= 0.1:
         raise InputError(f"--entry-rise {a.entry_rise}: expected 0 .. 0.1 m")
+
+
+def demo_overrides(
+    entry_rise: float, expert_set: Sequence[str], sim_set: Sequence[str]
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``--expert-set`` and ``--sim-set`` (as ``spacedex collect`` and ``spacedex reproduce``
+    take them) as SideGraspConfig and SimConfig overrides, each field and value checked before
+    any attempt."""
+    expert = parse_overrides(expert_set)
+    expert_config(entry_rise, expert)
+    sim = parse_overrides(sim_set)
+    owned = sorted(set(sim) & set(SIM_FIELDS_OWNED))
+    if owned:
+        raise InputError(
+            f"--sim-set {owned}: collect sets these itself (--resolution, --max-steps)"
+        )
+    sim_config(128, 300, sim)
+    return expert, sim
 
 
 def start_first_subtask(env, seed: int, split: str, cleared: bool = False) -> dict:
