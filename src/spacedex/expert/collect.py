@@ -252,7 +252,7 @@ def demo_overrides(
         raise InputError(
             f"--sim-set {owned}: collect sets these itself (--resolution, --max-steps)"
         )
-    sim_config(128, 300, sim)
+    sim_config(128, 300, sim)  # any size and length: only the overrides are being checked
     return expert, sim
 
 
