@@ -15,7 +15,7 @@ from data_helpers import write_synthetic_dataset  # noqa: E402
 from eval_helpers import TINY_POLICY  # noqa: E402
 
 from spacedex.data import DatasetReader, SequenceDataset  # noqa: E402
-from spacedex.errors import InputError  # noqa: E402
+from spacedex.errors import InputError, SpaceDexError  # noqa: E402
 from spacedex.expert import dagger as D  # noqa: E402
 from spacedex.io import read_jsonl  # noqa: E402
 
@@ -83,6 +83,32 @@ def test_takeovers_start_at_the_policys_states_and_resume(tmp_path, checkpoint) 
 def test_bad_arguments_are_refused(args, match) -> None:
     with pytest.raises(InputError, match=match):
         D.parse_args(["--policy", "p", "--out", "o", *args])
+
+
+def test_the_simulator_takes_the_base_datasets_overrides(tmp_path, checkpoint) -> None:
+    """A painted-shelf demo set's takeovers are painted too; --sim-set adds to the base's."""
+    import json
+
+    from spacedex.expert.collect import _ENV_CACHE
+
+    base = write_synthetic_dataset(tmp_path / "base", n_episodes=1, length=10, image_size=32)
+    (base / "collect_config.json").write_text(
+        json.dumps({"sim_overrides": {"shelf_paint": "random"}})
+    )
+    args = ["--policy", str(checkpoint), "--out", str(tmp_path / "d"), "--seeds", "3:4"]
+    cfg, _ = D.parse_args([*args, "--base", str(base)])
+    assert cfg.sim_overrides == {"shelf_paint": "random"}
+    cfg, _ = D.parse_args([*args, "--base", str(base), "--sim-set", "shelf_paint=variant"])
+    assert cfg.sim_overrides == {"shelf_paint": "variant"}
+    assert D.parse_args(args)[0].sim_overrides == {}
+    for bad, match in (("shelf_paint=purple", "shelf_paint='purple'"), ("max_steps=9", "dagger")):
+        with pytest.raises(SpaceDexError, match=match):
+            D.parse_args([*args, "--sim-set", bad])
+    D.run(_cfg(checkpoint, tmp_path / "d", sim_overrides={"shelf_paint": "random"}), progress=False)
+    painted = [e for e in _ENV_CACHE.values() if e.unwrapped.cfg.shelf_paint == "random"]
+    assert painted and painted[0].unwrapped.cfg.image_size == 32
+    with pytest.raises(InputError, match="sim_overrides"):  # pinned: a resume must match
+        D.run(_cfg(checkpoint, tmp_path / "d"), progress=False)
 
 
 def test_a_missing_checkpoint_or_base_is_named(tmp_path, checkpoint) -> None:

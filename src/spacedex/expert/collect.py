@@ -246,14 +246,20 @@ def demo_overrides(
     any attempt."""
     expert = parse_overrides(expert_set)
     expert_config(entry_rise, expert)
+    return expert, parse_sim_set(sim_set)
+
+
+def parse_sim_set(sim_set: Sequence[str], job: str = "collect") -> dict[str, Any]:
+    """``--sim-set`` as SimConfig overrides, each field and value checked; the fields ``job``
+    sets itself are refused."""
     sim = parse_overrides(sim_set)
     owned = sorted(set(sim) & set(SIM_FIELDS_OWNED))
     if owned:
         raise InputError(
-            f"--sim-set {owned}: collect sets these itself (--resolution, --max-steps)"
+            f"--sim-set {owned}: {job} sets these itself (--resolution and its step budget)"
         )
     sim_config(128, 300, sim)  # any size and length: only the overrides are being checked
-    return expert, sim
+    return sim
 
 
 def start_first_subtask(env, seed: int, split: str, cleared: bool = False) -> dict:

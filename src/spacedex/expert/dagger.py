@@ -12,7 +12,9 @@ expert is a script with phases whose command depends on its plan, not a function
 alone. Training on the grown dataset (``spacedex train --set init_from=CKPT``) closes the loop.
 
 ``--base DIR`` first copies an existing dataset (the demos) into ``--out``, so that ``--out`` is
-the aggregate to train on. Every seed is logged to ``DIR/dagger_log.jsonl`` after its episodes
+the aggregate to train on; the simulator takes the base's ``sim_overrides`` (its
+``collect_config.json``, e.g. a painted shelf), so that the takeovers look like the demos, and
+``--sim-set`` adds to them. Every seed is logged to ``DIR/dagger_log.jsonl`` after its episodes
 are committed; a re-run with the same arguments skips logged seeds. The settings that change
 what is stored are kept in ``DIR/dagger_config.json``; a resume with other values is refused.
 """
@@ -35,7 +37,14 @@ import numpy as np
 from spacedex.agent import takes_seed
 from spacedex.data.schema import largest_mask_view
 from spacedex.errors import InputError, run_job
-from spacedex.expert.collect import _env, _parse_seeds, roll_expert, start_first_subtask
+from spacedex.expert.collect import CONFIG_NAME as COLLECT_CONFIG
+from spacedex.expert.collect import (
+    _env,
+    _parse_seeds,
+    parse_sim_set,
+    roll_expert,
+    start_first_subtask,
+)
 from spacedex.io import append_jsonl, pin_settings, read_jsonl
 from spacedex.workers import spawn_pool
 
@@ -58,6 +67,7 @@ class DaggerConfig:
     expert_steps: int = 300  # each takeover's step budget
     workers: int = 1
     keep_failures: bool = False
+    sim_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)  # SimConfig
 
     def settings(self) -> dict[str, Any]:
         """What a resume must match: everything that changes a stored episode."""
@@ -69,6 +79,7 @@ class DaggerConfig:
             "policy_steps": self.policy_steps,
             "expert_steps": self.expert_steps,
             "keep_failures": self.keep_failures,
+            "sim_overrides": dict(self.sim_overrides),
         }
 
 
@@ -194,7 +205,7 @@ def _job(job: tuple[DaggerConfig, int]) -> tuple[dict, list]:
 
         torch.set_num_threads(1)  # one thread per worker: the workers share the cores
         policy = _POLICY_CACHE[cfg.policy] = load_eval_policy(cfg.policy).eval()
-    env = _env(cfg.resolution, cfg.policy_steps + cfg.expert_steps)
+    env = _env(cfg.resolution, cfg.policy_steps + cfg.expert_steps, cfg.sim_overrides)
     try:
         return relabel_seed(env, policy, cfg, seed)
     except Exception as e:  # a crash in one seed is logged, not fatal to the run
@@ -214,7 +225,7 @@ def _prepare(cfg: DaggerConfig) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
         shutil.copytree(src, tmp)
         tmp.rename(cfg.out / ZARR_NAME)
-    pin_settings(cfg.out / CONFIG_NAME, cfg.settings())
+    pin_settings(cfg.out / CONFIG_NAME, cfg.settings(), defaults={"sim_overrides": {}})
 
 
 def run(cfg: DaggerConfig, progress: bool = True) -> dict[str, Any]:
@@ -301,6 +312,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--expert-steps", type=int, default=300, help="each takeover's step budget")
     p.add_argument("--workers", type=int, default=1, help="parallel simulation processes")
     p.add_argument("--keep-failures", action="store_true", help="also store failed takeovers")
+    p.add_argument("--sim-set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                   help="SimConfig field of the simulator, over the --base dataset's own")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -332,11 +345,25 @@ def parse_args(argv: list[str]) -> tuple[DaggerConfig, bool]:
             raise InputError(f"--{name.replace('_', '-')} {getattr(a, name)}: expected >= 1")
     if not 16 <= a.resolution <= 2048:
         raise InputError(f"--resolution {a.resolution}: expected 16..2048 pixels")
+    base = Path(a.base) if a.base else None
+    sim = {**base_sim_overrides(base), **parse_sim_set(a.sim_set, job="dagger")}
     cfg = DaggerConfig(
-        a.policy, Path(a.out), start, stop, Path(a.base) if a.base else None, a.split, backs,
-        a.resolution, a.policy_steps, a.expert_steps, a.workers, a.keep_failures,
+        a.policy, Path(a.out), start, stop, base, a.split, backs, a.resolution,
+        a.policy_steps, a.expert_steps, a.workers, a.keep_failures, sim,
     )  # fmt: skip
     return cfg, not a.no_progress
+
+
+def base_sim_overrides(base: Path | None) -> dict[str, Any]:
+    """The SimConfig overrides the base dataset was collected with ({} without a base, or for
+    a dataset from before they were recorded)."""
+    path = None if base is None else base / COLLECT_CONFIG
+    if path is None or not path.is_file():
+        return {}
+    try:
+        return dict(json.loads(path.read_text()).get("sim_overrides", {}))
+    except (OSError, json.JSONDecodeError) as e:
+        raise InputError(f"--base {base}: {path.name} cannot be read ({e})") from e
 
 
 def main(argv: list[str] | None = None) -> int:
