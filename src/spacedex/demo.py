@@ -23,11 +23,11 @@ from spacedex.sim.config import SimConfig
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "spacedex-cpu"
 # The demo scene: this trial of the unseen-100 set (spacedex.evaluation.seeds), blocked target.
-# Trial 8 (a wide white box on the top board of the held-out graphite_compact shelf, a bottle
-# beside it) is a blocked scene the shipped checkpoint solves at each of sampling seeds 0-3 (6
-# of 0-7, 2026-12-20, AMD EPYC box). Trial 18, the previous checkpoint's demo, failed at seeds
-# 0 and 1 in its 100-trial evaluations.
-DEMO_TRIAL = 8
+# Trial 1 (a short blue can on the bottom board of the oak_plain shelf, a plum beside it) is a
+# blocked scene the shipped checkpoint solves at each of sampling seeds 0-3 (7 of 0-7,
+# 2026-12-20, AMD EPYC box), with 50 or more of its 450 steps to spare. Trial 8, the previous
+# checkpoint's demo, is solved by this one at 5 of 0-7, at 432 to 449 steps.
+DEMO_TRIAL = 1
 
 # Hand pose for entering a shelf: fingers forward (+x), palm facing +y, thumb up.
 ENTRY_ROTATION = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
