@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import imageio.v3 as iio
 import numpy as np
+import pytest
 
 from spacedex.cli import main
 
@@ -54,3 +56,24 @@ def test_dataset_info_human_readable(dataset_dir, capsys) -> None:
     assert main(["dataset-info", str(dataset_dir)]) == 0
     out = capsys.readouterr().out
     assert "4 episodes, 54 frames" in out and "data/head_rgb" in out and "by layer" in out
+
+
+def test_dataset_info_shows_the_collection_settings(dataset_dir, tmp_path, capsys) -> None:
+    """The settings shared with spacedex dagger's reader; a damaged file is shown, not raised."""
+    from spacedex.errors import InputError
+    from spacedex.expert.collect import CONFIG_NAME, read_settings
+
+    d = tmp_path / "d"
+    shutil.copytree(dataset_dir, d)
+    assert read_settings(d) == {}
+    assert main(["dataset-info", str(d), "--json"]) == 0
+    assert "settings" not in json.loads(capsys.readouterr().out).get("collection", {})
+    (d / CONFIG_NAME).write_text(json.dumps({"sim_overrides": {"shelf_paint": "random"}}))
+    assert main(["dataset-info", str(d), "--json"]) == 0
+    settings = json.loads(capsys.readouterr().out)["collection"]["settings"]
+    assert settings == {"sim_overrides": {"shelf_paint": "random"}}
+    (d / CONFIG_NAME).write_text('{"sim_overrides": ')
+    assert main(["dataset-info", str(d), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["collection"]["settings"] == "unreadable"
+    with pytest.raises(InputError, match=CONFIG_NAME):
+        read_settings(d)

@@ -20,10 +20,8 @@ import numpy as np
 
 from spacedex.data.reader import DatasetReader
 from spacedex.data.schema import CATEGORIES, SCHEMA_VERSION, STATS_NAME, ZARR_NAME
-from spacedex.errors import SpaceDexError
-
-LOG_NAME = "collection_log.jsonl"  # written by spacedex.expert.collect
-CONFIG_NAME = "collect_config.json"
+from spacedex.errors import InputError, SpaceDexError
+from spacedex.expert.collect import LOG_NAME, read_settings
 
 
 def _group(episodes: list[dict], key: str, keys=None) -> dict[str, dict[str, int]]:
@@ -97,12 +95,12 @@ def dataset_info(directory: str | os.PathLike, verify: bool = False) -> dict[str
                 collections.Counter(x.get("failure") for x in log if not x["success"])
             ),
         }
-    cfg_path = directory / CONFIG_NAME
-    if cfg_path.is_file():
-        try:
-            info.setdefault("collection", {})["settings"] = json.loads(cfg_path.read_text())
-        except (OSError, json.JSONDecodeError):
-            info.setdefault("collection", {})["settings"] = "unreadable"
+    try:
+        settings: dict[str, Any] | str = read_settings(directory)
+    except InputError:
+        settings = "unreadable"  # shown, not raised: the dataset itself may be fine
+    if settings:
+        info.setdefault("collection", {})["settings"] = settings
     return info
 
 

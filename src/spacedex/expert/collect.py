@@ -249,6 +249,18 @@ def demo_overrides(
     return expert, parse_sim_set(sim_set)
 
 
+def read_settings(directory: str | Path) -> dict[str, Any]:
+    """The settings a dataset was collected with (its collect_config.json), {} for a dataset
+    from before they were recorded; a damaged file is an InputError naming it."""
+    path = Path(directory) / CONFIG_NAME
+    if not path.is_file():
+        return {}
+    try:
+        return dict(json.loads(path.read_text()))
+    except (OSError, ValueError, TypeError) as e:
+        raise InputError(f"{path} cannot be read ({e})") from e
+
+
 def parse_sim_set(sim_set: Sequence[str], job: str = "collect") -> dict[str, Any]:
     """``--sim-set`` as SimConfig overrides, each field and value checked; the fields ``job``
     sets itself are refused."""

@@ -37,7 +37,6 @@ import numpy as np
 from spacedex.agent import takes_seed
 from spacedex.data.schema import largest_mask_view
 from spacedex.errors import InputError, run_job
-from spacedex.expert.collect import CONFIG_NAME as COLLECT_CONFIG
 from spacedex.expert.collect import (
     _env,
     _parse_seeds,
@@ -45,6 +44,7 @@ from spacedex.expert.collect import (
     roll_expert,
     start_first_subtask,
 )
+from spacedex.expert.collect import read_settings as read_collect_settings
 from spacedex.io import append_jsonl, pin_settings, read_jsonl
 from spacedex.workers import spawn_pool
 
@@ -357,13 +357,12 @@ def parse_args(argv: list[str]) -> tuple[DaggerConfig, bool]:
 def base_sim_overrides(base: Path | None) -> dict[str, Any]:
     """The SimConfig overrides the base dataset was collected with ({} without a base, or for
     a dataset from before they were recorded)."""
-    path = None if base is None else base / COLLECT_CONFIG
-    if path is None or not path.is_file():
+    if base is None:
         return {}
     try:
-        return dict(json.loads(path.read_text()).get("sim_overrides", {}))
-    except (OSError, json.JSONDecodeError) as e:
-        raise InputError(f"--base {base}: {path.name} cannot be read ({e})") from e
+        return dict(read_collect_settings(base).get("sim_overrides", {}))
+    except InputError as e:
+        raise InputError(f"--base {base}: {e}") from e
 
 
 def main(argv: list[str] | None = None) -> int:
