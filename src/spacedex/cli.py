@@ -103,14 +103,20 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     else:
         from spacedex.config import parse_overrides
 
-        summary = demo.run_agent_demo(
-            args.out,
+        kwargs = dict(
             policy=args.policy or demo.SHIPPED_CHECKPOINT,
             trial=demo.DEMO_TRIAL if args.trial is None else args.trial,
             cfg=_sim_config(args),
             agent_overrides=parse_overrides(args.agent_set or []),
             video=not args.no_video,
         )
+        if args.policy_seeds:
+            from spacedex.evaluation.seeds import parse_range
+
+            a, b = parse_range(args.policy_seeds, "--policy-seeds")
+            summary = demo.run_demo_seeds(args.out, list(range(a, b)), **kwargs)
+        else:
+            summary = demo.run_agent_demo(args.out, **kwargs)
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -155,6 +161,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--no-video", action="store_true", help="skip the mp4 and its rendering (for seed sweeps)"
+    )
+    p.add_argument(
+        "--policy-seeds",
+        metavar="A:B",
+        default=None,
+        help="run the scene at sampling seeds A..B-1 into OUT/seed_K/ and count the successes "
+        "in OUT/seeds.json (resumable; the mp4 for seed A only)",
     )
     _add_sim_args(p)
     p.set_defaults(func=_cmd_demo)

@@ -6,11 +6,13 @@ the ``sim`` planner back-end, on an unseen-object scene whose target is blocked:
 removes the blocker, then grasps the target. ``--policy expert`` runs the same agent with the
 scripted side grasp instead, and ``--scripted-reach`` the older open-loop IK reach alone.
 Everything runs through the Gymnasium environment, so the video shows real physics, contacts
-and the four camera views.
+and the four camera views. ``--policy-seeds A:B`` runs the scene at several sampling seeds and
+counts the successes (one run's outcome hangs on the CPU's float rounding).
 """
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -198,3 +200,74 @@ def run_agent_demo(
     }
     atomic_write_json(out / "summary.json", summary)
     return summary
+
+
+def outcome_line(summary: dict[str, Any]) -> str:
+    """One demo run in words: the removals' outcomes, then how the grasp ended."""
+    removals = ", ".join(summary["subtask_outcomes"][:-1])
+    end = (
+        f"success in {summary['steps']} steps"
+        if summary["success"]
+        else f"{summary['failure'] or 'failure'} at {summary['steps']} steps"
+    )
+    return f"{removals}, {end}" if removals else end
+
+
+def run_demo_seeds(
+    out: str | Path,
+    policy_seeds: list[int],
+    *,
+    policy: str | Path = SHIPPED_CHECKPOINT,
+    trial: int = DEMO_TRIAL,
+    cfg: SimConfig | None = None,
+    progress: bool = True,
+    agent_overrides: dict[str, Any] | None = None,
+    video: bool = True,
+) -> dict[str, Any]:
+    """``run_agent_demo`` at each sampling seed (``AgentConfig.policy_seed``) into
+    OUT/seed_K/, the mp4 for the first seed only; writes OUT/seeds.json. A seed whose
+    summary.json is there with the same policy, trial and agent settings is read rather than
+    run again, so a killed sweep resumes; one with other settings is refused, not overwritten.
+    """
+    from spacedex.errors import InputError
+
+    if "policy_seed" in (agent_overrides or {}):
+        raise InputError("give the sampling seeds with --policy-seeds, not --agent-set policy_seed")
+    if not policy_seeds:
+        raise InputError("--policy-seeds is empty; expected at least one seed")
+    out = Path(out)
+    summaries: dict[int, dict[str, Any]] = {}
+    t0 = time.perf_counter()
+    for i, k in enumerate(tqdm(policy_seeds, desc="demo seeds", disable=not progress)):
+        overrides = {**(agent_overrides or {}), "policy_seed": k}
+        path = out / f"seed_{k}" / "summary.json"
+        if path.is_file():
+            done = json.loads(path.read_text())
+            asked = {"policy": str(policy), "trial": trial, "agent_overrides": overrides}
+            if {key: done.get(key) for key in asked} != asked:
+                raise InputError(
+                    f"{path.parent} holds a demo run with other settings (policy "
+                    f"{done.get('policy')!r}, trial {done.get('trial')}, agent overrides "
+                    f"{done.get('agent_overrides')}); give another --out"
+                )
+            summaries[k] = done
+            continue
+        summaries[k] = run_agent_demo(
+            path.parent, policy=policy, trial=trial, cfg=cfg, progress=False,
+            agent_overrides=overrides, video=video and i == 0,
+        )  # fmt: skip
+    first = summaries[policy_seeds[0]]
+    sweep = {
+        "policy": str(policy),
+        "trial": trial,
+        "trial_id": first["trial_id"],
+        "instruction": first["instruction"],
+        "agent_overrides": dict(agent_overrides or {}),
+        "policy_seeds": list(policy_seeds),
+        "successes": sum(bool(s["success"]) for s in summaries.values()),
+        "seed_outcomes": {str(k): outcome_line(s) for k, s in summaries.items()},
+        "video": first["video"],
+        "wall_time_s": round(time.perf_counter() - t0, 2),  # this sitting's, resumed seeds free
+    }
+    atomic_write_json(out / "seeds.json", sweep)
+    return sweep

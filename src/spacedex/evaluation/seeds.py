@@ -110,13 +110,13 @@ def trial_spec(split: str, base: int, index: int) -> TrialSpec:
     )
 
 
-def parse_range(text: str) -> tuple[int, int]:
+def parse_range(text: str, flag: str = "--seeds") -> tuple[int, int]:
     try:
         a, b = (int(x) for x in text.split(":"))
     except ValueError as e:
-        raise InputError(f"--seeds {text!r} must look like A:B (two integers, A < B)") from e
+        raise InputError(f"{flag} {text!r} must look like A:B (two integers, A < B)") from e
     if not 0 <= a < b:
-        raise InputError(f"--seeds {text!r} must satisfy 0 <= A < B")
+        raise InputError(f"{flag} {text!r} must satisfy 0 <= A < B")
     return a, b
 
 
