@@ -246,3 +246,34 @@ def test_ablate_end_to_end_and_resume(tmp_path, data_dir, monkeypatch):
     ran.clear()
     assert ablate_main(argv) == 0
     assert trained == [] and ran == []  # nothing left to train or to run
+
+    # Runs made by hand join another report: --reuse the training, --reuse-eval the trials.
+    # The rows are the same; nothing is trained or run, and the sources are left as they were.
+    hand = {"full": "SpaceDex", "no_separation": "w_o_Arm-Hand_Separation"}
+    before = {k: (out / "eval" / v / "trials.jsonl").read_text() for k, v in hand.items()}
+    reused = [a for k, v in hand.items() for a in ("--reuse", f"{k}={out / 'train' / k}",
+              "--reuse-eval", f"{k}={out / 'eval' / v}")]  # fmt: skip
+    out2 = tmp_path / "abl2"
+    argv2 = [a if a != str(out) else str(out2) for a in argv]
+    assert ablate_main([*argv2, *reused]) == 0
+    assert trained == [] and ran == []
+    assert json.loads((out2 / "ablation.json").read_text())["tests_vs_reference"] == result[
+        "tests_vs_reference"]  # fmt: skip
+    adopted = out2 / "eval" / "SpaceDex"
+    assert json.loads((adopted / "config.json").read_text())["method"] == "SpaceDex"
+    assert "adopted_from" in (adopted / "provenance.jsonl").read_text()
+    assert before == {k: (out / "eval" / v / "trials.jsonl").read_text() for k, v in hand.items()}
+    assert ablate_main([*argv2, *reused]) == 0 and ran == []  # a rerun does not adopt again
+
+    # Another evaluation setting, or an evaluation without its finished training run: refused
+    # before anything trains or runs.
+    out3 = tmp_path / "abl3"
+    argv3 = [a if a != str(out) else str(out3) for a in argv]
+    longer = [a if a != "6" else "7" for a in argv3]  # --eval-max-steps 6 -> 7
+    with pytest.raises(InputError, match=r"--reuse-eval full=.*max_steps.*6 there, 7 here"):
+        ablate_main([*longer, *reused])
+    with pytest.raises(InputError, match="training run .* is not finished"):
+        ablate_main([*argv3, "--reuse-eval", f"full={out / 'eval' / 'SpaceDex'}"])
+    with pytest.raises(InputError, match="--reuse-eval 'full': expected KEY=DIR"):
+        ablate_main([*argv3, "--reuse-eval", "full"])
+    assert trained == [] and ran == []

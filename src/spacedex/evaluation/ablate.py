@@ -4,7 +4,7 @@ baseline from one config, evaluate them all on the same paired trials, write one
     spacedex ablate --data DIR --out DIR [--preset-family cpu|paper] [--max-steps N]
                     [--variants full,no_separation,...] [--seed-set NAME | --seeds A:B]
                     [--trials N] [--workers K] [--train-workers K] [--train-set KEY=VALUE ...]
-                    [--reuse KEY=DIR ...] [--plan]
+                    [--reuse KEY=DIR ...] [--reuse-eval KEY=DIR ...] [--plan]
 
 Variants (``VARIANTS``; policy preset ``cpu``/``paper`` for the full model, ``cpu_<key>`` /
 ``<key>`` for the others, see ``spacedex.policy.config.ABLATIONS``):
@@ -34,6 +34,9 @@ fields is refused. Outputs in OUT/:
 ``--reuse full=DIR`` takes a variant's training run from DIR, a ``spacedex train`` output made
 with the same config and data (checked before anything runs), instead of training it again
 into ``train/<key>/``; a run that stopped short of ``--max-steps`` is resumed there.
+``--reuse-eval full=DIR`` likewise takes its evaluation from DIR, a ``spacedex eval`` output of
+that finished run with the same settings (the method's name aside), copied into ``eval/<name>/``
+so that its trials are not run again.
 
 Resumable at both levels: a rerun skips a variant whose ``ablate_done.json`` matches its
 config (and resumes an unfinished run from its last saved state: the train loop does that), and
@@ -162,19 +165,47 @@ def _check_overrides(overrides: dict[str, Any], keys: Sequence[str]) -> None:
             )
 
 
-def parse_reuse(items: Sequence[str], keys: Sequence[str]) -> dict[str, Path]:
-    """``--reuse KEY=DIR`` arguments as {variant key: run directory}."""
+def parse_reuse(
+    items: Sequence[str], keys: Sequence[str], flag: str = "--reuse"
+) -> dict[str, Path]:
+    """``--reuse KEY=DIR`` (or ``--reuse-eval``) arguments as {variant key: directory}."""
     reuse: dict[str, Path] = {}
     for item in items:
         key, sep, path = item.partition("=")
         if not sep or not path:
-            raise InputError(f"--reuse {item!r}: expected KEY=DIR, e.g. full=outputs/dit")
+            raise InputError(f"{flag} {item!r}: expected KEY=DIR, e.g. full=outputs/dit")
         if key not in keys:
-            raise InputError(f"--reuse {item!r}: {key!r} is not among the variants {list(keys)}")
+            raise InputError(f"{flag} {item!r}: {key!r} is not among the variants {list(keys)}")
         if key in reuse:
-            raise InputError(f"--reuse names {key!r} twice")
+            raise InputError(f"{flag} names {key!r} twice")
         reuse[key] = Path(path)
     return reuse
+
+
+def adopt_evaluations(
+    runs: Sequence[VariantRun], base: Any, data_dir: Path, reuse_eval: dict[str, Path]
+) -> dict[str, int]:
+    """Copy each ``--reuse-eval`` evaluation into its variant's eval directory (once: a rerun
+    finds the trials there); it must be of that variant's finished training run, with ``base``'s
+    settings. Trials adopted, by key."""
+    from spacedex.evaluation.runner import adopt_evaluation, load_records
+
+    adopted = {}
+    for r in runs:
+        if r.key not in reuse_eval or load_records(r.eval_dir):
+            continue
+        if not r.is_trained(data_dir):
+            raise InputError(
+                f"--reuse-eval {r.key}={reuse_eval[r.key]}: the {r.key!r} variant's training "
+                f"run {r.train_dir} is not finished with this config, so that evaluation is not "
+                "of its model (give the run it evaluated with --reuse)"
+            )
+        cfg = base.override(policy=str(r.train_dir), method=r.name)
+        try:
+            adopted[r.key] = adopt_evaluation(reuse_eval[r.key], r.eval_dir, cfg)
+        except InputError as e:
+            raise InputError(f"--reuse-eval {r.key}={reuse_eval[r.key]}: {e}") from e
+    return adopted
 
 
 def check_reused(runs: Sequence[VariantRun], data_dir: str | Path) -> None:
@@ -380,7 +411,8 @@ def render_report(
         L.append(
             f"| {r.name} | `{r.preset}` | {tr.get('step', '--')} | "
             f"{f'{loss:.4f}' if isinstance(loss, float) else '--'} | "
-            f"{'--' if rate is None else f'{rate:.0f}'} | `{r.train_dir.parent.name}/"
+            f"{'--' if rate is None else f'{rate:.0f}' if rate >= 10 else f'{rate:.2g}'} | "
+            f"`{r.train_dir.parent.name}/"
             f"{r.train_dir.name}` | `{r.eval_dir.parent.name}/{r.eval_dir.name}/report.md` |"
         )
     errors = {r.name: len(summaries[r.name].get("errors") or []) for r in runs}
@@ -405,12 +437,14 @@ def run_ablate(
     progress: bool = True,
     train_workers: int = 1,
     reuse: dict[str, Path] | None = None,
+    reuse_eval: dict[str, Path] | None = None,
 ) -> dict[str, Any]:
     """Train (or resume) every variant, ``train_workers`` at a time, evaluate each on ``base``'s
     trials, write the report.
 
     ``base`` is an EvalConfig; its ``policy`` and ``method`` are replaced per variant;
-    ``reuse`` {key: run dir} takes those variants' training runs from elsewhere.
+    ``reuse`` {key: run dir} takes those variants' training runs from elsewhere, and
+    ``reuse_eval`` {key: eval dir} their evaluations (``adopt_evaluations``).
     """
     from spacedex.evaluation.compare import load_run, run_ablation
     from spacedex.evaluation.policies import check_policy_fits, sim_dims
@@ -436,6 +470,9 @@ def run_ablate(
                              "train_dir": str(r.train_dir), "eval_dir": str(r.eval_dir)} for r in runs},
     })  # fmt: skip
 
+    adopted = adopt_evaluations(runs, base, data_dir, dict(reuse_eval or {}))
+    if progress and adopted:
+        print(f"spacedex ablate: adopted evaluations {adopted} (trials by variant)", flush=True)
     training = train_variants(runs, data_dir, progress=progress, workers=train_workers)
     result = run_ablation(
         {r.name: str(r.train_dir) for r in runs}, base, out / "eval", progress=progress
@@ -474,6 +511,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reuse", action="append", default=[], metavar="KEY=DIR",
                    help="take a variant's training run from DIR (a spacedex train output with "
                    "the same config and data) instead of training it, e.g. full=outputs/dit")  # fmt: skip
+    p.add_argument("--reuse-eval", action="append", default=[], metavar="KEY=DIR",
+                   help="take a variant's evaluation from DIR (a spacedex eval output of its "
+                   "finished run with these settings, the method's name aside) instead of "
+                   "running its trials, e.g. full=outputs/eval_dit")  # fmt: skip
     g = p.add_mutually_exclusive_group()
     g.add_argument("--seed-set", default=None, help=f"named trial set: {', '.join(SEED_SETS)}")
     g.add_argument("--seeds", default=None, help="explicit trial indices A:B (base 0)")
@@ -513,6 +554,7 @@ def ablate_main(argv: Sequence[str]) -> int:
     overrides = parse_overrides(args.train_set)
     keys = parse_variants(args.variants)
     reuse = parse_reuse(args.reuse, keys)
+    reuse_eval = parse_reuse(args.reuse_eval, keys, "--reuse-eval")
     if args.plan:
         from spacedex.evaluation.seeds import resolve_trials
 
@@ -530,6 +572,7 @@ def ablate_main(argv: Sequence[str]) -> int:
     result = run_ablate(
         args.data, args.out, base, args.preset_family, keys, overrides, args.max_steps,
         progress=not args.no_progress, train_workers=args.train_workers, reuse=reuse,
+        reuse_eval=reuse_eval,
     )  # fmt: skip
     print(result["report"])
     print(f"report: {Path(args.out) / 'ablation.md'}")

@@ -46,7 +46,7 @@ from spacedex.evaluation.policies import (
 )
 from spacedex.evaluation.seeds import TrialSpec, resolve_trials
 from spacedex.io import append_jsonl, atomic_write_json, atomic_write_text, read_jsonl
-from spacedex.provenance import log_provenance
+from spacedex.provenance import PROVENANCE_FILE, log_provenance, read_provenance
 from spacedex.workers import spawn_executor
 
 TRIALS_FILE = "trials.jsonl"
@@ -174,6 +174,70 @@ def _log_error(out: Path, rec: dict[str, Any]) -> None:
         f.write("\n")
 
 
+def _write_config(out: Path, cfg: EvalConfig, set_name: str, ids: Sequence[str]) -> None:
+    atomic_write_json(
+        out / CONFIG_FILE,
+        {
+            "identity": cfg.identity(),
+            "config": cfg.to_dict(),
+            "method": method_name(cfg),
+            "seed_set": set_name,
+            "trial_ids": list(ids),
+            "sim_config": cfg.sim_config().to_dict(),
+        },
+    )
+
+
+def _same_policy(a: str, b: str) -> bool:
+    """The same checkpoint, however its path is spelt (a hub id or "expert" as written)."""
+    return a == b or (Path(a).exists() and Path(b).exists() and Path(a).samefile(b))
+
+
+def adopt_evaluation(src: str | Path, out: str | Path, cfg: EvalConfig) -> int:
+    """Copy the trials of the evaluation in ``src`` into ``out`` as ``cfg``'s run, so that
+    ``evaluate(cfg, out)`` finds them done: an evaluation run by hand joins a report (spacedex
+    ablate --reuse-eval) without running its trials again. ``src`` must have been run with
+    ``cfg``'s settings on its trials; only the method's name may differ. Returns the number of
+    trials adopted; ``src`` is left as it was."""
+    import shutil
+
+    src, out = Path(src), Path(out)
+    set_name, specs = resolve_trials(cfg.seed_set, cfg.seeds, cfg.split, cfg.trials)
+    ids = [s.trial_id for s in specs]
+    records = load_records(src, ids)
+    if not (src / CONFIG_FILE).is_file() or not records:
+        raise InputError(
+            f"{src} holds no evaluation of these trials ({CONFIG_FILE}, {TRIALS_FILE})"
+        )
+    if load_records(out):
+        raise InputError(f"{out} already holds trials; adopt {src} into an empty directory")
+    old = json.loads((src / CONFIG_FILE).read_text())
+    theirs = upgrade_identity(old.get("identity") or {})
+    mine = cfg.identity()
+    diff = sorted(
+        k for k in set(mine) | set(theirs)
+        if k != "method" and mine.get(k) != theirs.get(k)
+        and not (k == "policy" and _same_policy(str(mine[k]), str(theirs.get(k))))
+    )  # fmt: skip
+    if diff or old.get("trial_ids") != ids:
+        what = f"config fields {diff}" if diff else "trial list"
+        detail = "; ".join(f"{k}: {theirs.get(k)!r} there, {mine.get(k)!r} here" for k in diff)
+        raise InputError(
+            f"{src} was run with other settings ({what} differ{': ' if detail else ''}{detail})"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    if (src / "videos").is_dir() and not (out / "videos").exists():
+        shutil.copytree(src / "videos", out / "videos")  # records name them relative to the dir
+    for rec in read_provenance(src):
+        append_jsonl(out / PROVENANCE_FILE, rec)
+    log_provenance(out, adopted_from=str(src.resolve()))
+    _write_config(out, cfg, set_name, ids)
+    name = method_name(cfg)
+    text = "".join(json.dumps({**r, "method": name}) + "\n" for r in records)
+    atomic_write_text(out / TRIALS_FILE, text)
+    return len(records)
+
+
 def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict[str, Any]:
     """Run (or resume) an evaluation into ``out``; returns the summary written to results.json."""
     from spacedex.evaluation.report import write_report
@@ -186,17 +250,7 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict[st
     preflight(cfg)
     out.mkdir(parents=True, exist_ok=True)
     _check_same_run(out, cfg, ids)
-    atomic_write_json(
-        out / CONFIG_FILE,
-        {
-            "identity": cfg.identity(),
-            "config": cfg.to_dict(),
-            "method": method_name(cfg),
-            "seed_set": set_name,
-            "trial_ids": ids,
-            "sim_config": cfg.sim_config().to_dict(),
-        },
-    )
+    _write_config(out, cfg, set_name, ids)
     path = out / TRIALS_FILE
     _repair_jsonl(path)
     # A trial whose last record is an error is not finished: a rerun tries it again.
