@@ -163,12 +163,14 @@ def test_reuse_takes_a_run_trained_elsewhere(tmp_path, data_dir, fake_train, cap
 
 def test_plan_flag_prints_runs_and_runs_nothing(tmp_path, data_dir, fake_train, capsys):
     argv = ["--data", str(data_dir), "--out", str(tmp_path / "o"), "--variants",
-            "full,dexgraspvla", "--max-steps", "4", "--seed-set", "smoke-8", "--plan"]  # fmt: skip
+            "full,dexgraspvla", "--max-steps", "4", "--seed-set", "smoke-8", "--plan",
+            "--reuse-eval", "dexgraspvla=runs/eval_b"]  # fmt: skip
     assert ablate_main(argv) == 0
     plan = json.loads(capsys.readouterr().out)
     assert plan["seed_set"] == "smoke-8" and plan["n_trials"] == 8
     assert [(r["key"], r["preset"], r["status"]) for r in plan["runs"]] == [
         ("full", "cpu", "train"), ("dexgraspvla", "cpu_dexgraspvla", "train")]  # fmt: skip
+    assert [r["eval_from"] for r in plan["runs"]] == [None, "runs/eval_b"]
     assert fake_train == [] and not (tmp_path / "o").exists()
 
 

@@ -566,7 +566,9 @@ def ablate_main(argv: Sequence[str]) -> int:
             "seed_set": set_name, "n_trials": len(specs),
             "runs": [{"key": r.key, "name": r.name, "preset": r.preset, "status": r.status(data),
                       "max_steps": r.train_cfg.max_steps, "train_dir": str(r.train_dir),
-                      "eval_dir": str(r.eval_dir)} for r in runs],
+                      "eval_dir": str(r.eval_dir),
+                      "eval_from": str(reuse_eval[r.key]) if r.key in reuse_eval else None}
+                     for r in runs],
         }, indent=2))  # fmt: skip
         return 0
     result = run_ablate(
