@@ -124,20 +124,19 @@ def _repair_jsonl(path: Path) -> None:
         atomic_write_text(path, keep.decode("utf-8"))
 
 
+def _identity_diff(mine: dict[str, Any], theirs: dict[str, Any]) -> list[str]:
+    """The EvalConfig identity fields whose values differ, sorted."""
+    return sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+
+
 def _check_same_run(out: Path, cfg: EvalConfig, trial_ids: Sequence[str]) -> None:
     path = out / CONFIG_FILE
     if not path.exists() or not load_records(out):
         return  # nothing recorded yet (e.g. a run refused before its first trial): start afresh
     old = json.loads(path.read_text())
-    mine = {"identity": cfg.identity(), "trial_ids": list(trial_ids)}
     stored = old.get("identity")
-    theirs = {"identity": stored and upgrade_identity(stored), "trial_ids": old.get("trial_ids")}
-    if mine != theirs:
-        diff = sorted(
-            k
-            for k in set(mine["identity"]) | set(theirs["identity"] or {})
-            if mine["identity"].get(k) != (theirs["identity"] or {}).get(k)
-        )
+    diff = _identity_diff(cfg.identity(), upgrade_identity(stored) if stored else {})
+    if diff or old.get("trial_ids") != list(trial_ids):
         what = f"config fields {diff}" if diff else "trial list"
         raise InputError(
             f"{out} holds an evaluation with different settings ({what} differ); resume it with "
@@ -214,11 +213,10 @@ def adopt_evaluation(src: str | Path, out: str | Path, cfg: EvalConfig) -> int:
     old = json.loads((src / CONFIG_FILE).read_text())
     theirs = upgrade_identity(old.get("identity") or {})
     mine = cfg.identity()
-    diff = sorted(
-        k for k in set(mine) | set(theirs)
-        if k != "method" and mine.get(k) != theirs.get(k)
-        and not (k == "policy" and _same_policy(str(mine[k]), str(theirs.get(k))))
-    )  # fmt: skip
+    diff = [
+        k for k in _identity_diff(mine, theirs)
+        if k != "method" and not (k == "policy" and _same_policy(str(mine[k]), str(theirs.get(k))))
+    ]  # fmt: skip
     if diff or old.get("trial_ids") != ids:
         what = f"config fields {diff}" if diff else "trial list"
         detail = "; ".join(f"{k}: {theirs.get(k)!r} there, {mine.get(k)!r} here" for k in diff)
