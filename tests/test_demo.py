@@ -25,6 +25,7 @@ def fake_runs(monkeypatch):
             "subtask_outcomes": ["done", "success" if k % 2 == 0 else "timeout"],
             "success": k % 2 == 0, "failure": None if k % 2 == 0 else "timeout",
             "steps": 300 + k, "video": f"{out}/demo.mp4" if video else None,
+            "sim_config": demo.demo_sim_config(cfg).to_dict(),
         }  # fmt: skip
         atomic_write_json(out / "summary.json", summary)
         return summary
@@ -62,7 +63,11 @@ def test_the_sweep_refuses_other_settings_and_bad_seeds(tmp_path, fake_runs, cap
     assert main([*args, "--policy-seeds", "0:2"]) == 0
     capsys.readouterr()
     assert main([*args, "--policy-seeds", "0:2", "--agent-set", "hold_lift_m=0.05"]) == 2
-    assert "seed_0 holds a demo run with other settings" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "seed_0 holds a demo run with other settings" in err
+    assert "hold_lift_m None there, 0.05 asked" in err
+    assert main([*args, "--policy-seeds", "0:2", "--image-size", "64"]) == 2
+    assert "sim_config: image_size 128 there, 64 asked" in capsys.readouterr().err
     for bad, named in (("3:3", "0 <= A < B"), ("x", "--policy-seeds 'x'")):
         assert main([*args, "--policy-seeds", bad]) == 2
         assert named in capsys.readouterr().err

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from spacedex.demo import DEMO_TRIAL, SHIPPED_CHECKPOINT, run_agent_demo
+from spacedex.demo import DEMO_TRIAL, SHIPPED_CHECKPOINT, run_demo_seeds
 from spacedex.evaluation.seeds import SEED_SETS, trial_spec
 from spacedex.policy import load_policy
 from spacedex.policy.config import cpu_config
@@ -74,22 +74,14 @@ def test_demo_scene_is_solved_at_most_sampling_seeds(tmp_path) -> None:
     # kernels flip which seed fails), so the model card records several seeds and the test asks
     # for its lower bound of successes, with the plan and the files exactly as recorded.
     recorded = json.loads(RECORDED.read_text())
-    summaries = []
-    for seed in recorded["policy_seeds"]:
-        summaries.append(
-            run_agent_demo(
-                tmp_path / f"seed{seed}",
-                progress=False,
-                agent_overrides={"policy_seed": int(seed)},
-                video=not summaries,  # the mp4 once is enough
-            )
-        )
+    seeds = [int(k) for k in recorded["policy_seeds"]]
+    sweep = run_demo_seeds(tmp_path, seeds, progress=False)  # the mp4 for the first seed only
+    summaries = [json.loads((tmp_path / f"seed_{k}" / "summary.json").read_text()) for k in seeds]
     for summary in summaries:
         assert summary["plan"] == recorded["plan"]
         assert summary["success"] == (summary["failure"] is None)
-    successes = sum(s["success"] for s in summaries)
-    assert successes >= recorded["min_successes"], [s["subtask_outcomes"] for s in summaries]
-    first = tmp_path / f"seed{recorded['policy_seeds'][0]}"
+    assert sweep["successes"] >= recorded["min_successes"], sweep["seed_outcomes"]
+    first = tmp_path / f"seed_{seeds[0]}"
     assert (first / "demo.mp4").stat().st_size > 10_000
     assert (first / "plan_overlay.png").is_file()
-    assert not (tmp_path / f"seed{recorded['policy_seeds'][1]}" / "demo.mp4").exists()
+    assert not (tmp_path / f"seed_{seeds[1]}" / "demo.mp4").exists()

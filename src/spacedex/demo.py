@@ -109,6 +109,14 @@ def run_scripted_reach(
     return summary
 
 
+def demo_sim_config(cfg: SimConfig | None = None) -> SimConfig:
+    """The simulator a demo runs: ``cfg`` (default SimConfig) with the evaluation's budget,
+    where each blocker adds its own steps."""
+    from spacedex.evaluation.config import STEPS_PER_BLOCKER
+
+    return (cfg or SimConfig()).override(steps_per_blocker=STEPS_PER_BLOCKER)
+
+
 def run_agent_demo(
     out: str | Path,
     *,
@@ -125,7 +133,6 @@ def run_agent_demo(
     ``{"policy_seed": 1}``)."""
     from spacedex.agent import AgentConfig, SpaceDexAgent
     from spacedex.errors import InputError
-    from spacedex.evaluation.config import STEPS_PER_BLOCKER
     from spacedex.evaluation.policies import agent_settings, check_loaded_policy, load_eval_policy
     from spacedex.evaluation.seeds import SEED_SETS, trial_spec
     from spacedex.evaluation.video import write_video
@@ -150,8 +157,7 @@ def run_agent_demo(
     agent_cfg = AgentConfig(planner="sim").override(**settings)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    # The evaluation's budget: each blocker adds its own steps.
-    cfg = (cfg or SimConfig()).override(steps_per_blocker=STEPS_PER_BLOCKER)
+    cfg = demo_sim_config(cfg)
     env = TieredShelfGraspEnv(cfg, render_mode="rgb_array" if video else None)
     try:
         controller = load_eval_policy(name, env=env)
@@ -192,6 +198,7 @@ def run_agent_demo(
         "steps": result.steps,
         "agent_overrides": dict(agent_overrides or {}),
         "agent_settings": settings,
+        "sim_config": cfg.to_dict(),
         "guarded_steps": result.guarded_steps,
         "policy_s": round(result.policy_s, 2),
         "wall_time_s": round(time.perf_counter() - t0, 2),
@@ -226,8 +233,9 @@ def run_demo_seeds(
 ) -> dict[str, Any]:
     """``run_agent_demo`` at each sampling seed (``AgentConfig.policy_seed``) into
     OUT/seed_K/, the mp4 for the first seed only; writes OUT/seeds.json. A seed whose
-    summary.json is there with the same policy, trial and agent settings is read rather than
-    run again, so a killed sweep resumes; one with other settings is refused, not overwritten.
+    summary.json is there with the same policy, trial, agent and simulator settings is read
+    rather than run again, so a killed sweep resumes; one with other settings is refused, not
+    overwritten.
     """
     from spacedex.errors import InputError
 
@@ -236,6 +244,7 @@ def run_demo_seeds(
     if not policy_seeds:
         raise InputError("--policy-seeds is empty; expected at least one seed")
     out = Path(out)
+    sim = demo_sim_config(cfg).to_dict()
     summaries: dict[int, dict[str, Any]] = {}
     t0 = time.perf_counter()
     for i, k in enumerate(tqdm(policy_seeds, desc="demo seeds", disable=not progress)):
@@ -244,11 +253,13 @@ def run_demo_seeds(
         if path.is_file():
             done = json.loads(path.read_text())
             asked = {"policy": str(policy), "trial": trial, "agent_overrides": overrides}
-            if {key: done.get(key) for key in asked} != asked:
+            asked["sim_config"] = sim
+            differ = [key for key in asked if done.get(key) != asked[key]]
+            if differ:
                 raise InputError(
-                    f"{path.parent} holds a demo run with other settings (policy "
-                    f"{done.get('policy')!r}, trial {done.get('trial')}, agent overrides "
-                    f"{done.get('agent_overrides')}); give another --out"
+                    f"{path.parent} holds a demo run with other settings ("
+                    + "; ".join(_setting_diff(key, done.get(key), asked[key]) for key in differ)
+                    + "); give another --out"
                 )
             summaries[k] = done
             continue
@@ -271,3 +282,14 @@ def run_demo_seeds(
     }
     atomic_write_json(out / "seeds.json", sweep)
     return sweep
+
+
+def _setting_diff(key: str, done: Any, asked: Any) -> str:
+    """One setting a stored demo run differs in, both values; a config by its changed fields."""
+    if done is None:
+        return f"{key} not recorded there"
+    if isinstance(done, dict) and isinstance(asked, dict):
+        fields = sorted(k for k in done.keys() | asked.keys() if done.get(k) != asked.get(k))
+        pairs = ", ".join(f"{k} {done.get(k)!r} there, {asked.get(k)!r} asked" for k in fields)
+        return f"{key}: {pairs}"
+    return f"{key} {done!r} there, {asked!r} asked"
