@@ -410,8 +410,7 @@ def render_report(
         loss, rate = logged_loss(r.train_dir), logged_rate(r.train_dir)
         L.append(
             f"| {r.name} | `{r.preset}` | {tr.get('step', '--')} | "
-            f"{f'{loss:.4f}' if isinstance(loss, float) else '--'} | "
-            f"{'--' if rate is None else f'{rate:.0f}' if rate >= 10 else f'{rate:.2g}'} | "
+            f"{f'{loss:.4f}' if isinstance(loss, float) else '--'} | {_rate_cell(rate)} | "
             f"`{r.train_dir.parent.name}/"
             f"{r.train_dir.name}` | `{r.eval_dir.parent.name}/{r.eval_dir.name}/report.md` |"
         )
@@ -424,6 +423,14 @@ def render_report(
               "the same episodes as the full model."]  # fmt: skip
     L.append("")
     return "\n".join(L)
+
+
+def _rate_cell(rate: float | None) -> str:
+    """Samples/s for the table: whole numbers, two significant digits for a slow run (a run
+    under load logs below 1, which ``:.0f`` would show as 0)."""
+    if rate is None:
+        return "--"
+    return f"{rate:.0f}" if rate >= 10 else f"{rate:.2g}"
 
 
 def run_ablate(
