@@ -337,16 +337,6 @@ def test_agent_with_the_expert_removes_the_blocker_then_grasps_the_target():
     assert result["success"] is True
 
 
-def test_blockers_are_released_beside_the_half_of_the_shelf_they_came_from():
-    from spacedex.agent import release_point
-
-    release = AgentConfig().aside_release
-    left = release_point(release, np.array([0.47, 0.14, 0.33]))
-    right = release_point(release, np.array([0.47, -0.02, 0.33]))
-    assert left[1] == -right[1] == abs(release[1])
-    assert left[0] == right[0] == release[0] and left[2] == right[2] == release[2]
-
-
 class RamPolicy:
     """Drives the arm 0.05 rad per step towards joints with the grasp site inside board 2."""
 

@@ -54,9 +54,18 @@ from spacedex.data.schema import HEAD_VIEWS
 from spacedex.detectors import CollisionDetector, SlipDetector
 from spacedex.errors import InputError
 from spacedex.robot_interface import RobotInterface, StepFeedback
-
-N_ARM = 7
-
+from spacedex.scripted_paths import (
+    N_ARM,
+    carry_aside,
+    home_posture,
+    ik_path,
+    line_home,
+    open_hand,
+    pullout_point,
+    release_point,
+    straight_line,
+    with_hand,
+)
 
 # -- configuration -----------------------------------------------------------------------------
 
@@ -668,7 +677,7 @@ class SpaceDexAgent:
                     raise _EpisodeOver
         else:
             q = self._last_action.copy()
-            q[N_ARM:] = _open_hand(len(q))
+            q[N_ARM:] = open_hand(len(q))
             q[:N_ARM] = np.asarray(self._robot.observe()["proprio"], np.float64)[:N_ARM]
             try:
                 self._move(q, max(self.cfg.regrasp_open_steps, 1), res, final)
@@ -698,99 +707,52 @@ class SpaceDexAgent:
             raise
 
     def _scripted_place_aside(self, res: SubTaskResult) -> None:
-        from spacedex.expert.ik import solve_path
-
         cfg, robot = self.cfg, self._robot
         q_now = self._last_action.copy()
-        hand_closed = q_now[N_ARM:].copy()
-        waypoints: list[np.ndarray] = []
         ik = self._arm_ik(robot)
         if ik is not None:
             pos, rot = ik.site_poses(np.asarray(robot.observe()["proprio"], np.float64))
-            out = self._pullout_point(robot, pos)
-            # Out of the shelf, then aside, along straight lines with IK seeded step by step: a
-            # joint-space blend between far-apart poses sweeps the hand and the held object
-            # into the boards. Sideways at the held height first, then up or down outside the
-            # shelf: rising or dropping in front of it, the fingertips (10 cm ahead of the grasp
-            # site, which the arm cannot pull further back) caught the board above's front edge.
+            out = pullout_point(pos, _shelf_front_x(robot), cfg.aside_pullout_x)
             release = release_point(cfg.aside_release, pos)
-            beside = np.array([release[0], release[1], out[2]])
-            q_seed, start = q_now, pos
-            for point in (out, beside, release):
-                line = _line(start, point, cfg.aside_step_m)
-                path, _ = solve_path(ik, q_seed, line, rot, iterations=8)
-                waypoints += [_with_hand(q, hand_closed) for q in path]
-                q_seed, start = path[-1], point
+            waypoints = carry_aside(ik, q_now, pos, rot, out, release, cfg.aside_step_m)
         else:
-            waypoints.append(_with_hand(_home(len(q_now)), hand_closed))
-        for q in waypoints:
-            self._move_capped(q, res)
-        opened = _with_hand(waypoints[-1], _open_hand(len(q_now)))
+            waypoints = [with_hand(home_posture(len(q_now)), q_now[N_ARM:])]
+        self._follow(waypoints, res)
+        opened = with_hand(waypoints[-1], open_hand(len(q_now)))
         self._move(opened, cfg.aside_open_steps, res, record=False)
         if ik is not None:
-            self._line_home(ik, opened, release, rot, res, cfg.aside_turn_home)
+            home = line_home(ik, opened, release, rot, cfg.aside_step_m, cfg.aside_turn_home)
+            self._follow(home, res)
         self._blend_home(res)
-
-    def _line_home(
-        self,
-        ik: Any,
-        q: np.ndarray,
-        start: np.ndarray,
-        rot: np.ndarray,
-        res: SubTaskResult,
-        turn: bool,
-    ) -> None:
-        """From joints ``q`` (site at ``start``, rotation ``rot``) along a line to home's site,
-        the hand as it is in ``q``: a joint blend from outside the shelf swept the fingertips
-        into the front edges of the boards (unseen trials 3, 11, 13 and 24). With ``turn`` the
-        hand turns to home's orientation along the way; asked for it at the first point, the
-        IK can turn the wrist by 5 rad in one step."""
-        home_pos, home_rot = ik.site_poses(_home(len(q)))
-        line = _line(start, home_pos, self.cfg.aside_step_m)
-        self._follow_line(ik, q, line, _turn(rot, home_rot, len(line)) if turn else home_rot, res)
-
-    def _follow_line(
-        self, ik: Any, q: np.ndarray, line: np.ndarray, rot: np.ndarray, res: SubTaskResult
-    ) -> np.ndarray:
-        """Move along ``line`` (site positions) with IK seeded step by step from joints ``q``,
-        the hand as it is in ``q``; returns the joints of the line's end."""
-        from spacedex.expert.ik import solve_path
-
-        path, _ = solve_path(ik, q, line, rot, iterations=8)
-        path = [_with_hand(p, q[N_ARM:]) for p in path]
-        for p in path:
-            self._move_capped(p, res)
-        return path[-1]
 
     def _blend_home(self, res: SubTaskResult) -> None:
         # A joint blend, not a Cartesian path, so the cap does not apply: capped, trial 69's
         # 2.6 rad blend from another elbow branch would take 41 steps instead of 20.
-        home = _home(len(self._last_action))
+        home = home_posture(len(self._last_action))
         self._move(home, self.cfg.aside_segment_steps, res, record=False)
-
-    def _pullout_point(self, robot: Any, pos: np.ndarray) -> np.ndarray:
-        """In front of the shelf's open face at the site's height (1 cm up), same y."""
-        front_x = _shelf_front_x(robot)
-        return np.array([min(pos[0], front_x - self.cfg.aside_pullout_x), pos[1], pos[2] + 0.01])
 
     def _retreat(self, res: SubTaskResult) -> None:
         """After an abandoned removal: open the hand where the arm is, pull it straight out of
         the shelf, go home, so the target's grasp starts where its demos start."""
-        robot = self._robot
+        cfg, robot = self.cfg, self._robot
         measured = np.asarray(robot.observe()["proprio"], np.float64)
-        opened = _with_hand(measured, _open_hand(len(measured)))
+        opened = with_hand(measured, open_hand(len(measured)))
         with self._scripted(res, "retreat_failed"):
-            self._move(opened, max(self.cfg.regrasp_open_steps, 1), res, record=False)
+            self._move(opened, max(cfg.regrasp_open_steps, 1), res, record=False)
             ik = self._arm_ik(robot)
             if ik is not None:
                 pos, rot = ik.site_poses(opened)
-                out = self._pullout_point(robot, pos)
-                line = _line(pos, out, self.cfg.aside_step_m)
-                q_out = self._follow_line(ik, opened, line, rot, res)
+                out = pullout_point(pos, _shelf_front_x(robot), cfg.aside_pullout_x)
+                path = ik_path(ik, opened, straight_line(pos, out, cfg.aside_step_m), rot)
                 # Always turning: 12 cm out, the fingertips are still at the boards' front
                 # edges, and a wrist turned at once struck them (unseen trial 0).
-                self._line_home(ik, q_out, out, rot, res, turn=True)
+                path += line_home(ik, path[-1], out, rot, cfg.aside_step_m, turning=True)
+                self._follow(path, res)
             self._blend_home(res)
+
+    def _follow(self, waypoints: list[np.ndarray], res: SubTaskResult) -> None:
+        for q in waypoints:
+            self._move_capped(q, res)
 
     def _move_capped(self, q_to: np.ndarray, res: SubTaskResult) -> None:
         """A straight joint move to ``q_to`` in as many control steps as keep every arm joint
@@ -869,47 +831,3 @@ def _shelf_variant(robot: Any, needed_by: str) -> str:
 def _shelf_front_x(robot: Any) -> float:
     """x of the shelf's open face (the simulator's default where the robot does not say)."""
     return float(getattr(robot, "shelf_front_x", 0.38))
-
-
-def _with_hand(q: np.ndarray, hand: np.ndarray) -> np.ndarray:
-    """A copy of joint vector ``q`` with its hand joints set to ``hand``."""
-    q = q.copy()
-    q[N_ARM:] = hand
-    return q
-
-
-def _line(start: np.ndarray, end: np.ndarray, step_m: float) -> np.ndarray:
-    """Points from ``start`` (excluded) to ``end`` (included), at most ``step_m`` apart."""
-    n = max(1, int(np.ceil(np.linalg.norm(end - start) / step_m)))
-    return start + (end - start) * (np.arange(1, n + 1) / n)[:, None]
-
-
-def _turn(start: np.ndarray, end: np.ndarray, n: int) -> np.ndarray:
-    """(n, 3, 3): rotations from ``start`` (excluded) to ``end`` (included) along the shortest
-    arc, evenly spaced (scipy's Slerp)."""
-    from scipy.spatial.transform import Rotation, Slerp
-
-    both = Rotation.from_matrix(np.stack([start, end]))
-    return Slerp([0.0, 1.0], both)(np.arange(1, n + 1) / n).as_matrix()
-
-
-def release_point(release: Sequence[float], held: np.ndarray) -> np.ndarray:
-    """``release`` on the side of the shelf the held object is on: carried across the shelf's
-    front from the far half, the arm's IK path stalled mid-way in front of the boards (unseen
-    trials 3 and 13: 11 of 24 blocked trials failed while placing aside)."""
-    point = np.asarray(release, float).copy()
-    point[1] = abs(point[1]) * (1.0 if held[1] > 0 else -1.0)
-    return point
-
-
-def _home(n: int) -> np.ndarray:
-    from spacedex.sim.robot import home_qpos
-
-    q = np.asarray(home_qpos(), np.float64)
-    if len(q) != n:
-        raise InputError(f"robot has {n} joints; the home posture has {len(q)}")
-    return q.copy()
-
-
-def _open_hand(n: int) -> np.ndarray:
-    return _home(n)[N_ARM:]

@@ -283,7 +283,8 @@ def start_first_subtask(env, seed: int, split: str, cleared: bool = False) -> di
     dropped where the agent releases it (``AgentConfig.aside_release``), the arm at home and
     the target the goal. The target is not nudged as a real removal may nudge it.
     """
-    from spacedex.agent import AgentConfig, release_point
+    from spacedex.agent import AgentConfig
+    from spacedex.scripted_paths import release_point
 
     env.reset(seed=seed, options={"split": split})
     u = env.unwrapped
@@ -314,7 +315,8 @@ def remove_for_real(env, make_remover: Callable[[], Any], max_steps: int) -> tup
     each held one is taken out of the scene where the agent releases it and the robot is put
     home. The target is then the goal, standing wherever those grasps left it. Returns the
     removals' control steps and None, or the steps so far and why a removal failed."""
-    from spacedex.agent import AgentConfig, release_point
+    from spacedex.agent import AgentConfig
+    from spacedex.scripted_paths import release_point
 
     u = env.unwrapped
     subtasks = u.world.scene.subtasks
