@@ -207,3 +207,30 @@ def test_demo_settings_reach_the_collect_stage(tmp_path, monkeypatch):
     assert plan["expert_set"] == ["blocker_along=0.01"] and plan["sim_set"] == [
         "shelf_paint=random"
     ]
+
+
+def test_the_shipped_recipe_sets_the_chain_and_a_given_flag_wins(tmp_path, monkeypatch):
+    import spacedex.expert.collect as collect_mod
+
+    seen: list[list[str]] = []
+    monkeypatch.setattr(collect_mod, "main", lambda argv: seen.append(argv) or 1)
+    out = tmp_path / "o"
+    argv = ["--recipe", "shipped", "--out", str(out), "--stages", "collect", "--seed-set",
+            "smoke-8", "--agent-set", "hold_lift_m=0.05", "--no-progress"]  # fmt: skip
+    assert main(argv) == 2  # the stubbed collect fails, after it was called once
+    tail = " ".join(seen[0])
+    assert "--episodes 240" in tail and "--entry-rise 0.03" in tail
+    assert "--expert-set blocker_along=0.01" in tail and "--sim-set shelf_paint=random" in tail
+    plan = json.loads((out / "reproduce.json").read_text())
+    assert plan["recipe"] == "shipped"
+    assert plan["eval"]["agent"]["shelf_guard"] is True
+    assert plan["eval"]["agent"]["hold_lift_m"] == 0.05  # the flag over the recipe's 0.045
+    for method in plan["methods"].values():
+        assert method["train"]["max_steps"] == 7000 and method["train"]["warmup_steps"] == 700
+
+    seen.clear()
+    argv = ["--out", str(tmp_path / "p"), "--stages", "collect", "--seed-set", "smoke-8"]
+    assert main([*argv, "--no-progress"]) == 2
+    plan = json.loads((tmp_path / "p" / "reproduce.json").read_text())
+    assert plan["recipe"] == "paper" and plan["collect"]["episodes"] == 300
+    assert plan["eval"]["agent"]["shelf_guard"] is False and plan["collect"]["entry_rise"] == 0.0

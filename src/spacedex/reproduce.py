@@ -1,6 +1,6 @@
 """``spacedex reproduce``: the whole Table II chain in one resumable command.
 
-    spacedex reproduce --preset cpu --out DIR [--episodes N] [--train-steps S] [--trials T]
+    spacedex reproduce --preset cpu [--recipe shipped] --out DIR [--episodes N] [--train-steps S]
                        [--stages collect,train,eval,report] [--data DIR] [--seed-set NAME] ...
 
 Stages, in order (``--stages`` picks a subset; each skips itself when its output is complete):
@@ -42,6 +42,22 @@ STAGES_FILE = "stages.json"
 PLAN_FILE = "reproduce.json"
 SOURCE_FILE = "reproduce_source.json"  # in each eval dir: which checkpoint it evaluated
 METHODS = ("full", "dexgraspvla")  # ablate variant keys: SpaceDex, then the baseline
+# Defaults of the chain's flags, by recipe; a flag given on the command line wins (a list flag
+# such as --agent-set adds to the recipe's, a later KEY overriding an earlier one). "shipped" is
+# the recipe of checkpoints/spacedex-cpu (its README): demos that cross the shelf front 3 cm
+# higher, grasp a blocker 2.5 cm shallower and paint each scene's shelf; 7,000 training steps;
+# the agent behind the shelf guard with the lift hold, two options that are not in the paper.
+RECIPES: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "shipped": {
+        "episodes": 240,
+        "entry_rise": 0.03,
+        "expert_set": ["blocker_along=0.01"],
+        "collect_sim_set": ["shelf_paint=random"],
+        "train_steps": 7000,
+        "agent_set": ["shelf_guard=true", "hold_lift_m=0.045"],
+    },
+}
 PAPER_TABLE2 = {  # Table II, % (DexGraspVLA, SpaceDex)
     "cuboid": (32.0, 48.0),
     "cylinder": (56.0, 80.0),
@@ -136,6 +152,9 @@ def build_parser() -> argparse.ArgumentParser:
         "both on the same paired trials, write the Table II report (resumable)",
     )
     p.add_argument("--preset", default="cpu", choices=["cpu", "paper"], help="policy size")
+    p.add_argument("--recipe", default="paper", choices=list(RECIPES),
+                   help="defaults of the flags below: 'paper' (the paper's agent, plain demos) or "
+                   "'shipped' (the shipped checkpoint's demos, steps and agent options)")  # fmt: skip
     p.add_argument("--out", required=True, help="output directory; rerun to resume")
     p.add_argument("--stages", default=None, help=f"comma list of {','.join(STAGES)} (default all)")
     p.add_argument("--data", default=None, help="use this dataset instead of collecting one")
@@ -241,7 +260,8 @@ class Reproduction:
     def write_plan(self) -> None:
         a = self.args
         atomic_write_json(self.out / PLAN_FILE, {
-            "preset": a.preset, "data": str(self.data.resolve()), "collects": self.collects,
+            "preset": a.preset, "recipe": a.recipe, "data": str(self.data.resolve()),
+            "collects": self.collects,
             "collect": {"episodes": a.episodes, "recovery_fraction": a.recovery_fraction,
                         "cleared_fraction": a.cleared_fraction, "entry_rise": a.entry_rise,
                         "removed_fraction": a.removed_fraction, "expert_set": a.expert_set,
@@ -512,9 +532,17 @@ def reproduce(args: argparse.Namespace) -> dict[str, Any]:
     return {"out": str(rep.out), "stages": done}
 
 
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    """The command line over its ``--recipe``'s defaults."""
+    parser = build_parser()
+    recipe = parser.parse_known_args(argv)[0].recipe
+    parser.set_defaults(**RECIPES[recipe])
+    return parser.parse_args(argv)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
+    args = parse_args(argv)
     rc, summary = run_job("spacedex reproduce", lambda: reproduce(args))
     if rc:
         return rc
