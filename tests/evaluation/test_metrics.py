@@ -1,5 +1,6 @@
 import math
 
+import numpy as np
 import pytest
 
 from spacedex.errors import InputError
@@ -7,6 +8,7 @@ from spacedex.evaluation.metrics import (
     mcnemar_exact,
     paired_bootstrap,
     paired_test,
+    pooled_paired_test,
     rate,
     wilson_interval,
 )
@@ -79,3 +81,35 @@ def test_paired_bootstrap_deterministic():
     assert paired_bootstrap(a, b, seed=3) == paired_bootstrap(a, b, seed=3)
     lo, hi = paired_bootstrap(a, b)
     assert 0.2 < lo <= 0.5 <= hi < 0.8
+
+
+def test_the_bootstrap_over_seeds_resamples_scenes_with_their_seeds():
+    rng = np.random.default_rng(0)
+    a = rng.random((2, 60)) < 0.4
+    b = rng.random((2, 60)) < 0.6
+    # One seed twice is the same scenes twice: the interval of one seed, resampled alike.
+    assert paired_bootstrap(np.stack([a[0], a[0]]), np.stack([b[0], b[0]])) == paired_bootstrap(
+        a[0], b[0]
+    )
+    lo, hi = paired_bootstrap(a, b)
+    diff = b.mean() - a.mean()
+    assert lo < diff < hi
+    # Each scene's seeds kept together: a scene that flips at both seeds moves the mean
+    # twice, so the interval is wider than resampling the 120 pairs as if independent.
+    same = np.stack([a[0], a[0]]), np.stack([b[0], b[0]])
+    lo2, hi2 = paired_bootstrap(*same)
+    flat_lo, flat_hi = paired_bootstrap(same[0].ravel(), same[1].ravel())
+    assert hi2 - lo2 > 1.2 * (flat_hi - flat_lo)
+    with pytest.raises(InputError, match=r"\(seeds, trials\)"):
+        paired_bootstrap(a, b[:, :10])
+
+
+def test_the_pooled_test_counts_every_pair_and_names_unpaired_seeds():
+    a = [[True, True, False, False], [True, False, False, False]]
+    b = [[True, False, True, True], [False, True, True, False]]
+    t = pooled_paired_test(a, b)
+    assert (t.n, t.a_only, t.b_only) == (8, 2, 4)
+    assert t.difference == pytest.approx((5 - 3) / 8)
+    assert t.p_value == mcnemar_exact(sum(a, []), sum(b, []))[2]
+    with pytest.raises(InputError, match="same seeds"):
+        pooled_paired_test(a, b[:1])

@@ -1,6 +1,7 @@
 """Compare evaluation directories on their paired trials; the ablation runner (Table IV).
 
     spacedex compare DIR_A DIR_B [DIR_C ...] [--out DIR]
+    spacedex compare A_s0,A_s1 B_s0,B_s1 [--out DIR]     # pooled over sampling seeds (pooled.py)
 
 The first directory is the reference. Every directory must hold the same trials (same trial
 ids, i.e. the same seed set and split), all finished; otherwise ``compare`` refuses with the
@@ -162,10 +163,18 @@ def compare_main(argv: Sequence[str]) -> int:
     p = argparse.ArgumentParser(
         prog="spacedex compare", description="one table from several evaluation directories"
     )
-    p.add_argument("dirs", nargs="+", help="evaluation directories; the first is the reference")
+    p.add_argument("dirs", nargs="+", help="evaluation directories; the first is the reference. "
+                   "A method at several sampling seeds: its directories comma-separated, e.g. "
+                   "A_s0,A_s1 B_s0,B_s1 (pooled over the seeds)")  # fmt: skip
     p.add_argument("--out", default=None, help="write compare.md, compare.json and plots here")
     args = p.parse_args(list(argv))
-    _, text = write_comparison(args.dirs, args.out)
+    if any("," in d for d in args.dirs):
+        from spacedex.evaluation.pooled import write_pooled_comparison
+
+        groups = [[part for part in d.split(",") if part] for d in args.dirs]
+        _, text = write_pooled_comparison(groups, args.out)
+    else:
+        _, text = write_comparison(args.dirs, args.out)
     print(text)
     return 0
 

@@ -104,18 +104,24 @@ def mcnemar_exact(a: Sequence[bool], b: Sequence[bool]) -> tuple[int, int, float
 
 
 def paired_bootstrap(
-    a: Sequence[bool], b: Sequence[bool], n_resamples: int = 10_000, seed: int = 0
+    a: Sequence[Any], b: Sequence[Any], n_resamples: int = 10_000, seed: int = 0
 ) -> tuple[float, float]:
-    """95% percentile interval of rate(B) - rate(A), resampling trials (pairs kept together)."""
+    """95% percentile interval of rate(B) - rate(A), resampling trials (pairs kept together).
+    Outcomes (n_trials,), or (n_seeds, n_trials) for one scene at several sampling seeds: the
+    scenes are resampled with all their seeds together, since a scene's seeds are not
+    independent trials."""
     x = np.asarray(a, dtype=float)
     y = np.asarray(b, dtype=float)
-    if x.shape != y.shape or x.size == 0:
+    if x.shape != y.shape or x.size == 0 or x.ndim not in (1, 2):
         raise InputError(
-            f"paired outcomes must be equal-length and non-empty: {x.size} vs {y.size}"
+            f"paired outcomes must be equal-shaped, non-empty, (trials,) or (seeds, trials): "
+            f"{x.shape} vs {y.shape}"
         )
+    n = x.shape[-1]
     rng = np.random.default_rng(seed)
-    idx = rng.integers(0, x.size, size=(n_resamples, x.size))
-    d = (y[idx] - x[idx]).mean(axis=1)
+    idx = rng.integers(0, n, size=(n_resamples, n))
+    # (resamples, trials), or (seeds, resamples, trials) averaged over seeds and trials.
+    d = (y[..., idx] - x[..., idx]).mean(axis=1 if x.ndim == 1 else (0, 2))
     lo, hi = np.quantile(d, [(1 - CONFIDENCE) / 2, 1 - (1 - CONFIDENCE) / 2])
     return float(lo), float(hi)
 
@@ -124,6 +130,19 @@ def paired_test(a: Sequence[bool], b: Sequence[bool]) -> PairedTest:
     a_only, b_only, p = mcnemar_exact(a, b)
     diff = (sum(map(bool, b)) - sum(map(bool, a))) / len(a)
     return PairedTest(len(a), a_only, b_only, diff, p, paired_bootstrap(a, b))
+
+
+def pooled_paired_test(a: Sequence[Sequence[bool]], b: Sequence[Sequence[bool]]) -> PairedTest:
+    """``paired_test`` over several sampling seeds, ``a[k][i]`` the outcome of trial i at seed
+    k: McNemar's test on all seeds' pairs together (as if independent), the interval from
+    resampling the trials with their seeds together."""
+    if len(a) != len(b) or not a:
+        raise InputError(f"pooled outcomes need the same seeds for both: {len(a)} vs {len(b)}")
+    flat_a = [bool(x) for row in a for x in row]
+    flat_b = [bool(x) for row in b for x in row]
+    a_only, b_only, p = mcnemar_exact(flat_a, flat_b)
+    diff = (sum(flat_b) - sum(flat_a)) / len(flat_a)
+    return PairedTest(len(flat_a), a_only, b_only, diff, p, paired_bootstrap(a, b))
 
 
 def group_rates(records: Sequence[dict], key: str, order: Sequence[Any]) -> dict[Any, Rate]:

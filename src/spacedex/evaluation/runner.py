@@ -187,7 +187,7 @@ def _write_config(out: Path, cfg: EvalConfig, set_name: str, ids: Sequence[str])
     )
 
 
-def _same_policy(a: str, b: str) -> bool:
+def same_policy(a: str, b: str) -> bool:
     """The same checkpoint, however its path is spelt (a hub id or "expert" as written)."""
     return a == b or (Path(a).exists() and Path(b).exists() and Path(a).samefile(b))
 
@@ -215,7 +215,7 @@ def adopt_evaluation(src: str | Path, out: str | Path, cfg: EvalConfig) -> int:
     mine = cfg.identity()
     diff = [
         k for k in _identity_diff(mine, theirs)
-        if k != "method" and not (k == "policy" and _same_policy(str(mine[k]), str(theirs.get(k))))
+        if k != "method" and not (k == "policy" and same_policy(str(mine[k]), str(theirs.get(k))))
     ]  # fmt: skip
     if diff or old.get("trial_ids") != ids:
         what = f"config fields {diff}" if diff else "trial list"

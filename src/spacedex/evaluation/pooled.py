@@ -1,0 +1,209 @@
+"""Compare methods over several sampling seeds of the policy.
+
+    spacedex compare A_s0,A_s1 B_s0,B_s1 [--out DIR]
+
+Each argument is one method: its evaluation directories at its sampling seeds
+(``--agent-set policy_seed=K``), comma-separated. The k-th directory of every method must be
+at the same seed and hold the same finished trials; a method's directories must evaluate one
+policy. The first method is the reference. Per seed, the paired tests of ``spacedex compare``;
+pooled, the successes over all seeds, McNemar's exact test on all pairs together (as if
+independent) and a bootstrap interval that resamples the scenes with all their seeds
+together, since a scene at two seeds is not two independent trials.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from spacedex.errors import InputError
+from spacedex.evaluation.compare import check_paired, load_run
+from spacedex.evaluation.metrics import paired_test, pooled_paired_test, rate
+from spacedex.evaluation.plots import (
+    plot_failure_breakdown,
+    plot_success_by_category,
+    plot_success_by_layer,
+)
+from spacedex.evaluation.report import category_table
+from spacedex.evaluation.runner import same_policy
+from spacedex.io import atomic_write_json, atomic_write_text
+
+SEED_SUFFIX = re.compile(r"[-_]s\d+$")  # "SpaceDex-paint240-s0": this project's seed suffix
+
+
+def _policy_seed(run: Mapping[str, Any], where: str) -> int:
+    try:
+        return int(run["config"]["agent"]["policy_seed"])
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"{where}: results.json records no agent policy_seed") from None
+
+
+def check_seed_groups(groups: Mapping[str, Sequence[Mapping[str, Any]]], dirs: Mapping[str, Sequence[str]]) -> list[int]:  # fmt: skip
+    """The sampling seeds, in order; an error naming the directory when a method's runs are of
+    two policies or repeat a seed, or when methods were not run at the same seeds."""
+    seeds: list[int] | None = None
+    for name, runs in groups.items():
+        these = [_policy_seed(r, d) for r, d in zip(runs, dirs[name], strict=True)]
+        if len(set(these)) != len(these):
+            raise InputError(f"{name}: its directories {list(dirs[name])} repeat a policy_seed {these}")  # fmt: skip
+        policies = [str(r["config"].get("policy")) for r in runs]
+        if not all(same_policy(policies[0], p) for p in policies[1:]):
+            raise InputError(
+                f"{name}: its directories {list(dirs[name])} evaluate different policies "
+                f"{policies}; one method is one policy at several seeds"
+            )
+        if seeds is None:
+            seeds = these
+        elif these != seeds:
+            raise InputError(
+                f"{name} was run at policy_seed {these}, the reference at {seeds}; give each "
+                "method's directories in the same seed order"
+            )
+    assert seeds is not None
+    return seeds
+
+
+def pool_summary(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """One summary of several runs on the same trials: successes and trials summed overall, per
+    category and per layer (Wilson intervals again), failures summed, for the report's tables
+    and plots."""
+
+    def pooled(rates: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+        k, n = sum(r["successes"] for r in rates), sum(r["trials"] for r in rates)
+        return rate([True] * k + [False] * (n - k)).to_dict()
+
+    first = runs[0]
+    failures: dict[str, int] = {}
+    for r in runs:
+        for cls, count in r["failures"].items():
+            failures[cls] = failures.get(cls, 0) + count
+    return {
+        "method": first["method"],
+        "overall": pooled([r["overall"] for r in runs]),
+        "per_category": {
+            c: pooled([r["per_category"][c] for r in runs]) for c in first["per_category"]
+        },  # fmt: skip
+        "per_layer": {
+            lay: pooled([r["per_layer"][lay] for r in runs]) for lay in first["per_layer"]
+        },  # fmt: skip
+        "failures": failures,
+    }
+
+
+def label(runs: Sequence[Mapping[str, Any]]) -> str:
+    """The method's name without its seed suffix when only that differs between its runs."""
+    names = {SEED_SUFFIX.sub("", r["method"]) for r in runs}
+    return names.pop() if len(names) == 1 else runs[0]["method"]
+
+
+def pooled_comparison(groups: Mapping[str, Sequence[Mapping[str, Any]]], seeds: Sequence[int]) -> dict[str, Any]:  # fmt: skip
+    names = list(groups)
+    ref = names[0]
+    # Every run on the same finished trials, whichever method and seed.
+    ids = check_paired({f"{n} (seed {s})": groups[n][k] for n in names for k, s in enumerate(seeds)})  # fmt: skip
+    per_seed = []
+    for k, seed in enumerate(seeds):
+        runs = {n: groups[n][k] for n in names}
+        a = [runs[ref]["outcomes"][t] for t in ids]
+        per_seed.append({
+            "seed": seed,
+            "overall": {n: runs[n]["overall"] for n in names},
+            "tests_vs_reference": {n: paired_test(a, [runs[n]["outcomes"][t] for t in ids]).to_dict() for n in names[1:]},
+        })  # fmt: skip
+
+    def outcomes(n: str) -> list[list[bool]]:
+        return [[bool(run["outcomes"][t]) for t in ids] for run in groups[n]]
+
+    return {
+        "reference": ref,
+        "methods": names,
+        "seeds": list(seeds),
+        "n_trials": len(ids),
+        "seed_set": groups[ref][0]["seed_set"],
+        "per_seed": per_seed,
+        "pooled": {n: pool_summary(groups[n])["overall"] for n in names},
+        "pooled_tests_vs_reference": {
+            n: pooled_paired_test(outcomes(ref), outcomes(n)).to_dict() for n in names[1:]
+        },  # fmt: skip
+    }
+
+
+def render_pooled(pooled: Mapping[str, Mapping[str, Any]], result: Mapping[str, Any]) -> str:
+    ref, seeds, n = result["reference"], result["seeds"], result["n_trials"]
+    seed_cols = " | ".join(f"seed {s}" for s in seeds)
+    L = [
+        f"# Comparison on {result['seed_set']} over sampling seeds {', '.join(map(str, seeds))} "
+        f"({n} paired trials at each)",
+        "",
+        "Pooled success rate % [95% Wilson interval] per category (Table II layout):",
+        "",
+        *category_table(dict(pooled)),
+        "",
+        f"Against `{ref}`: successes at each seed, then pooled (McNemar exact on all "
+        f"{len(seeds) * n} pairs; bootstrap 95% CI resampling the {n} scenes with their seeds "
+        "together):",
+        "",
+        f"| Method | {seed_cols} | pooled SR % | Δ vs ref (pp) | 95% CI (pp) | ref-only / method-only | p (McNemar) |",  # fmt: skip
+        "|---|" + "---|" * (len(seeds) + 5),
+    ]
+    for name in result["methods"]:
+        counts = " | ".join(str(s["overall"][name]["successes"]) for s in result["per_seed"])
+        sr = f"{100 * pooled[name]['overall']['rate']:.1f}"
+        t = result["pooled_tests_vs_reference"].get(name)
+        if t is None:
+            L.append(f"| {name} (ref) | {counts} | {sr} | -- | -- | -- | -- |")
+            continue
+        lo, hi = t["ci95"]
+        L.append(
+            f"| {name} | {counts} | {sr} | {100 * t['difference']:+.1f} | "
+            f"[{100 * lo:+.1f}, {100 * hi:+.1f}] | {t['a_only']} / {t['b_only']} | "
+            f"{t['p_value']:.4f} |"
+        )
+    L += ["", "At each seed (paired bootstrap 95% CI of the difference, McNemar exact):", "",
+          "| Method | Seed | Δ vs ref (pp) | 95% CI (pp) | ref-only / method-only | p (McNemar) |",
+          "|---|---|---|---|---|---|"]  # fmt: skip
+    for s in result["per_seed"]:
+        for name, t in s["tests_vs_reference"].items():
+            lo, hi = t["ci95"]
+            L.append(
+                f"| {name} | {s['seed']} | {100 * t['difference']:+.1f} | "
+                f"[{100 * lo:+.1f}, {100 * hi:+.1f}] | {t['a_only']} / {t['b_only']} | "
+                f"{t['p_value']:.4f} |"
+            )
+    L.append("")
+    return "\n".join(L)
+
+
+def write_pooled_comparison(
+    groups: Sequence[Sequence[str | Path]], out: str | Path | None
+) -> tuple[dict[str, Any], str]:
+    """``groups[m]``: method m's evaluation directories, one per sampling seed."""
+    if len(groups) < 2:
+        raise InputError(f"compare needs at least two methods, got {len(groups)}")
+    sizes = {len(g) for g in groups}
+    if len(sizes) != 1 or min(sizes) < 1:
+        raise InputError(
+            f"each method needs one directory per sampling seed, the same number for all: got "
+            f"{[len(g) for g in groups]} ({[','.join(map(str, g)) for g in groups]})"
+        )
+    loaded = [[load_run(d) for d in g] for g in groups]
+    labels = [label(runs) for runs in loaded]
+    if len(set(labels)) != len(labels):  # two methods with the same name: use the dirs
+        labels = [",".join(map(str, g)) for g in groups]
+    by_name = dict(zip(labels, loaded, strict=True))
+    dirs = {n: [str(d) for d in g] for n, g in zip(labels, groups, strict=True)}
+    seeds = check_seed_groups(by_name, dirs)
+    result = pooled_comparison(by_name, seeds)
+    pooled = {n: pool_summary(runs) for n, runs in by_name.items()}
+    text = render_pooled(pooled, result)
+    if out is not None:
+        out = Path(out)
+        result["dirs"] = dirs
+        atomic_write_json(out / "compare.json", result)
+        atomic_write_text(out / "compare.md", text)
+        plot_success_by_category(pooled, out / "success_by_category.png")
+        plot_success_by_layer(pooled, out / "success_by_layer.png")
+        plot_failure_breakdown(pooled, out / "failure_breakdown.png")
+    return result, text

@@ -1,0 +1,87 @@
+"""spacedex compare A_s0,A_s1 B_s0,B_s1: methods pooled over their sampling seeds, with the
+refusals that keep the pairing honest. The directories hold results.json files as spacedex
+eval writes them, reduced to what compare reads."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from spacedex.cli import main
+from spacedex.errors import InputError
+from spacedex.evaluation.metrics import rate
+from spacedex.evaluation.pooled import write_pooled_comparison
+from spacedex.io import atomic_write_json
+
+CATEGORIES = ("cuboid", "cylinder", "spherical", "deformable")
+IDS = [f"unseen/{100000 + i}/{CATEGORIES[i % 4]}/L{1 + i % 3}/oak_plain" for i in range(8)]
+
+
+def _run(path, method, policy, seed, wins):
+    """An evaluation directory whose trial i succeeded when i is in ``wins``."""
+    outcomes = {t: i in wins for i, t in enumerate(IDS)}
+
+    def by(key):
+        return {k: rate(v for t, v in outcomes.items() if key(t) == k).to_dict() for k in {key(t) for t in IDS}}  # fmt: skip
+
+    atomic_write_json(path / "results.json", {
+        "method": method, "complete": True, "n_trials": 8, "n_planned": 8, "seed_set": "smoke-8",
+        "trial_ids": IDS, "outcomes": outcomes, "overall": rate(outcomes.values()).to_dict(),
+        "per_category": by(lambda t: t.split("/")[2]),
+        "per_layer": by(lambda t: t.split("/")[3][1:]),
+        "failures": {"no_grasp": 8 - len(wins)}, "provenance": [],
+        "config": {"policy": str(policy), "agent": {"policy_seed": seed}},
+    })  # fmt: skip
+    return str(path)
+
+
+@pytest.fixture
+def runs(tmp_path):
+    (tmp_path / "ckpt_a").mkdir()
+    (tmp_path / "ckpt_b").mkdir()
+    a, b = tmp_path / "ckpt_a", tmp_path / "ckpt_b"
+    return {
+        "a0": _run(tmp_path / "a0", "Full-s0", a, 0, {0, 1, 2, 3, 4}),
+        "a1": _run(tmp_path / "a1", "Full-s1", a, 1, {0, 1, 2, 5}),
+        "b0": _run(tmp_path / "b0", "Base-s0", b, 0, {0, 6}),
+        "b1": _run(tmp_path / "b1", "Base-s1", b, 1, {1, 2, 7}),
+    }
+
+
+def test_two_methods_at_two_seeds_are_pooled_scene_by_scene(runs, tmp_path, capsys):
+    out = tmp_path / "cmp"
+    argv = ["compare", f"{runs['a0']},{runs['a1']}", f"{runs['b0']},{runs['b1']}"]
+    assert main([*argv, "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    result = json.loads((out / "compare.json").read_text())
+    assert result["methods"] == ["Full", "Base"] and result["seeds"] == [0, 1]  # suffix dropped
+    assert result["pooled"]["Full"]["successes"] == 9 and result["pooled"]["Base"]["successes"] == 5
+    pooled = result["pooled_tests_vs_reference"]["Base"]
+    # Seed 0: Full alone on 1-4, Base alone on 6; seed 1: Full alone on 0 and 5, Base on 7.
+    assert (pooled["n"], pooled["a_only"], pooled["b_only"]) == (16, 6, 2)
+    assert pooled["difference"] == pytest.approx(-4 / 16)
+    seeds = [s["tests_vs_reference"]["Base"] for s in result["per_seed"]]
+    assert [(t["a_only"], t["b_only"]) for t in seeds] == [(4, 1), (2, 1)]
+    assert "| Base | 2 | 3 | 31.2 | -25.0 |" in text
+    assert "| Rigid Cuboids | 4 |" in text  # pooled per category: 2 scenes x 2 seeds
+    for plot in ("success_by_category", "success_by_layer", "failure_breakdown"):
+        assert (out / f"{plot}.png").stat().st_size > 1000
+
+
+def test_pooling_refuses_what_would_pair_the_wrong_trials(runs, tmp_path, capsys):
+    cases = [
+        ([f"{runs['a0']},{runs['a1']}", f"{runs['b1']},{runs['b0']}"], "same seed order"),
+        ([f"{runs['a0']},{runs['a0']}", f"{runs['b0']},{runs['b1']}"], "repeat a policy_seed"),
+        ([f"{runs['a0']},{runs['b1']}", f"{runs['b0']},{runs['a1']}"], "different policies"),
+        ([f"{runs['a0']},{runs['a1']}", runs["b0"]], "one directory per sampling seed"),
+    ]
+    for dirs, named in cases:
+        assert main(["compare", *dirs]) == 2
+        assert named in capsys.readouterr().err
+    # A run on other trials is named with its seed.
+    res = json.loads((tmp_path / "b1" / "results.json").read_text())
+    res["trial_ids"] = res["trial_ids"][:4]
+    atomic_write_json(tmp_path / "b1" / "results.json", res)
+    with pytest.raises(InputError, match=r"Base \(seed 1\)"):
+        write_pooled_comparison([[runs["a0"], runs["a1"]], [runs["b0"], runs["b1"]]], None)
