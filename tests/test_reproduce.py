@@ -219,7 +219,7 @@ def test_the_shipped_recipe_sets_the_chain_and_a_given_flag_wins(tmp_path, monke
             "smoke-8", "--agent-set", "hold_lift_m=0.05", "--no-progress"]  # fmt: skip
     assert main(argv) == 2  # the stubbed collect fails, after it was called once
     tail = " ".join(seen[0])
-    assert "--episodes 240" in tail and "--entry-rise 0.03" in tail
+    assert "--episodes 240" in tail and "--entry-rise 0.03" in tail and "--no-progress" in tail
     assert "--expert-set blocker_along=0.01" in tail and "--sim-set shelf_paint=random" in tail
     plan = json.loads((out / "reproduce.json").read_text())
     assert plan["recipe"] == "shipped"

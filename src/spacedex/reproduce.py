@@ -303,6 +303,7 @@ class Reproduction:
                 "--workers", str(a.collect_workers)] + (["--keep-failures"] if a.keep_failures else [])  # fmt: skip
         argv += ["--expert-set", *a.expert_set] if a.expert_set else []
         argv += ["--sim-set", *a.collect_sim_set] if a.collect_sim_set else []
+        argv += [] if self.progress else ["--no-progress"]
         rc = collect_mod.main(argv)
         if rc != 0:
             raise SpaceDexError(f"collect stage failed (spacedex collect {' '.join(argv)} -> {rc})")
