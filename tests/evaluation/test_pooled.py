@@ -65,6 +65,8 @@ def test_two_methods_at_two_seeds_are_pooled_scene_by_scene(runs, tmp_path, caps
     assert [(t["a_only"], t["b_only"]) for t in seeds] == [(4, 1), (2, 1)]
     assert "| Base | 2 | 3 | 31.2 | -25.0 |" in text
     assert "| Rigid Cuboids | 4 |" in text  # pooled per category: 2 scenes x 2 seeds
+    # Layer 1 holds trials 0, 3, 6: Full wins 0, 3 at seed 0 and 0 at seed 1, 3 of 6.
+    assert "| 1 (bottom) | 6 | 50.0 [18.8, 81.2] |" in text
     for plot in ("success_by_category", "success_by_layer", "failure_breakdown"):
         assert (out / f"{plot}.png").stat().st_size > 1000
 

@@ -30,6 +30,7 @@ from spacedex.evaluation.report import (
     category_table,
     collision_place_table,
     collision_places,
+    layer_rates_table,
 )
 from spacedex.io import atomic_write_json, atomic_write_text, read_jsonl
 from spacedex.provenance import machine_differences, read_provenance
@@ -107,6 +108,10 @@ def render_comparison(runs: Mapping[str, Mapping[str, Any]], result: Mapping[str
         "Success rate % [95% Wilson interval] per category (Table II layout):",
         "",
         *category_table(dict(runs)),
+        "",
+        "By shelf layer:",
+        "",
+        *layer_rates_table(dict(runs)),
         "",
         f"Paired tests against `{ref}` (McNemar exact on discordant trials; bootstrap 95% CI of the difference):",
         "",

@@ -26,7 +26,7 @@ from spacedex.evaluation.plots import (
     plot_success_by_category,
     plot_success_by_layer,
 )
-from spacedex.evaluation.report import category_table
+from spacedex.evaluation.report import category_table, layer_rates_table
 from spacedex.evaluation.runner import same_policy
 from spacedex.io import atomic_write_json, atomic_write_text
 
@@ -140,6 +140,10 @@ def render_pooled(pooled: Mapping[str, Mapping[str, Any]], result: Mapping[str, 
         "Pooled success rate % [95% Wilson interval] per category (Table II layout):",
         "",
         *category_table(dict(pooled)),
+        "",
+        "By shelf layer, pooled:",
+        "",
+        *layer_rates_table(dict(pooled)),
         "",
         f"Against `{ref}`: successes at each seed, then pooled (McNemar exact on all "
         f"{len(seeds) * n} pairs; bootstrap 95% CI resampling the {n} scenes with their seeds "

@@ -269,18 +269,36 @@ def category_table(summaries: dict[str, dict]) -> list[str]:
     return lines
 
 
+LAYER_LABELS = {"1": "1 (bottom)", "2": "2 (middle)", "3": "3 (top)"}
+
+
+def layer_rates_table(summaries: dict[str, dict]) -> list[str]:
+    """Success by shelf layer, one 'SR % [95% CI]' column per method (the paper's Sec. IV-D:
+    success falls with the layer's height)."""
+    first = next(iter(summaries.values()))
+    lines = [
+        "| Layer | Trials | " + " | ".join(f"{m} SR % [95% CI]" for m in summaries) + " |",
+        "|" + "---|" * (2 + len(summaries)),
+    ]
+    for lay, name in LAYER_LABELS.items():
+        cells = [_fmt(s["per_layer"][lay]) for s in summaries.values()]
+        lines.append(
+            f"| {name} | {first['per_layer'][lay]['trials']} | " + " | ".join(cells) + " |"
+        )
+    return lines
+
+
 def layer_table(s: dict) -> list[str]:
     lines = [
         "| Layer | Trials | SR % [95% CI] | Shelf collisions | Most common failure |",
         "|---|---|---|---|---|",
     ]
-    names = {"1": "1 (bottom)", "2": "2 (middle)", "3": "3 (top)"}
-    for lay in ("1", "2", "3"):
+    for lay, name in LAYER_LABELS.items():
         fails = s["failures_by_layer"][lay]
         common = max(fails.items(), key=lambda kv: kv[1]) if fails else None
         common_s = f"{FAILURE_CLASSES[common[0]][0]} ({common[1]})" if common else "--"
         lines.append(
-            f"| {names[lay]} | {s['per_layer'][lay]['trials']} | {_fmt(s['per_layer'][lay])} | "
+            f"| {name} | {s['per_layer'][lay]['trials']} | {_fmt(s['per_layer'][lay])} | "
             f"{fails.get('shelf_collision', 0)} | {common_s} |"
         )
     return lines
