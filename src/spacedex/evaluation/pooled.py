@@ -20,7 +20,7 @@ from typing import Any
 
 from spacedex.errors import InputError
 from spacedex.evaluation.compare import check_paired, load_run
-from spacedex.evaluation.metrics import paired_test, pooled_paired_test, rate
+from spacedex.evaluation.metrics import Rate, paired_test, pooled_paired_test, wilson_interval
 from spacedex.evaluation.plots import (
     plot_failure_breakdown,
     plot_success_by_category,
@@ -40,14 +40,18 @@ def _policy_seed(run: Mapping[str, Any], where: str) -> int:
         raise InputError(f"{where}: results.json records no agent policy_seed") from None
 
 
-def check_seed_groups(groups: Mapping[str, Sequence[Mapping[str, Any]]], dirs: Mapping[str, Sequence[str]]) -> list[int]:  # fmt: skip
+def check_seed_groups(
+    groups: Mapping[str, Sequence[Mapping[str, Any]]], dirs: Mapping[str, Sequence[str]]
+) -> list[int]:
     """The sampling seeds, in order; an error naming the directory when a method's runs are of
     two policies or repeat a seed, or when methods were not run at the same seeds."""
     seeds: list[int] | None = None
     for name, runs in groups.items():
         these = [_policy_seed(r, d) for r, d in zip(runs, dirs[name], strict=True)]
         if len(set(these)) != len(these):
-            raise InputError(f"{name}: its directories {list(dirs[name])} repeat a policy_seed {these}")  # fmt: skip
+            raise InputError(
+                f"{name}: its directories {list(dirs[name])} repeat a policy_seed {these}"
+            )
         policies = [str(r["config"].get("policy")) for r in runs]
         if not all(same_policy(policies[0], p) for p in policies[1:]):
             raise InputError(
@@ -72,7 +76,7 @@ def pool_summary(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
     def pooled(rates: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         k, n = sum(r["successes"] for r in rates), sum(r["trials"] for r in rates)
-        return rate([True] * k + [False] * (n - k)).to_dict()
+        return Rate(k, n, *wilson_interval(k, n)).to_dict()
 
     first = runs[0]
     failures: dict[str, int] = {}
@@ -84,10 +88,10 @@ def pool_summary(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "overall": pooled([r["overall"] for r in runs]),
         "per_category": {
             c: pooled([r["per_category"][c] for r in runs]) for c in first["per_category"]
-        },  # fmt: skip
+        },
         "per_layer": {
             lay: pooled([r["per_layer"][lay] for r in runs]) for lay in first["per_layer"]
-        },  # fmt: skip
+        },
         "failures": failures,
     }
 
@@ -98,20 +102,29 @@ def label(runs: Sequence[Mapping[str, Any]]) -> str:
     return names.pop() if len(names) == 1 else runs[0]["method"]
 
 
-def pooled_comparison(groups: Mapping[str, Sequence[Mapping[str, Any]]], seeds: Sequence[int]) -> dict[str, Any]:  # fmt: skip
+def pooled_comparison(
+    groups: Mapping[str, Sequence[Mapping[str, Any]]], seeds: Sequence[int]
+) -> dict[str, Any]:
     names = list(groups)
     ref = names[0]
     # Every run on the same finished trials, whichever method and seed.
-    ids = check_paired({f"{n} (seed {s})": groups[n][k] for n in names for k, s in enumerate(seeds)})  # fmt: skip
+    ids = check_paired(
+        {f"{n} (seed {s})": groups[n][k] for n in names for k, s in enumerate(seeds)}
+    )
     per_seed = []
     for k, seed in enumerate(seeds):
         runs = {n: groups[n][k] for n in names}
         a = [runs[ref]["outcomes"][t] for t in ids]
-        per_seed.append({
-            "seed": seed,
-            "overall": {n: runs[n]["overall"] for n in names},
-            "tests_vs_reference": {n: paired_test(a, [runs[n]["outcomes"][t] for t in ids]).to_dict() for n in names[1:]},
-        })  # fmt: skip
+        per_seed.append(
+            {
+                "seed": seed,
+                "overall": {n: runs[n]["overall"] for n in names},
+                "tests_vs_reference": {
+                    n: paired_test(a, [runs[n]["outcomes"][t] for t in ids]).to_dict()
+                    for n in names[1:]
+                },
+            }
+        )
 
     def outcomes(n: str) -> list[list[bool]]:
         return [[bool(run["outcomes"][t]) for t in ids] for run in groups[n]]
@@ -126,7 +139,7 @@ def pooled_comparison(groups: Mapping[str, Sequence[Mapping[str, Any]]], seeds: 
         "pooled": {n: pool_summary(groups[n])["overall"] for n in names},
         "pooled_tests_vs_reference": {
             n: pooled_paired_test(outcomes(ref), outcomes(n)).to_dict() for n in names[1:]
-        },  # fmt: skip
+        },
     }
 
 
@@ -149,7 +162,7 @@ def render_pooled(pooled: Mapping[str, Mapping[str, Any]], result: Mapping[str, 
         f"{len(seeds) * n} pairs; bootstrap 95% CI resampling the {n} scenes with their seeds "
         "together):",
         "",
-        f"| Method | {seed_cols} | pooled SR % | Δ vs ref (pp) | 95% CI (pp) | ref-only / method-only | p (McNemar) |",  # fmt: skip
+        f"| Method | {seed_cols} | pooled SR % | Δ vs ref (pp) | 95% CI (pp) | ref-only / method-only | p (McNemar) |",
         "|---|" + "---|" * (len(seeds) + 5),
     ]
     for name in result["methods"]:
@@ -165,9 +178,13 @@ def render_pooled(pooled: Mapping[str, Mapping[str, Any]], result: Mapping[str, 
             f"[{100 * lo:+.1f}, {100 * hi:+.1f}] | {t['a_only']} / {t['b_only']} | "
             f"{t['p_value']:.4f} |"
         )
-    L += ["", "At each seed (paired bootstrap 95% CI of the difference, McNemar exact):", "",
-          "| Method | Seed | Δ vs ref (pp) | 95% CI (pp) | ref-only / method-only | p (McNemar) |",
-          "|---|---|---|---|---|---|"]  # fmt: skip
+    L += [
+        "",
+        "At each seed (paired bootstrap 95% CI of the difference, McNemar exact):",
+        "",
+        "| Method | Seed | Δ vs ref (pp) | 95% CI (pp) | ref-only / method-only | p (McNemar) |",
+        "|---|---|---|---|---|---|",
+    ]
     for s in result["per_seed"]:
         for name, t in s["tests_vs_reference"].items():
             lo, hi = t["ci95"]
