@@ -115,6 +115,8 @@ def test_chain_end_to_end_then_resume(tmp_path, counters, capsys):
     assert stages["eval"]["units"] == {"trials": 4} and stages["eval"]["wall_s"] > 0
     text = (out / "report.md").read_text()
     assert "| Object Category | Trials | DexGraspVLA SR % | SpaceDex SR % |" in text
+    assert "Preset `cpu`, recipe `paper`" in text
+    assert "Agent settings other than AgentConfig's defaults: `planner=cpu`." in text
     assert (
         "| **Overall Average** | 2 |" in text and "McNemar" in text and "`cpu_dexgraspvla`" in text
     )

@@ -439,6 +439,16 @@ def _training_rows(rep: Reproduction) -> list[str]:
     return rows
 
 
+def _agent_changes(rep: Reproduction) -> str:
+    """The evaluation's AgentConfig fields that differ from the defaults (the paper's agent),
+    as ``key=value``; "none" for the paper's agent."""
+    from spacedex.agent import AgentConfig
+
+    default, used = AgentConfig().to_dict(), rep.base.agent.to_dict()
+    changed = [f"`{k}={v}`" for k, v in used.items() if v != default[k]]
+    return ", ".join(changed) or "none"
+
+
 def render_report(rep: Reproduction, summaries: dict[str, dict], result: dict[str, Any]) -> str:
     from spacedex.evaluation.plots import CATEGORY_LABELS, CATEGORY_ORDER
     from spacedex.evaluation.report import _fmt, failure_table, layer_table
@@ -450,9 +460,12 @@ def render_report(rep: Reproduction, summaries: dict[str, dict], result: dict[st
     L = [
         f"# SpaceDex vs DexGraspVLA on {result['seed_set']} ({n} paired trials)",
         "",
-        f"Preset `{rep.args.preset}`, dataset `{rep.data}`; both models trained with the same "
-        "TrainConfig and evaluated with the same agent on the same scenes. Rates are "
-        "% [95% Wilson interval]; paper numbers are Table II (100 real-world trials).",
+        f"Preset `{rep.args.preset}`, recipe `{rep.args.recipe}`, dataset `{rep.data}`; both "
+        "models trained with the same TrainConfig and evaluated with the same agent on the "
+        "same scenes. Rates are % [95% Wilson interval]; paper numbers are Table II (100 "
+        "real-world trials).",
+        "",
+        f"Agent settings other than AgentConfig's defaults: {_agent_changes(rep)}.",
         "",
         f"| Object Category | Trials | {base} SR % | {full} SR % | Paper {base} | Paper {full} |",
         "|---|---|---|---|---|---|",
