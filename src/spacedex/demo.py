@@ -252,8 +252,10 @@ def run_demo_seeds(
         path = out / f"seed_{k}" / "summary.json"
         if path.is_file():
             done = json.loads(path.read_text())
-            asked = {"policy": str(policy), "trial": trial, "agent_overrides": overrides}
-            asked["sim_config"] = sim
+            asked = {
+                "policy": str(policy), "trial": trial, "agent_overrides": overrides,
+                "sim_config": sim,
+            }  # fmt: skip
             differ = [key for key in asked if done.get(key) != asked[key]]
             if differ:
                 raise InputError(
