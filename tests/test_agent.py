@@ -188,6 +188,9 @@ def test_a_blocker_held_when_the_removal_budget_ends_is_still_placed_aside(polic
     removal, target = result.subtasks[0], result.subtasks[-1]
     assert removal.outcome == "done_at_limit", (removal, result.steps)
     assert removal.steps > cfg.remove_max_steps
+    # Every step past the removal's budget is the place-aside's, and counted as scripted.
+    assert removal.scripted_steps == removal.steps - cfg.remove_max_steps
+    assert target.scripted_steps == 0
     assert target.outcome not in ("not_started", "skipped")
     # The place-aside ends at home: the target's grasp starts where the demos start.
     np.testing.assert_allclose(held.actions[removal.steps - 1], home_qpos(), atol=1e-9)
@@ -200,6 +203,7 @@ def test_a_blocker_held_when_the_removal_budget_ends_is_still_placed_aside(polic
     # begins.
     assert without.subtasks[0].outcome == "not_removed"
     assert without.subtasks[0].steps > cfg.remove_max_steps
+    assert without.subtasks[0].scripted_steps == without.subtasks[0].steps - cfg.remove_max_steps
     assert without.subtasks[-1].outcome not in ("not_started", "skipped")
 
 

@@ -219,6 +219,9 @@ class SubTaskResult:
     max_lift: float = 0.0
     # Robot step from which the agent held the lift's command (``hold_lift_m``); None: never.
     lift_held_from: int | None = None
+    # Control steps of this sub-task's scripted motion (the place-aside or the retreat), which
+    # come out of the trial's budget as the policy's do.
+    scripted_steps: int = 0
     error: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
@@ -698,13 +701,16 @@ class SpaceDexAgent:
     @contextlib.contextmanager
     def _scripted(self, res: SubTaskResult, outcome: str):
         """A scripted motion: a trial that ends during it is ``outcome``, told apart from the
-        policy's own ``failed``."""
+        policy's own ``failed``; its steps are counted in ``res.scripted_steps``."""
+        start = self._steps
         try:
             yield
         except _EpisodeOver:
             if res.outcome == "failed":
                 res.outcome = outcome
             raise
+        finally:
+            res.scripted_steps += self._steps - start
 
     def _scripted_place_aside(self, res: SubTaskResult) -> None:
         cfg, robot = self.cfg, self._robot

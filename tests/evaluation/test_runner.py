@@ -367,3 +367,29 @@ def test_report_counts_targets_the_removals_disturbed():
     recs[1] |= {"target_moved_at_aside_m": 0.1, "target_tipped_at_aside_deg": 80.0}
     text = render_report(build_summary(recs, "m", "custom", ids), cfg, {}, {}, [])
     assert "Of the disturbed, 1 already were when the first place-aside began" in text
+
+
+def test_the_report_counts_the_scripted_motions_of_the_removals():
+    from spacedex.evaluation.report import scripted_motions
+
+    def rec(*subs):
+        return {"subtasks": [{"outcome": o, "scripted_steps": n} for o, n in subs]}
+
+    recs = [
+        rec(("done", 110), ("success", 0)),
+        rec(("done_at_limit", 130), ("not_removed", 50), ("failed", 0)),
+        rec(("aside_failed", 30), ("failed", 0)),  # the trial ended during the carry
+        rec(("success", 0)),  # unblocked: nothing scripted
+    ]
+    assert scripted_motions(recs) == {
+        "place_aside": {"n": 3, "mean_steps": pytest.approx(90.0)},
+        "retreat": {"n": 1, "mean_steps": 50.0},
+    }
+    from spacedex.evaluation.report import _scripted_lines
+
+    assert _scripted_lines({"scripted_motions": scripted_motions(recs)}) == [
+        "- scripted motions in the removals: 3 place-asides, mean 90 control steps; "
+        "1 retreats, mean 50 control steps"
+    ]
+    del recs[0]["subtasks"][0]["scripted_steps"]  # a record from before the count
+    assert scripted_motions(recs) is None and _scripted_lines({"scripted_motions": None}) == []

@@ -101,6 +101,24 @@ def lift_holds(records: Sequence[dict]) -> dict[str, int]:
     }
 
 
+def scripted_motions(records: Sequence[dict]) -> dict[str, dict[str, float]] | None:
+    """The agent's scripted motions in the removals: place-asides and retreats, how many and
+    their mean control steps (out of the trial's budget); None for records written before
+    sub-tasks counted them (2026-12-21)."""
+    subs = [x for r in records for x in r.get("subtasks", [])[:-1]]
+    if not subs or any("scripted_steps" not in x for x in subs):
+        return None
+    kinds = {
+        "place_aside": (*REMOVED, "aside_failed"),
+        "retreat": ("not_removed", "retreat_failed"),
+    }
+    out = {}
+    for kind, outcomes in kinds.items():
+        steps = [x["scripted_steps"] for x in subs if x["outcome"] in outcomes]
+        out[kind] = {"n": len(steps), "mean_steps": mean_or_nan(steps)}
+    return out
+
+
 # Where an occluded trial ended: the agent runs one sub-task per planned blocker, then the target.
 BLOCKED_STAGES = (
     "success", "no plan", "removing a blocker", "target after removal", "target, no removal planned",
@@ -226,6 +244,7 @@ def build_summary(
         "guarded_steps": sum(int(r.get("guarded_steps", 0)) for r in recs),
         # Sub-tasks whose lift the agent held (``AgentConfig.hold_lift_m``; 0 with it off).
         "lift_holds": lift_holds(recs),
+        "scripted_motions": scripted_motions(recs),
         "total_steps": sum(int(r["steps"]) for r in recs),
         "mean_steps": mean_or_nan(r["steps"] for r in recs),
         "mean_wall_time_s": mean_or_nan(r["wall_time_s"] for r in recs),
@@ -467,6 +486,7 @@ def render_report(
         f"- throughput: {s['trials_per_minute']:.2f} trials/min (sum of per-trial wall times)"
         if s["trials_per_minute"]
         else "- throughput: --",
+        *_scripted_lines(s),
         "",
         "## Figures",
         "",
@@ -535,6 +555,18 @@ def _guard_lines(s: dict, agent: dict) -> list[str]:
         f"{agent.get('shelf_guard_max_step')} rad per step, brake {agent.get('shelf_guard_brake')}):"
         f" it changed the arm command on {s.get('guarded_steps', 0)} of {total} steps ({share})"
     ]
+
+
+def _scripted_lines(s: dict) -> list[str]:
+    m = s.get("scripted_motions")
+    if not m:
+        return []
+    parts = [
+        f"{m[k]['n']} {name}, mean {m[k]['mean_steps']:.0f} control steps"
+        for k, name in (("place_aside", "place-asides"), ("retreat", "retreats"))
+        if m[k]["n"]
+    ]
+    return [f"- scripted motions in the removals: {'; '.join(parts) or 'none'}"]
 
 
 def _hold_lines(s: dict, agent: dict) -> list[str]:
