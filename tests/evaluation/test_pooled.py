@@ -87,3 +87,43 @@ def test_pooling_refuses_what_would_pair_the_wrong_trials(runs, tmp_path, capsys
     atomic_write_json(tmp_path / "b1" / "results.json", res)
     with pytest.raises(InputError, match=r"Base \(seed 1\)"):
         write_pooled_comparison([[runs["a0"], runs["a1"]], [runs["b0"], runs["b1"]]], None)
+
+
+def test_eval_at_several_seeds_then_compare_pools_them(tmp_path, monkeypatch, capsys):
+    """The real evaluation (a tiny random policy, 1 trial of 8 steps) at sampling seeds 0-1,
+    resumed, then compared as one method per directory."""
+    from eval_helpers import TINY_POLICY
+
+    from spacedex.evaluation import runner
+
+    ran: list[int] = []
+    original = runner.TrialWorker.run
+    monkeypatch.setattr(
+        runner.TrialWorker,
+        "run",
+        lambda self, spec, v: ran.append(spec.index) or original(self, spec, v),
+    )
+    args = ["eval", "--policy", "random:cpu", "--planner", "cpu", "--seed-set", "smoke-8",
+            "--trials", "1", "--image-size", "32", "--max-steps", "8", "--no-progress",
+            "--torch-threads", "1", "--policy-seeds", "0:2"]  # fmt: skip
+    for k, v in TINY_POLICY.items():
+        args += ["--policy-set", f"{k}={v}"]
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main([*args, "--out", str(a), "--method", "tiny"]) == 0
+    sweep = json.loads((a / "seeds.json").read_text())
+    assert sweep["policy_seeds"] == [0, 1] and sweep["trials_per_seed"] == 1
+    assert sweep["pooled"]["trials"] == 2 and ran == [0, 0]
+    for k in (0, 1):
+        run = json.loads((a / f"seed_{k}" / "results.json").read_text())
+        assert run["method"] == f"tiny-s{k}" and run["config"]["agent"]["policy_seed"] == k
+    assert main([*args, "--out", str(a), "--method", "tiny"]) == 0  # resumed: nothing runs
+    assert ran == [0, 0]
+    assert main([*args, "--out", str(b), "--method", "other", "--policy-set", "init_seed=1"]) == 0
+    capsys.readouterr()
+    assert main(["compare", str(a), str(b), "--out", str(tmp_path / "cmp")]) == 0
+    result = json.loads((tmp_path / "cmp" / "compare.json").read_text())
+    assert result["methods"] == ["tiny", "other"] and result["seeds"] == [0, 1]
+    assert result["pooled_tests_vs_reference"]["other"]["n"] == 2
+    capsys.readouterr()
+    assert main([*args, "--out", str(tmp_path / "c"), "--agent-set", "policy_seed=1"]) == 2
+    assert "not --agent-set policy_seed" in capsys.readouterr().err

@@ -6,7 +6,10 @@
                   [--steps-per-blocker N]
                   [--policy-set KEY=VALUE ...] [--agent-set KEY=VALUE ...] [--sim-set KEY=VALUE ...]
 
-Rerunning the same command resumes: finished trials are skipped. See docs/evaluation.md.
+Rerunning the same command resumes: finished trials are skipped. ``--policy-seeds A:B`` runs
+the evaluation at sampling seeds A..B-1 (``AgentConfig.policy_seed``) into DIR/seed_K/ and
+writes DIR/seeds.json; ``spacedex compare`` takes such a DIR as one method at those seeds.
+See docs/evaluation.md.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from collections.abc import Sequence
 
 from spacedex.agent import AgentConfig
 from spacedex.config import parse_overrides
+from spacedex.errors import InputError
 from spacedex.evaluation.config import STEPS_PER_BLOCKER, EvalConfig
 from spacedex.evaluation.policies import agent_settings
 from spacedex.evaluation.seeds import SEED_SETS
@@ -55,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
         ("--sim-set", "SimConfig"),
     ):
         p.add_argument(flag, action="append", default=[], metavar="KEY=VALUE", help=f"override a {what} field")  # fmt: skip
+    p.add_argument("--policy-seeds", default=None, metavar="A:B",
+                   help="evaluate at sampling seeds A..B-1 into OUT/seed_K/ (OUT/seeds.json)")  # fmt: skip
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -88,6 +94,16 @@ def main(argv: Sequence[str]) -> int:
 
     args = build_parser().parse_args(list(argv))
     cfg = config_from_args(args)
+    if args.policy_seeds:
+        from spacedex.evaluation.pooled import evaluate_seeds
+        from spacedex.evaluation.seeds import parse_range
+
+        if "policy_seed" in parse_overrides(args.agent_set):
+            raise InputError("give the sampling seeds with --policy-seeds, not --agent-set policy_seed")  # fmt: skip
+        a, b = parse_range(args.policy_seeds, "--policy-seeds")
+        sweep = evaluate_seeds(cfg, args.out, list(range(a, b)), progress=not args.no_progress)
+        print(json.dumps(sweep, indent=2))
+        return 0
     summary = evaluate(cfg, args.out, progress=not args.no_progress)
     o = summary["overall"]
     print(json.dumps({

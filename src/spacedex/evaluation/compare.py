@@ -169,17 +169,18 @@ def compare_main(argv: Sequence[str]) -> int:
         prog="spacedex compare", description="one table from several evaluation directories"
     )
     p.add_argument("dirs", nargs="+", help="evaluation directories; the first is the reference. "
-                   "A method at several sampling seeds: its directories comma-separated, e.g. "
-                   "A_s0,A_s1 B_s0,B_s1 (pooled over the seeds)")  # fmt: skip
+                   "A method at several sampling seeds (pooled over them): a directory of "
+                   "'spacedex eval --policy-seeds', or its directories comma-separated, e.g. "
+                   "A_s0,A_s1 B_s0,B_s1")  # fmt: skip
     p.add_argument("--out", default=None, help="write compare.md, compare.json and plots here")
     args = p.parse_args(list(argv))
-    if any("," in d for d in args.dirs):
-        from spacedex.evaluation.pooled import write_pooled_comparison
+    from spacedex.evaluation.pooled import method_dirs, write_pooled_comparison
 
-        groups = [[part for part in d.split(",") if part] for d in args.dirs]
+    groups = [method_dirs(d) for d in args.dirs]
+    if any(len(g) > 1 for g in groups):
         _, text = write_pooled_comparison(groups, args.out)
     else:
-        _, text = write_comparison(args.dirs, args.out)
+        _, text = write_comparison([g[0] for g in groups], args.out)
     print(text)
     return 0
 

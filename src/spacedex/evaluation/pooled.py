@@ -1,9 +1,12 @@
-"""Compare methods over several sampling seeds of the policy.
+"""Evaluate and compare methods over several sampling seeds of the policy.
 
+    spacedex eval --policy CKPT ... --policy-seeds 0:2 --out A     # A/seed_0, A/seed_1, A/seeds.json
+    spacedex compare A B [--out DIR]
     spacedex compare A_s0,A_s1 B_s0,B_s1 [--out DIR]
 
-Each argument is one method: its evaluation directories at its sampling seeds
-(``--agent-set policy_seed=K``), comma-separated. The k-th directory of every method must be
+Each argument of ``compare`` is one method: a directory written by ``eval --policy-seeds``, or
+its evaluation directories at its sampling seeds (``--agent-set policy_seed=K``),
+comma-separated. The k-th directory of every method must be
 at the same seed and hold the same finished trials; a method's directories must evaluate one
 policy. The first method is the reference. Per seed, the paired tests of ``spacedex compare``;
 pooled, the successes over all seeds, McNemar's exact test on all pairs together (as if
@@ -13,6 +16,7 @@ together, since a scene at two seeds is not two independent trials.
 
 from __future__ import annotations
 
+import json
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -31,6 +35,49 @@ from spacedex.evaluation.runner import same_policy
 from spacedex.io import atomic_write_json, atomic_write_text
 
 SEED_SUFFIX = re.compile(r"[-_]s\d+$")  # "SpaceDex-paint240-s0": this project's seed suffix
+SEEDS_FILE = "seeds.json"
+
+
+def evaluate_seeds(
+    cfg: Any, out: str | Path, policy_seeds: Sequence[int], progress: bool = True
+) -> dict[str, Any]:
+    """``evaluate`` at each sampling seed (``cfg.agent.policy_seed`` = K) into OUT/seed_K/, the
+    method named NAME-sK; OUT/seeds.json lists the runs and the pooled rate. Each seed's run
+    resumes as ``spacedex eval`` does."""
+    from spacedex.evaluation.runner import evaluate, method_name
+
+    if not policy_seeds:
+        raise InputError("--policy-seeds is empty; expected at least one seed")
+    out, name = Path(out), method_name(cfg)
+    runs = []
+    for k in policy_seeds:
+        seed_cfg = cfg.override(**{"agent.policy_seed": k, "method": f"{name}-s{k}"})
+        runs.append(evaluate(seed_cfg, out / f"seed_{k}", progress=progress))
+    sweep = {
+        "method": name,
+        "seed_set": runs[0]["seed_set"],
+        "trials_per_seed": runs[0]["n_trials"],
+        "policy_seeds": list(policy_seeds),
+        "dirs": [str(out / f"seed_{k}") for k in policy_seeds],
+        "successes": {
+            str(k): r["overall"]["successes"] for k, r in zip(policy_seeds, runs, strict=True)
+        },  # fmt: skip
+        "pooled": pool_summary(runs)["overall"],
+    }
+    atomic_write_json(out / SEEDS_FILE, sweep)
+    return sweep
+
+
+def method_dirs(arg: str) -> list[str]:
+    """One ``compare`` argument as a method's evaluation directories: DIR_s0,DIR_s1, or a
+    directory ``eval --policy-seeds`` wrote (its seeds.json), or one evaluation directory."""
+    if "," in arg:
+        return [part for part in arg.split(",") if part]
+    listing = Path(arg) / SEEDS_FILE
+    if listing.is_file() and not (Path(arg) / "results.json").is_file():
+        seeds = json.loads(listing.read_text())["policy_seeds"]
+        return [str(Path(arg) / f"seed_{k}") for k in seeds]
+    return [arg]
 
 
 def _policy_seed(run: Mapping[str, Any], where: str) -> int:
