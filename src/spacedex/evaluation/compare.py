@@ -100,6 +100,15 @@ def compare_runs(runs: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
     }
 
 
+def paired_cells(t: Mapping[str, Any]) -> str:
+    """A paired test as table cells: difference | bootstrap CI | discordant | McNemar p."""
+    lo, hi = t["ci95"]
+    return (
+        f"{100 * t['difference']:+.1f} | [{100 * lo:+.1f}, {100 * hi:+.1f}] | "
+        f"{t['a_only']} / {t['b_only']} | {t['p_value']:.4f}"
+    )
+
+
 def render_comparison(runs: Mapping[str, Mapping[str, Any]], result: Mapping[str, Any]) -> str:
     ref = result["reference"]
     L = [
@@ -120,11 +129,9 @@ def render_comparison(runs: Mapping[str, Mapping[str, Any]], result: Mapping[str
         f"| {ref} (ref) | {100 * runs[ref]['overall']['rate']:.1f} | -- | -- | -- | -- | -- |",
     ]
     for n, t in result["tests_vs_reference"].items():
-        lo, hi = t["ci95"]
         L.append(
-            f"| {n} | {100 * runs[n]['overall']['rate']:.1f} | {100 * t['difference']:+.1f} | "
-            f"[{100 * lo:+.1f}, {100 * hi:+.1f}] | {t['a_only']} / {t['b_only']} | "
-            f"{t['p_value']:.4f} | {'yes' if t['significant'] else 'no'} |"
+            f"| {n} | {100 * runs[n]['overall']['rate']:.1f} | {paired_cells(t)} | "
+            f"{'yes' if t['significant'] else 'no'} |"
         )
     mixed = result["machine_differences"]
     if mixed:

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from spacedex.errors import InputError
-from spacedex.evaluation.compare import check_paired, load_run
+from spacedex.evaluation.compare import check_paired, load_run, paired_cells
 from spacedex.evaluation.metrics import Rate, paired_test, pooled_paired_test, wilson_interval
 from spacedex.evaluation.plots import (
     plot_failure_breakdown,
@@ -219,12 +219,7 @@ def render_pooled(pooled: Mapping[str, Mapping[str, Any]], result: Mapping[str, 
         if t is None:
             L.append(f"| {name} (ref) | {counts} | {sr} | -- | -- | -- | -- |")
             continue
-        lo, hi = t["ci95"]
-        L.append(
-            f"| {name} | {counts} | {sr} | {100 * t['difference']:+.1f} | "
-            f"[{100 * lo:+.1f}, {100 * hi:+.1f}] | {t['a_only']} / {t['b_only']} | "
-            f"{t['p_value']:.4f} |"
-        )
+        L.append(f"| {name} | {counts} | {sr} | {paired_cells(t)} |")
     L += [
         "",
         "At each seed (paired bootstrap 95% CI of the difference, McNemar exact):",
@@ -234,12 +229,7 @@ def render_pooled(pooled: Mapping[str, Mapping[str, Any]], result: Mapping[str, 
     ]
     for s in result["per_seed"]:
         for name, t in s["tests_vs_reference"].items():
-            lo, hi = t["ci95"]
-            L.append(
-                f"| {name} | {s['seed']} | {100 * t['difference']:+.1f} | "
-                f"[{100 * lo:+.1f}, {100 * hi:+.1f}] | {t['a_only']} / {t['b_only']} | "
-                f"{t['p_value']:.4f} |"
-            )
+            L.append(f"| {name} | {s['seed']} | {paired_cells(t)} |")
     L.append("")
     return "\n".join(L)
 
