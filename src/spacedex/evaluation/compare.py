@@ -161,14 +161,21 @@ def write_comparison(
     result = compare_runs(runs)
     text = render_comparison(runs, result)
     if out is not None:
-        out = Path(out)
         result["dirs"] = [str(d) for d in dirs]
-        atomic_write_json(out / "compare.json", result)
-        atomic_write_text(out / "compare.md", text)
-        plot_success_by_category(runs, out / "success_by_category.png")
-        plot_success_by_layer(runs, out / "success_by_layer.png")
-        plot_failure_breakdown(runs, out / "failure_breakdown.png")
+        write_outputs(out, result, text, runs)
     return result, text
+
+
+def write_outputs(
+    out: str | Path, result: Mapping[str, Any], text: str, summaries: Mapping[str, Any]
+) -> None:
+    """compare.json, compare.md and the grouped plots of ``summaries`` (one per method) in OUT."""
+    out = Path(out)
+    atomic_write_json(out / "compare.json", result)
+    atomic_write_text(out / "compare.md", text)
+    plot_success_by_category(summaries, out / "success_by_category.png")
+    plot_success_by_layer(summaries, out / "success_by_layer.png")
+    plot_failure_breakdown(summaries, out / "failure_breakdown.png")
 
 
 def compare_main(argv: Sequence[str]) -> int:

@@ -23,19 +23,19 @@ from pathlib import Path
 from typing import Any
 
 from spacedex.errors import InputError
-from spacedex.evaluation.compare import check_paired, load_run, paired_cells
+from spacedex.evaluation.compare import check_paired, load_run, paired_cells, write_outputs
 from spacedex.evaluation.metrics import Rate, paired_test, pooled_paired_test, wilson_interval
-from spacedex.evaluation.plots import (
-    plot_failure_breakdown,
-    plot_success_by_category,
-    plot_success_by_layer,
-)
 from spacedex.evaluation.report import category_table, layer_rates_table
 from spacedex.evaluation.runner import same_policy
-from spacedex.io import atomic_write_json, atomic_write_text
+from spacedex.io import atomic_write_json
 
 SEED_SUFFIX = re.compile(r"[-_]s\d+$")  # "SpaceDex-paint240-s0": this project's seed suffix
 SEEDS_FILE = "seeds.json"
+
+
+def seed_dir(out: str | Path, policy_seed: int) -> Path:
+    """Where ``eval --policy-seeds`` puts the run at one sampling seed."""
+    return Path(out) / f"seed_{policy_seed}"
 
 
 def evaluate_seeds(
@@ -52,16 +52,16 @@ def evaluate_seeds(
     runs = []
     for k in policy_seeds:
         seed_cfg = cfg.override(**{"agent.policy_seed": k, "method": f"{name}-s{k}"})
-        runs.append(evaluate(seed_cfg, out / f"seed_{k}", progress=progress))
+        runs.append(evaluate(seed_cfg, seed_dir(out, k), progress=progress))
     sweep = {
         "method": name,
         "seed_set": runs[0]["seed_set"],
         "trials_per_seed": runs[0]["n_trials"],
         "policy_seeds": list(policy_seeds),
-        "dirs": [str(out / f"seed_{k}") for k in policy_seeds],
+        "dirs": [str(seed_dir(out, k)) for k in policy_seeds],
         "successes": {
             str(k): r["overall"]["successes"] for k, r in zip(policy_seeds, runs, strict=True)
-        },  # fmt: skip
+        },
         "pooled": pool_summary(runs)["overall"],
     }
     atomic_write_json(out / SEEDS_FILE, sweep)
@@ -76,7 +76,7 @@ def method_dirs(arg: str) -> list[str]:
     listing = Path(arg) / SEEDS_FILE
     if listing.is_file() and not (Path(arg) / "results.json").is_file():
         seeds = json.loads(listing.read_text())["policy_seeds"]
-        return [str(Path(arg) / f"seed_{k}") for k in seeds]
+        return [str(seed_dir(arg, k)) for k in seeds]
     return [arg]
 
 
@@ -257,11 +257,6 @@ def write_pooled_comparison(
     pooled = {n: pool_summary(runs) for n, runs in by_name.items()}
     text = render_pooled(pooled, result)
     if out is not None:
-        out = Path(out)
         result["dirs"] = dirs
-        atomic_write_json(out / "compare.json", result)
-        atomic_write_text(out / "compare.md", text)
-        plot_success_by_category(pooled, out / "success_by_category.png")
-        plot_success_by_layer(pooled, out / "success_by_layer.png")
-        plot_failure_breakdown(pooled, out / "failure_breakdown.png")
+        write_outputs(out, result, text, pooled)
     return result, text
