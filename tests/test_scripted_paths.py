@@ -85,3 +85,20 @@ def test_the_carry_reaches_the_release_point_and_the_line_home_ends_at_home():
     # Home's site, not necessarily its joints (another elbow branch: the agent's joint blend
     # home follows).
     np.testing.assert_allclose(ik.site_poses(back[-1])[0], ik.site_poses(home)[0], atol=5e-3)
+
+
+def test_pulled_toward_home_the_line_home_ends_on_homes_joints_not_only_its_site():
+    ik = ArmIK("oak_plain")
+    home = home_qpos()
+    _, rot = ik.site_poses(home)
+    held = ik.solve(home, np.array([0.45, -0.10, 0.35]), rot).q
+    pos = ik.site_poses(held)[0]
+    out = pullout_point(pos, ik.front_x, AgentConfig().aside_pullout_x)
+    release = release_point(AgentConfig().aside_release, pos)
+    carry = carry_aside(ik, held, pos, rot, out, release, STEP)
+    gaps = {}
+    for pulled in (False, True):
+        back = line_home(ik, carry[-1], release, rot, STEP, turning=True, toward_home=pulled)
+        np.testing.assert_allclose(ik.site_poses(back[-1])[0], ik.site_poses(home)[0], atol=5e-3)
+        gaps[pulled] = float(np.abs(back[-1][:7] - home[:7]).max())
+    assert gaps[True] < 0.5 < gaps[False], gaps

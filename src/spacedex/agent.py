@@ -104,6 +104,9 @@ class AgentConfig(Config):
     # The hand turns from its held orientation to home's along the line home (else home's
     # orientation is asked for from the line's first point).
     aside_turn_home: bool = False
+    # Along the line home (place-aside and retreat) the IK's null space is pulled toward
+    # home's joints, so the arm arrives on home's elbow branch and the blend home is short.
+    line_home_posture: bool = False
     # rad per control step and arm joint along the place-aside's IK lines; 0 = no cap (the
     # expert's cap is 0.1).
     aside_max_joint_step: float = 0.0
@@ -727,7 +730,15 @@ class SpaceDexAgent:
         opened = with_hand(waypoints[-1], open_hand(len(q_now)))
         self._move(opened, cfg.aside_open_steps, res, record=False)
         if ik is not None:
-            home = line_home(ik, opened, release, rot, cfg.aside_step_m, cfg.aside_turn_home)
+            home = line_home(
+                ik,
+                opened,
+                release,
+                rot,
+                cfg.aside_step_m,
+                cfg.aside_turn_home,
+                cfg.line_home_posture,
+            )
             self._follow(home, res)
         self._blend_home(res)
 
@@ -752,7 +763,9 @@ class SpaceDexAgent:
                 path = ik_path(ik, opened, straight_line(pos, out, cfg.aside_step_m), rot)
                 # Always turning: 12 cm out, the fingertips are still at the boards' front
                 # edges, and a wrist turned at once struck them (unseen trial 0).
-                path += line_home(ik, path[-1], out, rot, cfg.aside_step_m, turning=True)
+                path += line_home(
+                    ik, path[-1], out, rot, cfg.aside_step_m, True, cfg.line_home_posture
+                )
                 self._follow(path, res)
             self._blend_home(res)
 

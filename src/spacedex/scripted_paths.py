@@ -71,26 +71,39 @@ def pullout_point(pos: np.ndarray, front_x: float, pullout_x: float) -> np.ndarr
     return np.array([min(pos[0], front_x - pullout_x), pos[1], pos[2] + 0.01])
 
 
-def ik_path(ik: Any, q: np.ndarray, points: np.ndarray, rot: np.ndarray) -> list[np.ndarray]:
+def ik_path(
+    ik: Any, q: np.ndarray, points: np.ndarray, rot: np.ndarray, posture: np.ndarray | None = None
+) -> list[np.ndarray]:
     """Joints along ``points`` (site positions) with IK seeded step by step from joints ``q``,
-    the hand as it is in ``q``; ``rot`` is one orientation or one per point."""
+    the hand as it is in ``q``; ``rot`` is one orientation or one per point; ``posture``, if
+    given, the joints the IK's null space is pulled toward (else each seed's)."""
     from spacedex.expert.ik import solve_path
 
-    path, _ = solve_path(ik, q, points, rot, iterations=8)
+    path, _ = solve_path(ik, q, points, rot, iterations=8, posture=posture)
     return [with_hand(p, q[N_ARM:]) for p in path]
 
 
 def line_home(
-    ik: Any, q: np.ndarray, start: np.ndarray, rot: np.ndarray, step_m: float, turning: bool
+    ik: Any,
+    q: np.ndarray,
+    start: np.ndarray,
+    rot: np.ndarray,
+    step_m: float,
+    turning: bool,
+    toward_home: bool = False,
 ) -> list[np.ndarray]:
     """From joints ``q`` (site at ``start``, rotation ``rot``) along a line to home's site, the
     hand as it is in ``q``: a joint blend from outside the shelf swept the fingertips into the
     boards' front edges (unseen trials 3, 11, 13 and 24). With ``turning`` the hand turns to
     home's orientation along the way; asked for it at the first point, the IK can turn the
-    wrist by 5 rad in one step."""
-    home_pos, home_rot = ik.site_poses(home_posture(len(q)))
+    wrist by 5 rad in one step. With ``toward_home`` the IK's null space is pulled toward
+    home's joints, so the line ends on home's elbow branch, not only at its site: from another
+    branch the rate-limited joint blend home took 39 steps instead of 20."""
+    home = home_posture(len(q))
+    home_pos, home_rot = ik.site_poses(home)
     line = straight_line(start, home_pos, step_m)
-    return ik_path(ik, q, line, turn(rot, home_rot, len(line)) if turning else home_rot)
+    rots = turn(rot, home_rot, len(line)) if turning else home_rot
+    return ik_path(ik, q, line, rots, with_hand(home, q[N_ARM:]) if toward_home else None)
 
 
 def carry_aside(

@@ -92,11 +92,18 @@ class ArmIK:
         *,
         iterations: int = 150,
         dt: float = 0.05,
+        posture: np.ndarray | None = None,
     ) -> IKResult:
+        """``posture``: joints the null space is pulled toward (default: stay near the seed)."""
         q = np.zeros(self.model.nq)
         q[self.robot.qpos] = q_seed
         self.configuration.update(q)
-        self.posture.set_target(q)
+        if posture is None:
+            self.posture.set_target(q)
+        else:
+            target = q.copy()
+            target[self.robot.qpos] = posture
+            self.posture.set_target(target)
         target = mink.SE3.from_rotation_and_translation(
             mink.SO3.from_matrix(np.asarray(rotation)), np.asarray(position)
         )
@@ -210,11 +217,12 @@ def solve_path(
     rotation: np.ndarray,
     *,
     iterations: int = 40,
+    posture: np.ndarray | None = None,
 ) -> tuple[list[np.ndarray], bool]:
     """IK along a sequence of nearby positions (each solve seeded by the last): a Cartesian path
     that the collision limit keeps clear of the shelf. ``rotation`` is one (3, 3) orientation
     for every point or one per point (N, 3, 3). Returns the joint waypoints and whether every
-    point was reached."""
+    point was reached. ``posture`` as in ``ArmIK.solve``."""
     rotation = np.asarray(rotation, float)
     if rotation.shape not in ((3, 3), (len(positions), 3, 3)):
         raise ValueError(
@@ -225,11 +233,11 @@ def solve_path(
     q = np.asarray(q_start, float)
     out, ok = [], True
     for p, rot in zip(positions, rotations, strict=True):
-        res = ik.solve(q, np.asarray(p), rot, iterations=iterations)
+        res = ik.solve(q, np.asarray(p), rot, iterations=iterations, posture=posture)
         ok &= res.position_error < 8e-3 and res.rotation_error < 0.08
         q = res.q
         out.append(q)
-    final = ik.solve(q, np.asarray(positions[-1]), rotations[-1], iterations=150)
+    final = ik.solve(q, np.asarray(positions[-1]), rotations[-1], iterations=150, posture=posture)
     out[-1] = final.q
     return out, bool(ok and final.ok and final.min_shelf_distance > -0.003)
 
