@@ -127,9 +127,7 @@ def paired_bootstrap(
 
 
 def paired_test(a: Sequence[bool], b: Sequence[bool]) -> PairedTest:
-    a_only, b_only, p = mcnemar_exact(a, b)
-    diff = (sum(map(bool, b)) - sum(map(bool, a))) / len(a)
-    return PairedTest(len(a), a_only, b_only, diff, p, paired_bootstrap(a, b))
+    return _paired(a, b, paired_bootstrap(a, b))
 
 
 def pooled_paired_test(a: Sequence[Sequence[bool]], b: Sequence[Sequence[bool]]) -> PairedTest:
@@ -140,9 +138,13 @@ def pooled_paired_test(a: Sequence[Sequence[bool]], b: Sequence[Sequence[bool]])
         raise InputError(f"pooled outcomes need the same seeds for both: {len(a)} vs {len(b)}")
     flat_a = [bool(x) for row in a for x in row]
     flat_b = [bool(x) for row in b for x in row]
-    a_only, b_only, p = mcnemar_exact(flat_a, flat_b)
-    diff = (sum(flat_b) - sum(flat_a)) / len(flat_a)
-    return PairedTest(len(flat_a), a_only, b_only, diff, p, paired_bootstrap(a, b))
+    return _paired(flat_a, flat_b, paired_bootstrap(a, b))
+
+
+def _paired(a: Sequence[bool], b: Sequence[bool], ci95: tuple[float, float]) -> PairedTest:
+    a_only, b_only, p = mcnemar_exact(a, b)
+    diff = (sum(map(bool, b)) - sum(map(bool, a))) / len(a)
+    return PairedTest(len(a), a_only, b_only, diff, p, ci95)
 
 
 def group_rates(records: Sequence[dict], key: str, order: Sequence[Any]) -> dict[Any, Rate]:
