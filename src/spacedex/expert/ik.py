@@ -101,9 +101,9 @@ class ArmIK:
         if posture is None:
             self.posture.set_target(q)
         else:
-            target = q.copy()
-            target[self.robot.qpos] = posture
-            self.posture.set_target(target)
+            pull = q.copy()
+            pull[self.robot.qpos] = posture
+            self.posture.set_target(pull)
         target = mink.SE3.from_rotation_and_translation(
             mink.SO3.from_matrix(np.asarray(rotation)), np.asarray(position)
         )
