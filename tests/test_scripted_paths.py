@@ -102,3 +102,11 @@ def test_pulled_toward_home_the_line_home_ends_on_homes_joints_not_only_its_site
         np.testing.assert_allclose(ik.site_poses(back[-1])[0], ik.site_poses(home)[0], atol=5e-3)
         gaps[pulled] = float(np.abs(back[-1][:7] - home[:7]).max())
     assert gaps[True] < 0.5 < gaps[False], gaps
+
+
+def test_a_posture_of_another_size_is_refused_by_name():
+    ik = ArmIK("oak_plain")
+    home = home_qpos()
+    pos, rot = ik.site_poses(home)
+    with pytest.raises(ValueError, match=r"posture has shape \(7,\); expected the seed's, \(22,\)"):
+        ik.solve(home, pos, rot, posture=home[:7])

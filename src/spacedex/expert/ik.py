@@ -98,12 +98,14 @@ class ArmIK:
         q = np.zeros(self.model.nq)
         q[self.robot.qpos] = q_seed
         self.configuration.update(q)
-        if posture is None:
-            self.posture.set_target(q)
-        else:
-            pull = q.copy()
+        pull = q.copy()
+        if posture is not None:
+            if np.shape(posture) != np.shape(q_seed):
+                raise ValueError(
+                    f"posture has shape {np.shape(posture)}; expected the seed's, {np.shape(q_seed)}"
+                )
             pull[self.robot.qpos] = posture
-            self.posture.set_target(pull)
+        self.posture.set_target(pull)
         target = mink.SE3.from_rotation_and_translation(
             mink.SO3.from_matrix(np.asarray(rotation)), np.asarray(position)
         )
