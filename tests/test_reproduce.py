@@ -153,6 +153,8 @@ def test_bad_input_is_refused_before_any_work(tmp_path, capsys):
     assert "--entry-rise 0.5: expected 0 .. 0.1 m" in capsys.readouterr().err
     assert main(["--out", str(out), "--removed-fraction", "2"]) == 2
     assert "--removed-fraction 2.0: expected a number in [0, 1]" in capsys.readouterr().err
+    assert main(["--out", str(out), "--removed-from-seed", "-1"]) == 2
+    assert "--removed-from-seed -1: expected a seed >= 0" in capsys.readouterr().err
     assert main(["--out", str(out), "--expert-set", "alongg=0.01"]) == 2
     assert "unknown key 'alongg'" in capsys.readouterr().err
     assert main(["--out", str(out), "--collect-sim-set", "shelf_paint=purple"]) == 2
@@ -229,6 +231,15 @@ def test_the_shipped_recipe_sets_the_chain_and_a_given_flag_wins(tmp_path, monke
     assert plan["eval"]["agent"]["hold_lift_m"] == 0.05  # the flag over the recipe's 0.045
     for method in plan["methods"].values():
         assert method["train"]["max_steps"] == 7000 and method["train"]["warmup_steps"] == 700
+
+    seen.clear()
+    argv = ["--recipe", "removed", "--out", str(tmp_path / "r"), "--stages", "collect",
+            "--seed-set", "smoke-8", "--no-progress"]  # fmt: skip
+    assert main(argv) == 2
+    tail = " ".join(seen[0])
+    assert "--episodes 320" in tail and "--removed-fraction 1.0 --removed-from-seed 270" in tail
+    assert "--sim-set shelf_paint=random" in tail
+    assert json.loads((tmp_path / "r" / "reproduce.json").read_text())["collect"]["removed_from_seed"] == 270  # fmt: skip
 
     seen.clear()
     argv = ["--out", str(tmp_path / "p"), "--stages", "collect", "--seed-set", "smoke-8"]

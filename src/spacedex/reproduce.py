@@ -58,6 +58,11 @@ RECIPES: dict[str, dict[str, Any]] = {
         "agent_set": ["shelf_guard=true", "hold_lift_m=0.045"],
     },
 }
+# "removed": the shipped recipe's 240 demos (seeds 0-269) and 80 more from seed 270 on, each
+# blocked scene of which starts after the expert's real removal (docs/reproduce.md, "Thirty-first
+# session"): the one collection that makes the dataset two runs by hand made.
+RECIPES["removed"] = {**RECIPES["shipped"], "episodes": 320, "removed_fraction": 1.0,
+                      "removed_from_seed": 270}  # fmt: skip
 PAPER_TABLE2 = {  # Table II, % (DexGraspVLA, SpaceDex)
     "cuboid": (32.0, 48.0),
     "cylinder": (56.0, 80.0),
@@ -154,7 +159,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default="cpu", choices=["cpu", "paper"], help="policy size")
     p.add_argument("--recipe", default="paper", choices=list(RECIPES),
                    help="defaults of the flags below: 'paper' (the paper's agent, plain demos) or "
-                   "'shipped' (the shipped checkpoint's demos, steps and agent options)")  # fmt: skip
+                   "'shipped' (the shipped checkpoint's demos, steps and agent options) or "
+                   "'removed' (shipped's, with 80 more demos that start after a real removal)")  # fmt: skip
     p.add_argument("--out", required=True, help="output directory; rerun to resume")
     p.add_argument("--stages", default=None, help=f"comma list of {','.join(STAGES)} (default all)")
     p.add_argument("--data", default=None, help="use this dataset instead of collecting one")
@@ -164,6 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="share of blocked scenes demonstrated as the target's grasp after removal")  # fmt: skip
     p.add_argument("--removed-fraction", type=float, default=0.0,
                    help="share of the other blocked scenes demonstrated as the target's grasp after the expert's real removal")  # fmt: skip
+    p.add_argument("--removed-from-seed", type=int, default=0, metavar="S",
+                   help="--removed-fraction applies to scene seeds S and above only")  # fmt: skip
     p.add_argument("--entry-rise", type=float, default=0.0,
                    help="m the expert crosses the shelf front above its grasp (the shipped checkpoint's demos: 0.03)")  # fmt: skip
     p.add_argument("--expert-set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
@@ -264,7 +272,8 @@ class Reproduction:
             "collects": self.collects,
             "collect": {"episodes": a.episodes, "recovery_fraction": a.recovery_fraction,
                         "cleared_fraction": a.cleared_fraction, "entry_rise": a.entry_rise,
-                        "removed_fraction": a.removed_fraction, "expert_set": a.expert_set,
+                        "removed_fraction": a.removed_fraction,
+                        "removed_from_seed": a.removed_from_seed, "expert_set": a.expert_set,
                         "sim_set": a.collect_sim_set,
                         "seeds": self._collect_seeds(), "max_steps": a.collect_max_steps,
                         "image_size": a.image_size, "keep_failures": a.keep_failures},
@@ -299,6 +308,7 @@ class Reproduction:
                 self._collect_seeds(), "--recovery-fraction", str(a.recovery_fraction),
                 "--cleared-fraction", str(a.cleared_fraction), "--entry-rise", str(a.entry_rise),
                 "--removed-fraction", str(a.removed_fraction),
+                "--removed-from-seed", str(a.removed_from_seed),
                 "--image-size", str(a.image_size), "--max-steps", str(a.collect_max_steps),
                 "--workers", str(a.collect_workers)] + (["--keep-failures"] if a.keep_failures else [])  # fmt: skip
         argv += ["--expert-set", *a.expert_set] if a.expert_set else []

@@ -94,6 +94,7 @@ def test_bad_arguments_and_changed_settings_are_refused(tmp_path, capsys) -> Non
         (["--episodes", "1", "--cleared-fraction", "1.5"], "--cleared-fraction 1.5"),
         (["--episodes", "1", "--entry-rise", "0.5"], "--entry-rise 0.5"),
         (["--episodes", "1", "--removed-fraction", "-1"], "--removed-fraction -1"),
+        (["--episodes", "1", "--removed-from-seed", "-2"], "--removed-from-seed -2"),
         (["--episodes", "1", "--expert-set", "alongg=0.01"], "unknown key 'alongg'; valid keys: ["),
         (
             ["--episodes", "1", "--expert-set", "along=far"],
@@ -262,6 +263,17 @@ def test_removed_demos_start_at_home_after_the_experts_removal_and_store_their_g
     np.testing.assert_array_equal(goals[0], np.float32(meta["goal_vectors"][f"{view}/shelf"]))
     with pytest.raises(InputError, match="starts after a real removal"):
         G.rebuild_first_frame(env, r, 0)
+
+
+def test_removed_from_seed_leaves_the_seeds_below_it_plain(tmp_path) -> None:
+    # Seed 2 is blocked; the removal is cut short at 15 steps, which is enough to see it tried.
+    for from_seed, removed in [(3, False), (2, True)]:
+        out = tmp_path / f"from{from_seed}"
+        cfg = _cfg(out, 1, seed_start=2, seed_stop=3, removed_fraction=1.0,
+                   removed_from_seed=from_seed)  # fmt: skip
+        assert C.collect(cfg, progress=False)["removed_from_seed"] == from_seed
+        (record,) = read_jsonl(out / C.LOG_NAME)
+        assert bool(record.get("removed")) is removed, from_seed
 
 
 def test_first_frame_goals_are_the_measured_goal_of_each_visible_view() -> None:

@@ -25,7 +25,9 @@ are demonstrated as the target's grasp after the expert removed the blockers for
 at times, as a learned controller's removal leaves it and a cleared demo never shows. Their
 records carry ``removed: true``, how far the target had moved and tipped, and the goal vectors
 of their first frame (which, unlike a cleared demo's, cannot be rebuilt from the seed). Like
-``--cleared-fraction`` it may change between runs on one directory.
+``--cleared-fraction`` it may change between runs on one directory. ``--removed-from-seed S``
+applies it to seeds S and above only, so one run makes what a plain run resumed with
+``--removed-fraction`` from seed S makes (a plain 240 demos extended with removed starts).
 
 Every attempt, stored or not, is logged to ``DIR/collection_log.jsonl``. Episodes are committed
 one at a time, in seed order, through ``spacedex.data.DatasetWriter`` (a killed run keeps every
@@ -100,6 +102,10 @@ class CollectConfig:
     expert_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)  # SideGraspConfig
     removed_fraction: float = 0.0
     sim_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)  # SimConfig
+    removed_from_seed: int = 0  # removed_fraction applies to seeds >= this one
+
+    def removed_share(self, seed: int) -> float:
+        return self.removed_fraction if seed >= self.removed_from_seed else 0.0
 
     def settings(self) -> dict[str, Any]:
         return {
@@ -150,6 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--removed-fraction", type=float, default=0.0,
                    help="share of the other blocked scenes demonstrated as the target's grasp "
                    "after the expert removed the blockers for real")  # fmt: skip
+    p.add_argument("--removed-from-seed", type=int, default=0, metavar="S",
+                   help="--removed-fraction applies to scene seeds S and above only")  # fmt: skip
     p.add_argument("--entry-rise", type=float, default=0.0,
                    help="m the expert's hand crosses the shelf front above its grasp height, "
                    "descending once past the lip (SideGraspConfig.entry_rise); 0: level")  # fmt: skip
@@ -192,7 +200,7 @@ def parse_args(argv: list[str]) -> tuple[CollectConfig, bool]:
     cfg = CollectConfig(
         Path(a.out), a.episodes, a.split, start, stop, a.recovery_fraction, a.resolution,
         a.workers, a.keep_failures, a.max_steps, a.action_noise, a.cleared_fraction,
-        a.entry_rise, overrides, a.removed_fraction, sim_overrides,
+        a.entry_rise, overrides, a.removed_fraction, sim_overrides, a.removed_from_seed,
     )  # fmt: skip
     return cfg, not a.no_progress
 
@@ -227,13 +235,15 @@ def make_expert(
 def check_demo_mix(a: argparse.Namespace) -> None:
     """The flags that shape what the demos hold, as ``spacedex collect`` and ``spacedex
     reproduce`` both take them: --recovery-fraction, --cleared-fraction, --removed-fraction,
-    --entry-rise."""
+    --removed-from-seed, --entry-rise."""
     if not 0.0 <= a.recovery_fraction <= 1.0:
         raise InputError(f"--recovery-fraction {a.recovery_fraction}: expected a number in [0, 1]")
     if not 0.0 <= a.cleared_fraction <= 1.0:
         raise InputError(f"--cleared-fraction {a.cleared_fraction}: expected a number in [0, 1]")
     if not 0.0 <= a.removed_fraction <= 1.0:
         raise InputError(f"--removed-fraction {a.removed_fraction}: expected a number in [0, 1]")
+    if a.removed_from_seed < 0:
+        raise InputError(f"--removed-from-seed {a.removed_from_seed}: expected a seed >= 0")
     if not 0.0 <= a.entry_rise <= 0.1:
         raise InputError(f"--entry-rise {a.entry_rise}: expected 0 .. 0.1 m")
 
@@ -579,7 +589,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
                     return False
                 job = (seed, cfg.split, cfg.recovery_fraction, cfg.resolution, cfg.max_steps,
                        cfg.action_noise, cfg.cleared_fraction, cfg.entry_rise,
-                       cfg.expert_overrides, cfg.removed_fraction, cfg.sim_overrides)  # fmt: skip
+                       cfg.expert_overrides, cfg.removed_share(seed), cfg.sim_overrides)  # fmt: skip
                 pending.append(pool.apply_async(_attempt, (job,)) if pool else job)
                 return True
 
@@ -659,6 +669,7 @@ def summarize(
         "entry_rise": cfg.entry_rise,
         "cleared_fraction": cfg.cleared_fraction,
         "removed_fraction": cfg.removed_fraction,
+        "removed_from_seed": cfg.removed_from_seed,
         "workers": cfg.workers,
         "wall_s": round(wall_s, 2),
     }
