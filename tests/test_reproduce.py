@@ -213,27 +213,27 @@ def test_demo_settings_reach_the_collect_stage(tmp_path, monkeypatch):
     ]
 
 
-def test_the_shipped_recipe_sets_the_chain_and_a_given_flag_wins(tmp_path, monkeypatch):
+def test_a_recipe_sets_the_chain_and_a_given_flag_wins(tmp_path, monkeypatch):
     import spacedex.expert.collect as collect_mod
 
     seen: list[list[str]] = []
     monkeypatch.setattr(collect_mod, "main", lambda argv: seen.append(argv) or 1)
     out = tmp_path / "o"
-    argv = ["--recipe", "shipped", "--out", str(out), "--stages", "collect", "--seed-set",
+    argv = ["--recipe", "painted", "--out", str(out), "--stages", "collect", "--seed-set",
             "smoke-8", "--agent-set", "hold_lift_m=0.05", "--no-progress"]  # fmt: skip
     assert main(argv) == 2  # the stubbed collect fails, after it was called once
     tail = " ".join(seen[0])
     assert "--episodes 240" in tail and "--entry-rise 0.03" in tail and "--no-progress" in tail
     assert "--expert-set blocker_along=0.01" in tail and "--sim-set shelf_paint=random" in tail
     plan = json.loads((out / "reproduce.json").read_text())
-    assert plan["recipe"] == "shipped"
+    assert plan["recipe"] == "painted"
     assert plan["eval"]["agent"]["shelf_guard"] is True
     assert plan["eval"]["agent"]["hold_lift_m"] == 0.05  # the flag over the recipe's 0.045
     for method in plan["methods"].values():
         assert method["train"]["max_steps"] == 7000 and method["train"]["warmup_steps"] == 700
 
     seen.clear()
-    argv = ["--recipe", "removed", "--out", str(tmp_path / "r"), "--stages", "collect",
+    argv = ["--recipe", "shipped", "--out", str(tmp_path / "r"), "--stages", "collect",
             "--seed-set", "smoke-8", "--no-progress"]  # fmt: skip
     assert main(argv) == 2
     tail = " ".join(seen[0])

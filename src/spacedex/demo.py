@@ -26,9 +26,8 @@ from spacedex.sim.config import SimConfig
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "spacedex-cpu"
 # The demo scene: this trial of the unseen-100 set (spacedex.evaluation.seeds), blocked target.
 # Trial 1 (a short blue can on the bottom board of the oak_plain shelf, a plum beside it) is a
-# blocked scene the shipped checkpoint solves at each of sampling seeds 0-3 (7 of 0-7,
-# 2026-12-20, AMD EPYC box), with 48 or more of its 450 steps to spare. Trial 8, the previous
-# checkpoint's demo, is solved by this one at 5 of 0-7, at 432 to 449 steps.
+# blocked scene the shipped checkpoint solves at 3 of sampling seeds 0-3 and 7 of 0-7
+# (2026-12-21, AMD EPYC box), in 355 to 398 of its 450 steps; the checkpoint before it did too.
 DEMO_TRIAL = 1
 
 # Hand pose for entering a shelf: fingers forward (+x), palm facing +y, thumb up.

@@ -1,6 +1,6 @@
 """``spacedex reproduce``: the whole Table II chain in one resumable command.
 
-    spacedex reproduce --preset cpu [--recipe shipped] --out DIR [--episodes N] [--train-steps S]
+    spacedex reproduce --preset cpu [--recipe shipped|painted] --out DIR [--episodes N] [--train-steps S]
                        [--stages collect,train,eval,report] [--data DIR] [--seed-set NAME] ...
 
 Stages, in order (``--stages`` picks a subset; each skips itself when its output is complete):
@@ -43,26 +43,26 @@ PLAN_FILE = "reproduce.json"
 SOURCE_FILE = "reproduce_source.json"  # in each eval dir: which checkpoint it evaluated
 METHODS = ("full", "dexgraspvla")  # ablate variant keys: SpaceDex, then the baseline
 # Defaults of the chain's flags, by recipe; a flag given on the command line wins (a list flag
-# such as --agent-set adds to the recipe's, a later KEY overriding an earlier one). "shipped" is
-# the recipe of checkpoints/spacedex-cpu (its README): demos that cross the shelf front 3 cm
-# higher, grasp a blocker 2.5 cm shallower and paint each scene's shelf; 7,000 training steps;
-# the agent behind the shelf guard with the lift hold, two options that are not in the paper.
+# such as --agent-set adds to the recipe's, a later KEY overriding an earlier one). "painted":
+# demos that cross the shelf front 3 cm higher, grasp a blocker 2.5 cm shallower and paint each
+# scene's shelf; 7,000 training steps; the agent behind the shelf guard with the lift hold, two
+# options that are not in the paper (the checkpoint shipped until 2026-12-21; run 16).
+# "shipped", the recipe of checkpoints/spacedex-cpu (its README): painted's 240 demos (seeds
+# 0-269) and 80 more from seed 270 on, each blocked scene of which starts after the expert's
+# real removal of its blockers (docs/reproduce.md, "Thirty-first session").
+_PAINTED = {
+    "episodes": 240,
+    "entry_rise": 0.03,
+    "expert_set": ["blocker_along=0.01"],
+    "collect_sim_set": ["shelf_paint=random"],
+    "train_steps": 7000,
+    "agent_set": ["shelf_guard=true", "hold_lift_m=0.045"],
+}
 RECIPES: dict[str, dict[str, Any]] = {
     "paper": {},
-    "shipped": {
-        "episodes": 240,
-        "entry_rise": 0.03,
-        "expert_set": ["blocker_along=0.01"],
-        "collect_sim_set": ["shelf_paint=random"],
-        "train_steps": 7000,
-        "agent_set": ["shelf_guard=true", "hold_lift_m=0.045"],
-    },
+    "painted": _PAINTED,
+    "shipped": {**_PAINTED, "episodes": 320, "removed_fraction": 1.0, "removed_from_seed": 270},
 }
-# "removed": the shipped recipe's 240 demos (seeds 0-269) and 80 more from seed 270 on, each
-# blocked scene of which starts after the expert's real removal (docs/reproduce.md, "Thirty-first
-# session"): the one collection that makes the dataset two runs by hand made.
-RECIPES["removed"] = {**RECIPES["shipped"], "episodes": 320, "removed_fraction": 1.0,
-                      "removed_from_seed": 270}  # fmt: skip
 PAPER_TABLE2 = {  # Table II, % (DexGraspVLA, SpaceDex)
     "cuboid": (32.0, 48.0),
     "cylinder": (56.0, 80.0),
@@ -160,7 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recipe", default="paper", choices=list(RECIPES),
                    help="defaults of the flags below: 'paper' (the paper's agent, plain demos) or "
                    "'shipped' (the shipped checkpoint's demos, steps and agent options) or "
-                   "'removed' (shipped's, with 80 more demos that start after a real removal)")  # fmt: skip
+                   "'painted' (its first 240 demos: the checkpoint shipped before it)")  # fmt: skip
     p.add_argument("--out", required=True, help="output directory; rerun to resume")
     p.add_argument("--stages", default=None, help=f"comma list of {','.join(STAGES)} (default all)")
     p.add_argument("--data", default=None, help="use this dataset instead of collecting one")
