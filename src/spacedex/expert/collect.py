@@ -26,8 +26,8 @@ at times, as a learned controller's removal leaves it and a cleared demo never s
 records carry ``removed: true``, how far the target had moved and tipped, and the goal vectors
 of their first frame (which, unlike a cleared demo's, cannot be rebuilt from the seed). Like
 ``--cleared-fraction`` it may change between runs on one directory. ``--removed-from-seed S``
-applies it to seeds S and above only, so one run makes what a plain run resumed with
-``--removed-fraction`` from seed S makes (a plain 240 demos extended with removed starts).
+applies it to seeds S and above only, so one run stores what a plain run that stopped before
+seed S and was then resumed with ``--removed-fraction`` stores (the shipped checkpoint's demos).
 
 Every attempt, stored or not, is logged to ``DIR/collection_log.jsonl``. Episodes are committed
 one at a time, in seed order, through ``spacedex.data.DatasetWriter`` (a killed run keeps every
