@@ -157,7 +157,7 @@ def run_agent_demo(
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     cfg = demo_sim_config(cfg)
-    env = TieredShelfGraspEnv(cfg, render_mode="rgb_array" if video else None)
+    env = TieredShelfGraspEnv(cfg, render_mode="rgb_array" if video else None, lazy_images=True)
     try:
         controller = load_eval_policy(name, env=env)
         check_loaded_policy(name, controller, env)

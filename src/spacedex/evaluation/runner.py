@@ -61,7 +61,9 @@ def method_name(cfg: EvalConfig) -> str:
 class TrialWorker:
     """One simulator + agent; runs trials one after another."""
 
-    def __init__(self, cfg: EvalConfig, threads: int | None = None) -> None:
+    def __init__(
+        self, cfg: EvalConfig, threads: int | None = None, lazy_images: bool = True
+    ) -> None:
         import torch
 
         from spacedex.agent import SpaceDexAgent
@@ -70,7 +72,10 @@ class TrialWorker:
         if threads:
             torch.set_num_threads(threads)
         self.cfg = cfg
-        self.env = TieredShelfGraspEnv(cfg.sim_config(), render_mode="rgb_array")
+        # Lazy: the agent's images are rendered only when it reads them (the same records).
+        self.env = TieredShelfGraspEnv(
+            cfg.sim_config(), render_mode="rgb_array", lazy_images=lazy_images
+        )
         try:
             policy = load_eval_policy(cfg.policy, cfg.policy_overrides, self.env)
             check_loaded_policy(cfg.policy, policy, self.env)

@@ -334,7 +334,7 @@ def remove_for_real(env, make_remover: Callable[[], Any], max_steps: int) -> tup
     for body, after in zip(subtasks[:-1], subtasks[1:], strict=True):
         if u.world.object_bodies[u.goal_index] != body:
             u.set_goal(body)
-        run = roll_expert(env, make_remover(), u.observe(), max_steps=max_steps)
+        run = roll_expert(env, make_remover(), u.observe(), max_steps=max_steps, record=False)
         steps += run.steps
         if run.error is not None:
             return steps, "removal_expert_error"
@@ -477,12 +477,19 @@ class ExpertRun:
 
 
 def roll_expert(
-    env, expert, obs: dict, max_steps: int | None = None, noise=None, stop_when_done=False
+    env,
+    expert,
+    obs: dict,
+    max_steps: int | None = None,
+    noise=None,
+    stop_when_done=False,
+    record=True,
 ) -> ExpertRun:
     """Reset ``expert`` on ``env`` and step it from ``obs`` until the episode ends, ``max_steps``
     or, with ``stop_when_done``, until the script gives up (phase ``done``). Each frame pairs
     an observation with the command the expert gave for it; ``noise`` perturbs the executed
-    command only. Collection and DAgger's takeovers both record demos this way."""
+    command only. Collection and DAgger's takeovers both record demos this way; ``record=False``
+    keeps no frames (a real removal before the demo: on a lazy env, nothing is rendered)."""
     frames: dict[str, list] = {k: [] for k in (*FRAME_KEYS, "action", "timestamp")}
     dt = env.unwrapped.cfg.control_dt
     info: dict[str, Any] = {"is_success": False, "failure": "timeout"}
@@ -493,10 +500,11 @@ def roll_expert(
             action = expert.act(obs)
             if stop_when_done and expert.phase == "done":
                 break
-            for k in FRAME_KEYS:
-                frames[k].append(obs[k])
-            frames["action"].append(action)
-            frames["timestamp"].append(step * dt)
+            if record:
+                for k in FRAME_KEYS:
+                    frames[k].append(obs[k])
+                frames["action"].append(action)
+                frames["timestamp"].append(step * dt)
             obs, _r, term, trunc, info = env.step(action if noise is None else noise(action))
             step += 1
             if term or trunc:
@@ -518,14 +526,16 @@ def sim_config(resolution: int, max_steps: int, overrides: dict[str, Any] | None
 
 
 def _env(resolution: int, max_steps: int, overrides: dict[str, Any] | None = None):
-    """One env per process, kept between attempts (building the renderer is slow)."""
+    """One env per process, kept between attempts (building the renderer is slow). Its images
+    are rendered only for the frames a demo keeps (lazy_images)."""
     overrides = overrides or {}
     key = (resolution, max_steps, json.dumps(overrides, sort_keys=True))
     env = _ENV_CACHE.get(key)
     if env is None:
         from spacedex.sim.env import TieredShelfGraspEnv
 
-        env = _ENV_CACHE[key] = TieredShelfGraspEnv(sim_config(resolution, max_steps, overrides))
+        cfg = sim_config(resolution, max_steps, overrides)
+        env = _ENV_CACHE[key] = TieredShelfGraspEnv(cfg, lazy_images=True)
     return env
 
 

@@ -28,8 +28,11 @@ class MaskTracker(Protocol):
 class SimMaskTracker:
     """Follows the object under the first mask through the renderer's segmentation (sim only).
 
-    ``seg_fn`` returns the chosen view's current object-id image each call.
+    ``seg_fn`` returns the chosen view's current object-id image each call. Each mask depends on
+    the current frame alone, so a caller may skip frames (``frame_by_frame``).
     """
+
+    frame_by_frame = False
 
     def __init__(self, seg_fn: SegFn) -> None:
         self.seg_fn = seg_fn
@@ -62,6 +65,8 @@ class SamBoxPropagationTracker:
     When SAM returns an empty mask (object hidden by the hand, say) the last good mask is kept and
     ``lost_frames`` counts how long, so the agent can decide to re-plan.
     """
+
+    frame_by_frame = True  # each prompt comes from the previous frame's mask
 
     def __init__(self, segmenter: Segmenter, dilation: float = 0.15) -> None:
         self.segmenter, self.dilation = segmenter, dilation

@@ -34,6 +34,7 @@ from spacedex.sim import ENV_ID  # noqa: E402,F401
 from spacedex.sim import objects as objects_lib
 from spacedex.sim.cameras import CameraRig
 from spacedex.sim.config import HEAD_CAMERAS, SPLITS, SimConfig
+from spacedex.sim.observation import LazyObservation
 from spacedex.sim.robot import JOINTS, home_qpos
 from spacedex.sim.scene import SceneSpec, sample_scene
 from spacedex.sim.shelf import GEOM_PREFIX
@@ -93,8 +94,13 @@ class TieredShelfGraspEnv(gym.Env):
         *,
         split: str = "train",
         render_mode: str | None = None,
+        lazy_images: bool = False,
     ) -> None:
         self.cfg = cfg if cfg is not None else SimConfig()
+        # Observations render their images on first read (spacedex.sim.observation): for
+        # agents that read them every few steps. Off, every observation is a plain dict.
+        self.lazy_images = bool(lazy_images)
+        self._serial = 0
         if split not in SPLITS:
             raise InputError(f"split={split!r} is not valid; expected one of {list(SPLITS)}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -477,17 +483,12 @@ class TieredShelfGraspEnv(gym.Env):
         geom = self.data.contact.geom[:n]
         return np.where(geom >= 0, self._is_shelf[np.maximum(geom, 0)], False)[:, ::-1]
 
-    def _observe(self) -> dict[str, Any]:
+    def _observe(self) -> dict[str, Any] | LazyObservation:
         d, rig, robot = self.data, self._rig, self.world.robot
         reading = self.tactile.read(d, self._sensor_rng)
-        n = self.cfg.image_size
-        # Render straight into the observation arrays: no per-view copies.
-        head_rgb = np.empty((len(HEAD_CAMERAS), n, n, 3), dtype=np.uint8)
-        for i, cam in enumerate(HEAD_CAMERAS):
-            rig.rgb(d, cam, out=head_rgb[i])
-        obs: dict[str, Any] = {
-            "head_rgb": head_rgb,
-            "wrist_rgb": rig.rgb(d, "wrist"),
+        self._last_saturated = reading.saturated
+        n, goal = self.cfg.image_size, self._goal
+        state = {
             "tactile_raw": reading.raw,
             "tactile": reading.reduced,
             "tactile_saturated": reading.saturated.astype(np.int8),
@@ -495,19 +496,39 @@ class TieredShelfGraspEnv(gym.Env):
             "qvel": d.qvel[robot.qvel].astype(np.float32),
             "instruction": self._instruction,
         }
+
+        # Each render writes straight into its observation array: no per-view copies.
+        def heads(kind: str, dtype: Any, shape: tuple[int, ...]) -> np.ndarray:
+            out = np.empty((len(HEAD_CAMERAS), n, n, *shape), dtype=dtype)
+            for i, cam in enumerate(HEAD_CAMERAS):
+                getattr(rig, kind)(d, cam, out=out[i])
+            return out
+
+        def segmentation() -> dict[str, np.ndarray]:
+            seg = heads("segmentation", np.int32, ())
+            return {"head_seg": seg, "head_mask": (seg == goal).view(np.uint8)}
+
+        renders: dict[str, Any] = {
+            "head_rgb": lambda: {"head_rgb": heads("rgb", np.uint8, (3,))},
+            "wrist_rgb": lambda: {"wrist_rgb": rig.rgb(d, "wrist")},
+        }
         if self.cfg.render_segmentation:
-            seg = np.empty((len(HEAD_CAMERAS), n, n), dtype=np.int32)
-            for i, cam in enumerate(HEAD_CAMERAS):
-                rig.segmentation(d, cam, out=seg[i])
-            obs["head_seg"] = seg
-            obs["head_mask"] = (seg == self._goal).view(np.uint8)
+            renders["head_seg"] = renders["head_mask"] = segmentation
         if self.cfg.render_depth:
-            depth = np.empty((len(HEAD_CAMERAS), n, n), dtype=np.float32)
-            for i, cam in enumerate(HEAD_CAMERAS):
-                rig.depth(d, cam, out=depth[i])
-            obs["head_depth"] = depth
-            obs["wrist_depth"] = rig.depth(d, "wrist")
-        self._last_saturated = reading.saturated
+            renders["head_depth"] = lambda: {"head_depth": heads("depth", np.float32, ())}
+            renders["wrist_depth"] = lambda: {"wrist_depth": rig.depth(d, "wrist")}
+        if self.lazy_images:
+            self._serial += 1
+            serial, time, qpos = self._serial, d.time, d.qpos.copy()
+
+            def is_current() -> bool:
+                return self._serial == serial and d.time == time and np.array_equal(d.qpos, qpos)
+
+            return LazyObservation(state, renders, is_current)
+        obs = {**renders["head_rgb"](), **renders["wrist_rgb"](), **state}
+        for key in ("head_seg", "head_depth", "wrist_depth"):
+            if key in renders:
+                obs.update(renders[key]())
         return obs
 
     def target_visibility(self) -> dict[str, float]:

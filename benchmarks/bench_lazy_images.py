@@ -1,0 +1,77 @@
+"""Evaluation trials with images rendered on first read against rendered every step.
+
+Runs the same trials twice in one process, through ``TrialWorker`` with ``lazy_images`` off
+(the baseline: every control step renders the four cameras, segmentation and depth) and on
+(the default), alternating trial by trial so that both see the same machine load. The records
+must be identical apart from wall-clock fields; prints JSON with both times.
+
+    python benchmarks/bench_lazy_images.py [--policy expert|random:cpu|CKPT] [--trials 4]
+        [--seed-set unseen-100] [--agent-set KEY=VALUE ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import spacedex  # noqa: F401  (MUJOCO_GL before mujoco)
+
+VOLATILE = ("wall_time_s", "planner_s", "policy_s")
+
+
+def main() -> None:
+    import torch
+
+    from spacedex.agent import AgentConfig
+    from spacedex.config import parse_overrides
+    from spacedex.evaluation import EvalConfig, resolve_trials
+    from spacedex.evaluation.runner import TrialWorker
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--policy", default="expert")
+    p.add_argument("--seed-set", default="unseen-100")
+    p.add_argument("--trials", type=int, default=4)
+    p.add_argument("--planner", default="sim")
+    p.add_argument("--agent-set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    args = p.parse_args()
+
+    agent = AgentConfig(planner=args.planner).override(**parse_overrides(args.agent_set))
+    cfg = EvalConfig(policy=args.policy, planner=args.planner, agent=agent)
+    _, specs = resolve_trials(args.seed_set, trials=args.trials)
+    workers = {lazy: TrialWorker(cfg, args.threads, lazy_images=lazy) for lazy in (False, True)}
+    wall = {False: 0.0, True: 0.0}
+    steps, mismatched = 0, []
+    try:
+        for spec in specs:
+            records = {}
+            for lazy, worker in workers.items():
+                t0 = time.perf_counter()
+                records[lazy] = worker.run(spec, None)
+                wall[lazy] += time.perf_counter() - t0
+            eager, lazy = ({k: v for k, v in records[x].items() if k not in VOLATILE}
+                           for x in (False, True))  # fmt: skip
+            if eager != lazy:
+                mismatched.append(spec.index)
+            steps += eager["steps"]
+    finally:
+        for worker in workers.values():
+            worker.close()
+    print(json.dumps({
+        "policy": args.policy, "seed_set": args.seed_set, "trials": len(specs),
+        "agent_overrides": parse_overrides(args.agent_set), "total_steps": steps,
+        "records_identical": not mismatched, "mismatched_trials": mismatched,
+        "eager_wall_s": round(wall[False], 2), "lazy_wall_s": round(wall[True], 2),
+        "eager_steps_per_s": round(steps / wall[False], 2),
+        "lazy_steps_per_s": round(steps / wall[True], 2),
+        "speedup": round(wall[False] / wall[True], 3),
+        "torch_threads": torch.get_num_threads(), "cpus": os.cpu_count(),
+        "python": platform.python_version(), "machine": platform.processor() or platform.machine(),
+    }, indent=2))  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
