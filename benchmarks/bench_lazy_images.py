@@ -22,6 +22,16 @@ import spacedex  # noqa: F401  (MUJOCO_GL before mujoco)
 VOLATILE = ("wall_time_s", "planner_s", "policy_s")
 
 
+def _timeless(record: dict) -> dict:
+    """The record without its wall-clock fields (a relocation's trigger times its replan)."""
+    out = {k: v for k, v in record.items() if k not in VOLATILE}
+    out["recoveries"] = [
+        {**r, "trigger": {k: v for k, v in r["trigger"].items() if k != "planner_s"}}
+        for r in record.get("recoveries", [])
+    ]
+    return out
+
+
 def main() -> None:
     import torch
 
@@ -52,8 +62,7 @@ def main() -> None:
                 t0 = time.perf_counter()
                 records[lazy] = worker.run(spec, None)
                 wall[lazy] += time.perf_counter() - t0
-            eager, lazy = ({k: v for k, v in records[x].items() if k not in VOLATILE}
-                           for x in (False, True))  # fmt: skip
+            eager, lazy = _timeless(records[False]), _timeless(records[True])
             if eager != lazy:
                 mismatched.append(spec.index)
             steps += eager["steps"]
