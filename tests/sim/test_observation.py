@@ -53,6 +53,8 @@ def test_an_image_first_read_after_the_next_step_is_refused(envs):
     obs, _ = lazy.reset(seed=3)
     rgb = obs["head_rgb"]
     assert "head_seg" not in obs.rendered and "head_rgb" in obs.rendered
+    lazy.observe()  # a second look, the physics unchanged: the first one is still current
+    assert obs["head_seg"].shape == (3, 32, 32)
     lazy.step(home_qpos().astype(np.float32))
     assert obs["head_rgb"] is rgb  # read in time: the old frame stays
     with pytest.raises(InputError, match="'wrist_rgb'.*lazy_images=False"):
@@ -60,6 +62,10 @@ def test_an_image_first_read_after_the_next_step_is_refused(envs):
     with pytest.raises(KeyError):
         obs["no_such_key"]
     assert "head_seg" in obs and len(obs) == len(IMAGES) + 6
+    before = lazy.observe()
+    lazy.reset(seed=4)  # another scene: another model, data and renderer
+    with pytest.raises(InputError, match="'head_depth'"):
+        before["head_depth"]
 
 
 class _CountingTracker:

@@ -100,7 +100,6 @@ class TieredShelfGraspEnv(gym.Env):
         # Observations render their images on first read (spacedex.sim.observation): for
         # agents that read them every few steps. Off, every observation is a plain dict.
         self.lazy_images = bool(lazy_images)
-        self._serial = 0
         if split not in SPLITS:
             raise InputError(f"split={split!r} is not valid; expected one of {list(SPLITS)}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -518,11 +517,15 @@ class TieredShelfGraspEnv(gym.Env):
             renders["head_depth"] = lambda: {"head_depth": heads("depth", np.float32, ())}
             renders["wrist_depth"] = lambda: {"wrist_depth": rig.depth(d, "wrist")}
         if self.lazy_images:
-            self._serial += 1
-            serial, time, qpos = self._serial, d.time, d.qpos.copy()
+            time, qpos = d.time, d.qpos.copy()
 
-            def is_current() -> bool:
-                return self._serial == serial and d.time == time and np.array_equal(d.qpos, qpos)
+            def is_current() -> bool:  # the same scene's data and renderer, not moved since
+                return (
+                    self.data is d
+                    and self._rig is rig
+                    and d.time == time
+                    and np.array_equal(d.qpos, qpos)
+                )
 
             return LazyObservation(state, renders, is_current)
         obs = {**renders["head_rgb"](), **renders["wrist_rgb"](), **state}
