@@ -89,6 +89,30 @@ def test_pooling_refuses_what_would_pair_the_wrong_trials(runs, tmp_path, capsys
         write_pooled_comparison([[runs["a0"], runs["a1"]], [runs["b0"], runs["b1"]]], None)
 
 
+def test_separate_training_runs_are_pooled_with_training_runs(runs, tmp_path, capsys):
+    # Two checkpoints of each method (trained at two training seeds), both at sampling seed 0.
+    for name in ("ckpt_a1", "ckpt_b1"):
+        (tmp_path / name).mkdir()
+    a1 = _run(tmp_path / "a1t", "Full-t1", tmp_path / "ckpt_a1", 0, {0, 1, 2, 5})
+    b1 = _run(tmp_path / "b1t", "Base-t1", tmp_path / "ckpt_b1", 0, {1, 2, 7})
+    argv = ["compare", f"{runs['a0']},{a1}", f"{runs['b0']},{b1}"]
+    assert main(argv) == 2 and "--training-runs" in capsys.readouterr().err
+    out = tmp_path / "cmp"
+    assert main([*argv, "--training-runs", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    result = json.loads((out / "compare.json").read_text())
+    assert result["pooled_over"] == "training runs" and result["seeds"] == [0, 0]
+    assert result["methods"] == ["Full-s0", "Base-s0"]  # each named by its first run
+    pooled = result["pooled_tests_vs_reference"]["Base-s0"]
+    assert (pooled["n"], pooled["a_only"], pooled["b_only"]) == (16, 6, 2)
+    assert "over 2 training runs" in text and "| Base-s0 | run 2 (seed 0) |" in text
+    # The same checkpoint at the same seed twice is not two training runs.
+    same = ["compare", "--training-runs", f"{runs['a0']},{runs['a0']}", f"{runs['b0']},{b1}"]
+    assert main(same) == 2 and "twice" in capsys.readouterr().err
+    assert main(["compare", "--training-runs", runs["a0"], runs["b0"]]) == 2
+    assert "several directories" in capsys.readouterr().err
+
+
 def test_eval_at_several_seeds_then_compare_pools_them(tmp_path, monkeypatch, capsys):
     """The real evaluation (a tiny random policy, 1 trial of 8 steps) at sampling seeds 0-1,
     resumed, then compared as one method per directory."""

@@ -187,12 +187,17 @@ def compare_main(argv: Sequence[str]) -> int:
                    "'spacedex eval --policy-seeds', or its directories comma-separated, e.g. "
                    "A_s0,A_s1 B_s0,B_s1")  # fmt: skip
     p.add_argument("--out", default=None, help="write compare.md, compare.json and plots here")
+    p.add_argument("--training-runs", action="store_true",
+                   help="a method's comma-separated directories are its separate training runs "
+                   "(different checkpoints), pooled; the k-th of each at one sampling seed")  # fmt: skip
     args = p.parse_args(list(argv))
     from spacedex.evaluation.pooled import method_dirs, write_pooled_comparison
 
     groups = [method_dirs(d) for d in args.dirs]
+    if args.training_runs and not any(len(g) > 1 for g in groups):
+        raise InputError("--training-runs needs a method with several directories, e.g. A_t0,A_t1")
     if any(len(g) > 1 for g in groups):
-        _, text = write_pooled_comparison(groups, args.out)
+        _, text = write_pooled_comparison(groups, args.out, args.training_runs)
     else:
         _, text = write_comparison([g[0] for g in groups], args.out)
     print(text)

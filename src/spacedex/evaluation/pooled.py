@@ -3,6 +3,7 @@
     spacedex eval --policy CKPT ... --policy-seeds 0:2 --out A     # A/seed_0, A/seed_1, A/seeds.json
     spacedex compare A B [--out DIR]
     spacedex compare A_s0,A_s1 B_s0,B_s1 [--out DIR]
+    spacedex compare --training-runs A_t0,A_t1 B_t0,B_t1 [--out DIR]
 
 Each argument of ``compare`` is one method: a directory written by ``eval --policy-seeds``, or
 its evaluation directories at its sampling seeds (``--agent-set policy_seed=K``),
@@ -12,6 +13,11 @@ policy. The first method is the reference. Per seed, the paired tests of ``space
 pooled, the successes over all seeds, McNemar's exact test on all pairs together (as if
 independent) and a bootstrap interval that resamples the scenes with all their seeds
 together, since a scene at two seeds is not two independent trials.
+
+With ``--training-runs`` a method's directories are its separate training runs (checkpoints
+trained at different training seeds, say), pooled the same way: one training run moves a
+model by several points on these trial sets, more than its sampling seed does. The k-th run of
+every method must then be at the same sampling seed.
 """
 
 from __future__ import annotations
@@ -88,22 +94,34 @@ def _policy_seed(run: Mapping[str, Any], where: str) -> int:
 
 
 def check_seed_groups(
-    groups: Mapping[str, Sequence[Mapping[str, Any]]], dirs: Mapping[str, Sequence[str]]
+    groups: Mapping[str, Sequence[Mapping[str, Any]]],
+    dirs: Mapping[str, Sequence[str]],
+    training_runs: bool = False,
 ) -> list[int]:
     """The sampling seeds, in order; an error naming the directory when a method's runs are of
-    two policies or repeat a seed, or when methods were not run at the same seeds."""
+    two policies or repeat a seed (with ``training_runs``: repeat a policy at one seed), or
+    when methods were not run at the same seeds."""
     seeds: list[int] | None = None
     for name, runs in groups.items():
         these = [_policy_seed(r, d) for r, d in zip(runs, dirs[name], strict=True)]
-        if len(set(these)) != len(these):
-            raise InputError(
-                f"{name}: its directories {list(dirs[name])} repeat a policy_seed {these}"
-            )
         policies = [str(r["config"].get("policy")) for r in runs]
-        if not all(same_policy(policies[0], p) for p in policies[1:]):
+        if training_runs:
+            pairs = [(p, s) for p, s in zip(policies, these, strict=True)]
+            twice = [pair for pair in pairs if pairs.count(pair) > 1]
+            if twice:
+                raise InputError(
+                    f"{name}: its directories {list(dirs[name])} evaluate {twice[0][0]} at "
+                    f"policy_seed {twice[0][1]} twice; --training-runs pools different checkpoints"
+                )
+        elif not all(same_policy(policies[0], p) for p in policies[1:]):
             raise InputError(
                 f"{name}: its directories {list(dirs[name])} evaluate different policies "
-                f"{policies}; one method is one policy at several seeds"
+                f"{policies}; one method is one policy at several seeds (separate training "
+                "runs: --training-runs)"
+            )
+        elif len(set(these)) != len(these):
+            raise InputError(
+                f"{name}: its directories {list(dirs[name])} repeat a policy_seed {these}"
             )
         if seeds is None:
             seeds = these
@@ -150,7 +168,9 @@ def label(runs: Sequence[Mapping[str, Any]]) -> str:
 
 
 def pooled_comparison(
-    groups: Mapping[str, Sequence[Mapping[str, Any]]], seeds: Sequence[int]
+    groups: Mapping[str, Sequence[Mapping[str, Any]]],
+    seeds: Sequence[int],
+    training_runs: bool = False,
 ) -> dict[str, Any]:
     names = list(groups)
     ref = names[0]
@@ -179,6 +199,7 @@ def pooled_comparison(
     return {
         "reference": ref,
         "methods": names,
+        "pooled_over": "training runs" if training_runs else "sampling seeds",
         "seeds": list(seeds),
         "n_trials": len(ids),
         "seed_set": groups[ref][0]["seed_set"],
@@ -192,10 +213,15 @@ def pooled_comparison(
 
 def render_pooled(pooled: Mapping[str, Mapping[str, Any]], result: Mapping[str, Any]) -> str:
     ref, seeds, n = result["reference"], result["seeds"], result["n_trials"]
-    seed_cols = " | ".join(f"seed {s}" for s in seeds)
+    if result.get("pooled_over") == "training runs":
+        runs = [f"run {k + 1} (seed {s})" for k, s in enumerate(seeds)]
+        over, unit = f"{len(seeds)} training runs", "runs"
+    else:
+        runs = [f"seed {s}" for s in seeds]
+        over, unit = f"sampling seeds {', '.join(map(str, seeds))}", "seeds"
+    seed_cols = " | ".join(runs)
     L = [
-        f"# Comparison on {result['seed_set']} over sampling seeds {', '.join(map(str, seeds))} "
-        f"({n} paired trials at each)",
+        f"# Comparison on {result['seed_set']} over {over} ({n} paired trials at each)",
         "",
         "Pooled success rate % [95% Wilson interval] per category (Table II layout):",
         "",
@@ -206,7 +232,7 @@ def render_pooled(pooled: Mapping[str, Mapping[str, Any]], result: Mapping[str, 
         *layer_rates_table(dict(pooled)),
         "",
         f"Against `{ref}`: successes at each seed, then pooled (McNemar exact on all "
-        f"{len(seeds) * n} pairs; bootstrap 95% CI resampling the {n} scenes with their seeds "
+        f"{len(seeds) * n} pairs; bootstrap 95% CI resampling the {n} scenes with their {unit} "
         "together):",
         "",
         f"| Method | {seed_cols} | pooled SR % | Δ vs ref (pp) | 95% CI (pp) | ref-only / method-only | p (McNemar) |",
@@ -222,22 +248,23 @@ def render_pooled(pooled: Mapping[str, Mapping[str, Any]], result: Mapping[str, 
         L.append(f"| {name} | {counts} | {sr} | {paired_cells(t)} |")
     L += [
         "",
-        "At each seed (paired bootstrap 95% CI of the difference, McNemar exact):",
+        "At each (paired bootstrap 95% CI of the difference, McNemar exact):",
         "",
-        "| Method | Seed | Δ vs ref (pp) | 95% CI (pp) | ref-only / method-only | p (McNemar) |",
+        "| Method | Run | Δ vs ref (pp) | 95% CI (pp) | ref-only / method-only | p (McNemar) |",
         "|---|---|---|---|---|---|",
     ]
-    for s in result["per_seed"]:
+    for run, s in zip(runs, result["per_seed"], strict=True):
         for name, t in s["tests_vs_reference"].items():
-            L.append(f"| {name} | {s['seed']} | {paired_cells(t)} |")
+            L.append(f"| {name} | {run} | {paired_cells(t)} |")
     L.append("")
     return "\n".join(L)
 
 
 def write_pooled_comparison(
-    groups: Sequence[Sequence[str | Path]], out: str | Path | None
+    groups: Sequence[Sequence[str | Path]], out: str | Path | None, training_runs: bool = False
 ) -> tuple[dict[str, Any], str]:
-    """``groups[m]``: method m's evaluation directories, one per sampling seed."""
+    """``groups[m]``: method m's evaluation directories, one per sampling seed (or, with
+    ``training_runs``, one per training run)."""
     if len(groups) < 2:
         raise InputError(f"compare needs at least two methods, got {len(groups)}")
     sizes = {len(g) for g in groups}
@@ -252,8 +279,8 @@ def write_pooled_comparison(
         labels = [",".join(map(str, g)) for g in groups]
     by_name = dict(zip(labels, loaded, strict=True))
     dirs = {n: [str(d) for d in g] for n, g in zip(labels, groups, strict=True)}
-    seeds = check_seed_groups(by_name, dirs)
-    result = pooled_comparison(by_name, seeds)
+    seeds = check_seed_groups(by_name, dirs, training_runs)
+    result = pooled_comparison(by_name, seeds, training_runs)
     pooled = {n: pool_summary(runs) for n, runs in by_name.items()}
     text = render_pooled(pooled, result)
     if out is not None:
