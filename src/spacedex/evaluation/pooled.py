@@ -231,7 +231,7 @@ def render_pooled(pooled: Mapping[str, Mapping[str, Any]], result: Mapping[str, 
         "",
         *layer_rates_table(dict(pooled)),
         "",
-        f"Against `{ref}`: successes at each seed, then pooled (McNemar exact on all "
+        f"Against `{ref}`: successes at each {unit[:-1]}, then pooled (McNemar exact on all "
         f"{len(seeds) * n} pairs; bootstrap 95% CI resampling the {n} scenes with their {unit} "
         "together):",
         "",
