@@ -106,13 +106,14 @@ def check_seed_groups(
         these = [_policy_seed(r, d) for r, d in zip(runs, dirs[name], strict=True)]
         policies = [str(r["config"].get("policy")) for r in runs]
         if training_runs:
-            pairs = [(p, s) for p, s in zip(policies, these, strict=True)]
-            twice = [pair for pair in pairs if pairs.count(pair) > 1]
-            if twice:
-                raise InputError(
-                    f"{name}: its directories {list(dirs[name])} evaluate {twice[0][0]} at "
-                    f"policy_seed {twice[0][1]} twice; --training-runs pools different checkpoints"
-                )
+            seen: list[tuple[str, int]] = []
+            for policy, seed in zip(policies, these, strict=True):
+                if any(seed == s and same_policy(policy, p) for p, s in seen):
+                    raise InputError(
+                        f"{name}: its directories {list(dirs[name])} evaluate {policy} at "
+                        f"policy_seed {seed} twice; --training-runs pools different checkpoints"
+                    )
+                seen.append((policy, seed))
         elif not all(same_policy(policies[0], p) for p in policies[1:]):
             raise InputError(
                 f"{name}: its directories {list(dirs[name])} evaluate different policies "
@@ -215,10 +216,10 @@ def render_pooled(pooled: Mapping[str, Mapping[str, Any]], result: Mapping[str, 
     ref, seeds, n = result["reference"], result["seeds"], result["n_trials"]
     if result.get("pooled_over") == "training runs":
         runs = [f"run {k + 1} (seed {s})" for k, s in enumerate(seeds)]
-        over, unit = f"{len(seeds)} training runs", "runs"
+        over, one, many = f"{len(seeds)} training runs", "run", "runs"
     else:
         runs = [f"seed {s}" for s in seeds]
-        over, unit = f"sampling seeds {', '.join(map(str, seeds))}", "seeds"
+        over, one, many = f"sampling seeds {', '.join(map(str, seeds))}", "seed", "seeds"
     seed_cols = " | ".join(runs)
     L = [
         f"# Comparison on {result['seed_set']} over {over} ({n} paired trials at each)",
@@ -231,8 +232,8 @@ def render_pooled(pooled: Mapping[str, Mapping[str, Any]], result: Mapping[str, 
         "",
         *layer_rates_table(dict(pooled)),
         "",
-        f"Against `{ref}`: successes at each {unit[:-1]}, then pooled (McNemar exact on all "
-        f"{len(seeds) * n} pairs; bootstrap 95% CI resampling the {n} scenes with their {unit} "
+        f"Against `{ref}`: successes at each {one}, then pooled (McNemar exact on all "
+        f"{len(seeds) * n} pairs; bootstrap 95% CI resampling the {n} scenes with their {many} "
         "together):",
         "",
         f"| Method | {seed_cols} | pooled SR % | Δ vs ref (pp) | 95% CI (pp) | ref-only / method-only | p (McNemar) |",

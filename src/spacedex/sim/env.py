@@ -497,42 +497,37 @@ class TieredShelfGraspEnv(gym.Env):
         }
 
         # Each render writes straight into its observation array: no per-view copies.
-        def heads(kind: str, dtype: Any, shape: tuple[int, ...]) -> np.ndarray:
+        def heads(render: Any, dtype: Any, shape: tuple[int, ...]) -> np.ndarray:
             out = np.empty((len(HEAD_CAMERAS), n, n, *shape), dtype=dtype)
             for i, cam in enumerate(HEAD_CAMERAS):
-                getattr(rig, kind)(d, cam, out=out[i])
+                render(d, cam, out=out[i])
             return out
 
         def segmentation() -> dict[str, np.ndarray]:
-            seg = heads("segmentation", np.int32, ())
+            seg = heads(rig.segmentation, np.int32, ())
             return {"head_seg": seg, "head_mask": (seg == goal).view(np.uint8)}
 
         renders: dict[str, Any] = {
-            "head_rgb": lambda: {"head_rgb": heads("rgb", np.uint8, (3,))},
+            "head_rgb": lambda: {"head_rgb": heads(rig.rgb, np.uint8, (3,))},
             "wrist_rgb": lambda: {"wrist_rgb": rig.rgb(d, "wrist")},
         }
         if self.cfg.render_segmentation:
             renders["head_seg"] = renders["head_mask"] = segmentation
         if self.cfg.render_depth:
-            renders["head_depth"] = lambda: {"head_depth": heads("depth", np.float32, ())}
+            renders["head_depth"] = lambda: {"head_depth": heads(rig.depth, np.float32, ())}
             renders["wrist_depth"] = lambda: {"wrist_depth": rig.depth(d, "wrist")}
-        if self.lazy_images:
-            time, qpos = d.time, d.qpos.copy()
+        time, qpos = d.time, d.qpos.copy()
 
-            def is_current() -> bool:  # the same scene's data and renderer, not moved since
-                return (
-                    self.data is d
-                    and self._rig is rig
-                    and d.time == time
-                    and np.array_equal(d.qpos, qpos)
-                )
+        def is_current() -> bool:  # the same scene's data and renderer, not moved since
+            return (
+                self.data is d
+                and self._rig is rig
+                and d.time == time
+                and np.array_equal(d.qpos, qpos)
+            )
 
-            return LazyObservation(state, renders, is_current)
-        obs = {**renders["head_rgb"](), **renders["wrist_rgb"](), **state}
-        for key in ("head_seg", "head_depth", "wrist_depth"):
-            if key in renders:
-                obs.update(renders[key]())
-        return obs
+        obs = LazyObservation(state, renders, is_current)
+        return obs if self.lazy_images else obs.to_dict()
 
     def target_visibility(self) -> dict[str, float]:
         """Visible share of the scene target in each head view (1 = unoccluded)."""
