@@ -19,18 +19,6 @@ import time
 
 import spacedex  # noqa: F401  (MUJOCO_GL before mujoco)
 
-VOLATILE = ("wall_time_s", "planner_s", "policy_s")
-
-
-def _timeless(record: dict) -> dict:
-    """The record without its wall-clock fields (a relocation's trigger times its replan)."""
-    out = {k: v for k, v in record.items() if k not in VOLATILE}
-    out["recoveries"] = [
-        {**r, "trigger": {k: v for k, v in r["trigger"].items() if k != "planner_s"}}
-        for r in record.get("recoveries", [])
-    ]
-    return out
-
 
 def main() -> None:
     import torch
@@ -39,6 +27,7 @@ def main() -> None:
     from spacedex.config import parse_overrides
     from spacedex.evaluation import EvalConfig, resolve_trials
     from spacedex.evaluation.runner import TrialWorker
+    from spacedex.evaluation.trial import without_wall_clock
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--policy", default="expert")
@@ -62,7 +51,7 @@ def main() -> None:
                 t0 = time.perf_counter()
                 records[lazy] = worker.run(spec, None)
                 wall[lazy] += time.perf_counter() - t0
-            eager, lazy = _timeless(records[False]), _timeless(records[True])
+            eager, lazy = without_wall_clock(records[False]), without_wall_clock(records[True])
             if eager != lazy:
                 mismatched.append(spec.index)
             steps += eager["steps"]

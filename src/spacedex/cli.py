@@ -36,6 +36,10 @@ _DELEGATED = {
         "evaluate a policy on paired trials: report, plots, videos",
     ),
     "compare": ("spacedex.evaluation.compare", "compare evaluations on their paired trials"),
+    "diff-runs": (
+        "spacedex.rundiff",
+        "where two reproduce runs (or datasets, checkpoints, evaluations) differ, stage by stage",
+    ),
     "ablate": (
         "spacedex.evaluation.ablate",
         "train and evaluate the full model, the Table IV variants and the baseline",

@@ -20,6 +20,18 @@ from spacedex.evaluation.video import write_video
 from spacedex.robot_interface import SimRobot
 
 RECORD_VERSION = 1
+# Fields that time the machine, not the trial: two runs of one trial differ only here.
+WALL_CLOCK_FIELDS = ("wall_time_s", "planner_s", "policy_s")
+
+
+def without_wall_clock(record: dict[str, Any]) -> dict[str, Any]:
+    """The record without its wall-clock fields (a relocation's trigger times its replan)."""
+    out = {k: v for k, v in record.items() if k not in WALL_CLOCK_FIELDS}
+    out["recoveries"] = [
+        {**r, "trigger": {k: v for k, v in r["trigger"].items() if k != "planner_s"}}
+        for r in record.get("recoveries", [])
+    ]
+    return out
 
 
 def run_trial(
