@@ -54,11 +54,12 @@ def diff_datasets(a: str | Path, b: str | Path, progress: bool = False) -> dict[
         return out
     records = [i for i in range(n) if ra.episodes[i] != rb.episodes[i]]
     lengths = [i for i in range(n) if ra.episode_range(i) != rb.episode_range(i)]
+    skip = set(lengths)  # every key differs in shape there; the length list says so once
     first: dict[str, int] = {}
     count: Counter[str] = Counter()
     for i in tqdm(range(n), desc="data", unit="episode", disable=not progress):
-        if i in lengths:
-            continue  # every key differs in shape; the length list says so once
+        if i in skip:
+            continue
         ea, eb = ra.episode(i), rb.episode(i)
         for key in ea:
             if ea[key].tobytes() != eb[key].tobytes():
@@ -158,7 +159,7 @@ def _kind(d: Path) -> str:
         raise InputError(f"{d} is not a directory")
     if (d / "dataset.zarr").is_dir():
         return "data"
-    if (d / WEIGHTS).is_file() or (d / "latest" / WEIGHTS).is_file():
+    if _has_weights(d):
         return "train"
     if (d / TRIALS).is_file():
         return "eval"
@@ -187,8 +188,8 @@ def _parts(run: Path, stage: str) -> dict[str, Path]:
     root = run / stage
     if not root.is_dir():
         return {}
-    test = (lambda p: _has_weights(p)) if stage == "train" else (lambda p: (p / TRIALS).is_file())
-    return {p.name: p for p in sorted(root.iterdir()) if p.is_dir() and test(p)}
+    holds = _has_weights if stage == "train" else (lambda p: (p / TRIALS).is_file())
+    return {p.name: p for p in sorted(root.iterdir()) if p.is_dir() and holds(p)}
 
 
 def _has_weights(d: Path) -> bool:
