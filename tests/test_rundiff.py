@@ -57,6 +57,18 @@ def test_same_datasets_and_where_one_differs(tmp_path) -> None:
     assert d["records_differ"] == [] and d["lengths_differ"] == []
 
 
+def test_a_longer_episode_does_not_shift_the_rest(tmp_path) -> None:
+    a = write_synthetic_dataset(tmp_path / "a", n_episodes=3, length=6)
+    with DatasetWriter(tmp_path / "b", image_size=32, control_hz=20.0) as w:
+        for i in range(3):
+            ep = synthetic_episode(6 + i, 32, seed=i, view=i % 3)
+            if i == 0:
+                ep = {k: v[:-1] for k, v in ep.items()}  # episode 0 one frame shorter
+            w.add_episode(ep, episode_meta(i))
+    d = diff_datasets(a, tmp_path / "b")
+    assert d["lengths_differ"] == [0] and d["arrays_differ"] == {}
+
+
 def test_dataset_counts_and_records_differ(tmp_path) -> None:
     a = write_synthetic_dataset(tmp_path / "a", n_episodes=3, length=6)
     short = diff_datasets(a, write_synthetic_dataset(tmp_path / "b", n_episodes=2, length=6))

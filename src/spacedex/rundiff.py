@@ -53,7 +53,12 @@ def diff_datasets(a: str | Path, b: str | Path, progress: bool = False) -> dict[
         out |= {"same": False, "image_size": [ra.image_size, rb.image_size]}
         return out
     records = [i for i in range(n) if ra.episodes[i] != rb.episodes[i]]
-    lengths = [i for i in range(n) if ra.episode_range(i) != rb.episode_range(i)]
+
+    def length(r: DatasetReader, i: int) -> int:
+        start, end = r.episode_range(i)
+        return end - start
+
+    lengths = [i for i in range(n) if length(ra, i) != length(rb, i)]
     skip = set(lengths)  # every key differs in shape there; the length list says so once
     first: dict[str, int] = {}
     count: Counter[str] = Counter()
