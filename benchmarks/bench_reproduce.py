@@ -1,9 +1,11 @@
 """Per-stage throughput of a ``spacedex reproduce`` run, from its DIR/stages.json. Prints JSON.
 
-    python benchmarks/bench_reproduce.py DIR
+    python benchmarks/bench_reproduce.py DIR [--baseline REF_DIR]
 
 collect: episodes/min (and attempts), train: samples/s summed over both models, eval: trials/min
 over both methods; wall seconds are summed over the invocations that did work (skips add 0).
+With ``--baseline``, another run's stages beside them and each stage's speed-up over it (its
+wall time over this run's, for the same units: a ratio, not a difference of noisy rates).
 """
 
 from __future__ import annotations
@@ -16,17 +18,47 @@ from pathlib import Path
 from spacedex.reproduce import STAGES_FILE, stage_rates
 
 
+def _rates(directory: str) -> dict | None:
+    path = Path(directory) / STAGES_FILE
+    if not path.is_file():
+        print(f"bench_reproduce: {path} does not exist; run spacedex reproduce first", file=sys.stderr)  # fmt: skip
+        return None
+    rates = stage_rates(json.loads(path.read_text()))
+    rates["total_wall_s"] = round(sum(r["wall_s"] for r in rates.values()), 1)
+    return rates
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("dir", help="a spacedex reproduce --out directory")
+    p.add_argument("--baseline", default=None, help="a reference run's directory to compare with")
     args = p.parse_args(argv)
-    path = Path(args.dir) / STAGES_FILE
-    if not path.is_file():
-        print(
-            f"bench_reproduce: {path} does not exist; run spacedex reproduce first", file=sys.stderr
-        )
+    run = _rates(args.dir)
+    if run is None:
         return 2
-    print(json.dumps(stage_rates(json.loads(path.read_text())), indent=2))
+    if args.baseline is None:
+        print(json.dumps(run, indent=2))
+        return 0
+    base = _rates(args.baseline)
+    if base is None:
+        return 2
+    speedup = {}
+    for stage, row in run.items():
+        ref = base.get(stage)
+        if stage == "total_wall_s" or not isinstance(ref, dict) or not row["wall_s"]:
+            continue
+        same_work = {k: v for k, v in row.items() if k not in ("status", "wall_s") and not k.endswith(("_per_min", "_per_s"))}  # fmt: skip
+        ref_work = {k: ref.get(k) for k in same_work}
+        speedup[stage] = {
+            "x": round(ref["wall_s"] / row["wall_s"], 3),
+            "same_units": same_work == ref_work,
+        }
+    print(json.dumps({
+        "run": {"dir": args.dir, **run},
+        "baseline": {"dir": args.baseline, **base},
+        "speedup_over_baseline": speedup,
+        "total_x": round(base["total_wall_s"] / run["total_wall_s"], 3),
+    }, indent=2))  # fmt: skip
     return 0
 
 
