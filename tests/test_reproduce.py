@@ -13,6 +13,7 @@ import spacedex.evaluation.runner as runner
 import spacedex.train as train_mod
 from spacedex.errors import InputError
 from spacedex.reproduce import STAGES_FILE, StageLog, main, parse_stages, stage_rates
+from spacedex.rundiff import diff_runs
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "data"))
 from data_helpers import write_synthetic_dataset  # noqa: E402
@@ -99,7 +100,7 @@ def test_an_interrupted_stage_counts_its_work_with_its_time(tmp_path):
     assert st["skipped"] and st["units"] == {"episodes": 5}
 
 
-def test_chain_end_to_end_then_resume(tmp_path, counters, capsys):
+def test_chain_end_to_end_reruns_the_same_then_resumes(tmp_path, counters, capsys):
     out = tmp_path / "rep"
     # Collection alone first: only its stage runs and is recorded.
     assert main(_argv(out, "--stages", "collect")) == 0
@@ -124,6 +125,14 @@ def test_chain_end_to_end_then_resume(tmp_path, counters, capsys):
     assert report["methods"] == ["SpaceDex", "DexGraspVLA"] and report["n_trials"] == 2
     plan = json.loads((out / "reproduce.json").read_text())
     assert plan["methods"]["full"]["train"]["policy"]["include_failures"] is True
+
+    # The same chain from nothing in one go is the same run: demos, weights and trial records.
+    assert main(_argv(tmp_path / "again")) == 0
+    same = diff_runs(out, tmp_path / "again")
+    assert same["same"], same
+    assert {s: sorted(p) for s, p in same["stages"].items()} == {
+        "data": ["dataset"], "train": ["dexgraspvla", "full"], "eval": ["DexGraspVLA", "SpaceDex"]
+    }  # fmt: skip
 
     # Everything complete: the rerun trains nothing, runs no trial, keeps the measured times.
     counters["train"].clear()
