@@ -1,11 +1,13 @@
 """Per-stage throughput of a ``spacedex reproduce`` run, from its DIR/stages.json. Prints JSON.
 
-    python benchmarks/bench_reproduce.py DIR [--baseline REF_DIR]
+    python benchmarks/bench_reproduce.py DIR [--baseline REF]
 
 collect: episodes/min (and attempts), train: samples/s summed over both models, eval: trials/min
 over both methods; wall seconds are summed over the invocations that did work (skips add 0).
 With ``--baseline``, another run's stages beside them and each stage's speed-up over it (its
-wall time over this run's, for the same units: a ratio, not a difference of noisy rates).
+wall time over this run's, for the same units: a ratio, not a difference of noisy rates). REF
+is that run's directory or, since run directories rarely outlive a session, the JSON this
+printed for it (``benchmarks/results/reproduce_*.json``).
 """
 
 from __future__ import annotations
@@ -18,12 +20,18 @@ from pathlib import Path
 from spacedex.reproduce import STAGES_FILE, stage_rates
 
 
-def _rates(directory: str) -> dict | None:
-    path = Path(directory) / STAGES_FILE
-    if not path.is_file():
-        print(f"bench_reproduce: {path} does not exist; run spacedex reproduce first", file=sys.stderr)  # fmt: skip
+def _rates(ref: str) -> dict | None:
+    """A run's stage rates, from its directory or from this benchmark's earlier JSON of it."""
+    path = Path(ref)
+    if path.is_file() and path.suffix == ".json":
+        rates = json.loads(path.read_text())
+        rates = rates.get("run", rates)  # a --baseline printout: its run side
+        rates = {k: v for k, v in rates.items() if isinstance(v, dict)}
+    elif (path / STAGES_FILE).is_file():
+        rates = stage_rates(json.loads((path / STAGES_FILE).read_text()))
+    else:
+        print(f"bench_reproduce: neither {path / STAGES_FILE} nor a benchmark JSON at {path}; run spacedex reproduce first", file=sys.stderr)  # fmt: skip
         return None
-    rates = stage_rates(json.loads(path.read_text()))
     rates["total_wall_s"] = round(sum(r["wall_s"] for r in rates.values()), 1)
     return rates
 
@@ -31,7 +39,9 @@ def _rates(directory: str) -> dict | None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("dir", help="a spacedex reproduce --out directory")
-    p.add_argument("--baseline", default=None, help="a reference run's directory to compare with")
+    p.add_argument(
+        "--baseline", default=None, help="a reference run: its directory or its benchmark JSON"
+    )
     args = p.parse_args(argv)
     run = _rates(args.dir)
     if run is None:
@@ -55,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         }
     print(json.dumps({
         "run": {"dir": args.dir, **run},
-        "baseline": {"dir": args.baseline, **base},
+        "baseline": {"ref": args.baseline, **base},
         "speedup_over_baseline": speedup,
         "total_x": round(base["total_wall_s"] / run["total_wall_s"], 3),
     }, indent=2))  # fmt: skip
