@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from safetensors.torch import save_file
+from safetensors.torch import load_file, save_file
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "data"))
 from data_helpers import episode_meta, synthetic_episode, write_synthetic_dataset  # noqa: E402
@@ -82,7 +82,8 @@ def test_checkpoints_bit_for_bit(tmp_path) -> None:
     assert diff_weights(a, _checkpoint(tmp_path / "b"))["same"]
     d = diff_weights(a, _checkpoint(tmp_path / "c", scale=1.5))
     assert not d["same"] and d["config_same"] and d["tensors_differ"] == 1
-    assert d["first_differing"] == "dit.w" and d["max_abs_diff"] > 0
+    w00 = load_file(str(a / "model.safetensors"))["dit.w"][0, 0].item()
+    assert d["first_differing"] == "dit.w" and d["max_abs_diff"] == pytest.approx(0.5 * abs(w00))
     assert not diff_weights(a, _checkpoint(tmp_path / "e", config={"preset": "paper"}))["same"]
     with pytest.raises(InputError, match="is not a checkpoint"):
         diff_weights(a, tmp_path)
@@ -137,3 +138,42 @@ def test_bad_inputs_are_named(tmp_path, capsys) -> None:
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match="holds no run"):
         diff_runs(run, tmp_path / "empty")
+
+
+def test_a_fingerprint_stands_in_for_its_run(tmp_path, capsys) -> None:
+    a, c = _run(tmp_path / "a"), _run(tmp_path / "c", steps=99)
+    fp = tmp_path / "a.fingerprint.json"
+    assert main([str(a), "--fingerprint", str(fp), "--no-progress"]) == 0
+    assert json.loads(fp.read_text())["format"] == "spacedex-run-fingerprint/1"
+    (tmp_path / "a" / "eval" / "SpaceDex" / "trials.jsonl").unlink()  # the reference is gone
+    # Against the fingerprint, a rerun is judged as against the directory it came from.
+    assert main([str(fp), str(_run(tmp_path / "b")), "--no-progress"]) == 0
+    d = diff_runs(fp, c)
+    assert d["stages"]["data"]["dataset"]["same"] and d["stages"]["train"]["full"]["same"]
+    e = d["stages"]["eval"]["SpaceDex"]
+    assert not d["same"] and e["fields_differ"] == {"steps": 1} and e["successes"] == [1, 1]
+    assert diff_runs(c, fp)["stages"]["eval"]["SpaceDex"]["first_differing"] == "unseen/0"
+    # A checkpoint's fingerprint: which tensors differ, not by how much (its weights are not at hand).
+    ck = tmp_path / "ck.json"
+    assert main([str(_checkpoint(tmp_path / "k1")), "--fingerprint", str(ck)]) == 0
+    w = diff_runs(ck, _checkpoint(tmp_path / "k2", scale=2.0))["stages"]["train"]["k1"]
+    assert w["tensors_differ"] == 1 and w["max_abs_diff"] is None
+    capsys.readouterr()
+    assert main([str(ck), str(_checkpoint(tmp_path / "k3", scale=2.0))]) == 1
+    assert "1 of 2 tensors (first dit.w)\n" in capsys.readouterr().out
+
+
+def test_bad_fingerprints_are_named(tmp_path, capsys) -> None:
+    run = _run(tmp_path / "a")
+    (tmp_path / "x.json").write_text('{"format": "something-else"}')
+    assert main([str(tmp_path / "x.json"), str(run)]) == 2
+    assert "is not a run fingerprint: format 'something-else'" in capsys.readouterr().err
+    (tmp_path / "y.json").write_text("not json")
+    assert main([str(tmp_path / "y.json"), str(run)]) == 2
+    assert "neither a run directory nor a fingerprint" in capsys.readouterr().err
+    assert main([str(run)]) == 2
+    assert "--fingerprint FILE" in capsys.readouterr().err
+    fp = tmp_path / "fp.json"
+    assert main([str(run / "eval" / "SpaceDex"), "--fingerprint", str(fp)]) == 0
+    assert main([str(fp), str(run)]) == 2
+    assert "is an evaluation but" in capsys.readouterr().err
