@@ -115,10 +115,12 @@ def compare_datasets(fa: dict[str, Any], fb: dict[str, Any]) -> dict[str, Any]:
     n = min(na, nb)
     records = [i for i in range(n) if fa["records"][i] != fb["records"][i]]
     lengths = [i for i in range(n) if fa["lengths"][i] != fb["lengths"][i]]
+    changed = set(lengths)  # every key differs where a length does; named there once
+    paired = [i for i in range(n) if i not in changed]
     keys = sorted(set(fa["arrays"]) & set(fb["arrays"]))
     differ = {}
     for k in keys:
-        eps = [i for i in range(n) if i not in lengths and fa["arrays"][k][i] != fb["arrays"][k][i]]
+        eps = [i for i in paired if fa["arrays"][k][i] != fb["arrays"][k][i]]
         if eps:
             differ[k] = {"episodes": len(eps), "first": eps[0]}
     only = sorted(set(fa["arrays"]) ^ set(fb["arrays"]))
@@ -185,7 +187,8 @@ def diff_datasets(a: str | Path, b: str | Path, progress: bool = False) -> dict[
 def diff_weights(a: str | Path, b: str | Path) -> dict[str, Any]:
     """Config and tensors of two checkpoints, with the largest difference where they differ."""
     fa, fb = fingerprint_weights(a), fingerprint_weights(b)
-    return {"a": fa["path"], "b": fb["path"]} | compare_weights(fa, fb) | _max_abs(fa, fb)
+    d = compare_weights(fa, fb)
+    return {"a": fa["path"], "b": fb["path"]} | d | _max_abs(fa, fb, d["differing"])
 
 
 def diff_evaluations(a: str | Path, b: str | Path) -> dict[str, Any]:
@@ -196,11 +199,10 @@ def diff_evaluations(a: str | Path, b: str | Path) -> dict[str, Any]:
     )
 
 
-def _max_abs(fa: dict[str, Any], fb: dict[str, Any]) -> dict[str, Any]:
+def _max_abs(fa: dict[str, Any], fb: dict[str, Any], differ: list[str]) -> dict[str, Any]:
     """The largest |a - b| over the tensors whose digests differ (inf where shapes differ)."""
     from safetensors.torch import load_file
 
-    differ = [n for n in fa["tensors"] if n in fb["tensors"] and fa["tensors"][n] != fb["tensors"][n]]  # fmt: skip
     if not differ:
         return {"max_abs_diff": 0.0}
     ta, tb = load_file(fa["path"]), load_file(fb["path"])
@@ -325,7 +327,7 @@ def diff_runs(
         for n in [n for n in pa if n in pb]:
             d = _COMPARE[stage](pa[n], pb[n])
             if stage == "train" and both_at_hand:
-                d |= _max_abs(pa[n], pb[n])
+                d |= _max_abs(pa[n], pb[n], d["differing"])
             out["stages"][stage][n] = d
         unpaired = {"a": sorted(set(pa) - set(pb)), "b": sorted(set(pb) - set(pa))}
         if unpaired["a"] or unpaired["b"]:
