@@ -6,8 +6,8 @@ collect: episodes/min (and attempts), train: samples/s summed over both models, 
 over both methods; wall seconds are summed over the invocations that did work (skips add 0).
 With ``--baseline``, another run's stages beside them and each stage's speed-up over it (its
 wall time over this run's, for the same units: a ratio, not a difference of noisy rates). REF
-is that run's directory or, since run directories rarely outlive a session, the JSON this
-printed for it (``benchmarks/results/reproduce_*.json``).
+is that run's directory, its stages.json or, since run directories rarely outlive a session,
+the JSON this printed for it (``benchmarks/results/reproduce_*.json``).
 """
 
 from __future__ import annotations
@@ -27,6 +27,11 @@ def _rates(ref: str) -> dict | None:
         rates = json.loads(path.read_text())
         rates = rates.get("run", rates)  # a --baseline printout: its run side
         rates = {k: v for k, v in rates.items() if isinstance(v, dict)}
+        if any("units" in r for r in rates.values()):  # a run's stages.json itself
+            rates = stage_rates(rates)
+        if not rates or not all("wall_s" in r for r in rates.values()):
+            print(f"bench_reproduce: {path} is neither a stages.json nor this benchmark's JSON (stages with wall_s expected)", file=sys.stderr)  # fmt: skip
+            return None
     elif (path / STAGES_FILE).is_file():
         rates = stage_rates(json.loads((path / STAGES_FILE).read_text()))
     else:
