@@ -12,11 +12,35 @@ from pathlib import Path
 from typing import Any
 
 
+def _umask() -> int:
+    """The process umask. os.umask can only read it by setting it, which races with other
+    threads creating files; Linux's /proc reports it without changing it."""
+    with contextlib.suppress(OSError, ValueError):
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _new_file_mode(path: Path) -> int:
+    """What a plain ``open(path, "w")`` would give: the old file's mode when it is replaced,
+    else 0o666 less the umask. mkstemp's 0o600 would hide every output from the user's group
+    (a shared cluster's results directory, a checkpoint a colleague loads)."""
+    try:
+        return path.stat().st_mode & 0o7777
+    except FileNotFoundError:
+        return 0o666 & ~_umask()
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    mode = _new_file_mode(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, mode)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -37,6 +61,7 @@ def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}."))
     try:
+        tmp.chmod(0o777 & ~_umask())  # mkdtemp's 0o700, as for files above
         yield tmp
         old = path.with_name(f".{path.name}.old")
         if old.exists():

@@ -1,0 +1,71 @@
+"""Atomic writes: all or nothing, and the permissions a plain write would give."""
+
+import os
+import stat
+
+import pytest
+
+from spacedex.io import atomic_directory, atomic_write_bytes, atomic_write_json, read_jsonl
+
+
+@pytest.fixture
+def umask_022():
+    old = os.umask(0o022)
+    yield
+    os.umask(old)
+
+
+def _mode(path) -> int:
+    return stat.S_IMODE(os.stat(path).st_mode)
+
+
+def test_a_new_file_gets_the_umask_mode_not_mkstemps_private_one(tmp_path, umask_022):
+    out = atomic_write_json(tmp_path / "a" / "report.json", {"ok": 1})
+    assert _mode(out) == 0o644
+    assert not [p for p in out.parent.iterdir() if p.name != "report.json"]  # no temp left
+
+
+def test_a_replaced_file_keeps_its_mode(tmp_path, umask_022):
+    path = tmp_path / "run.sh"
+    path.write_text("old")
+    path.chmod(0o750)
+    atomic_write_bytes(path, b"new")
+    assert path.read_bytes() == b"new"
+    assert _mode(path) == 0o750
+
+
+def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
+    path = tmp_path / "keep.json"
+    path.write_text("old")
+    with pytest.raises(TypeError):
+        atomic_write_bytes(path, "not bytes")  # type: ignore[arg-type]
+    assert path.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.json"]
+
+
+def test_atomic_directory_gets_the_umask_mode_and_replaces_the_old_one(tmp_path, umask_022):
+    target = tmp_path / "ckpt"
+    target.mkdir()
+    (target / "stale").write_text("x")
+    with atomic_directory(target) as tmp:
+        (tmp / "model.safetensors").write_bytes(b"w")
+    assert _mode(target) == 0o755
+    assert sorted(p.name for p in target.iterdir()) == ["model.safetensors"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt"]
+
+
+def test_atomic_directory_leaves_the_old_one_when_the_block_raises(tmp_path):
+    target = tmp_path / "ckpt"
+    target.mkdir()
+    (target / "good").write_text("x")
+    with pytest.raises(RuntimeError), atomic_directory(target) as tmp:
+        (tmp / "half").write_text("y")
+        raise RuntimeError("killed")
+    assert sorted(p.name for p in target.iterdir()) == ["good"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt"]
+
+
+def test_read_jsonl_skips_a_truncated_last_line(tmp_path):
+    path = tmp_path / "log.jsonl"
+    path.write_text('{"a": 1}\n{"a": 2}\n{"a": ')
+    assert read_jsonl(path) == [{"a": 1}, {"a": 2}]
