@@ -43,3 +43,21 @@ def test_machine_differences_names_the_field_and_each_run():
     assert line == "cpu differs (A: EPYC; B: Xeon)"
     (line,) = machine_differences({"resumed": [a, {**a, "torch": "2.14.0"}]})
     assert line.startswith("torch differs (resumed: 2.13.0, 2.14.0")
+
+
+def test_provenance_tells_cpu_generations_and_kernels_apart():
+    p = provenance()
+    if Path("/proc/cpuinfo").exists() and "vendor_id" in Path("/proc/cpuinfo").read_text():
+        assert re.fullmatch(r"\S+ family \d+ model \d+ stepping \d+", p["cpu_id"])
+    import torch
+
+    assert p["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert p["mink"] and p["daqp"]  # the IK's solver stack shapes the scripted motions
+
+
+def test_a_field_an_older_run_did_not_record_is_not_a_difference():
+    old = {"cpu": "EPYC", "mujoco": "4.1.0", "torch": "2.13.0"}
+    new = {**old, "cpu_id": "AuthenticAMD family 25 model 1 stepping 1", "mink": "1.3.0"}
+    assert machine_differences({"old": [old], "new": [new]}) == []
+    (line,) = machine_differences({"new": [new], "other": [{**new, "cpu_id": "X"}]})
+    assert line.startswith("cpu_id differs (new: AuthenticAMD family 25")

@@ -21,9 +21,12 @@ from typing import Any
 from spacedex.io import append_jsonl, read_jsonl
 
 PROVENANCE_FILE = "provenance.jsonl"
-LIBRARIES = ("mujoco", "torch", "numpy", "diffusers", "transformers", "accelerate")
+# The numerical ones first: mink and daqp solve the scripted motions' IK, scipy the planner's.
+LIBRARIES = (
+    "mujoco", "torch", "numpy", "scipy", "mink", "daqp", "diffusers", "transformers", "accelerate"
+)  # fmt: skip
 # Fields whose difference between two runs makes their trials not strictly comparable.
-MACHINE_FIELDS = ("cpu", "mujoco", "torch")
+MACHINE_FIELDS = ("cpu", "cpu_id", "torch_cpu_capability", "mujoco", "torch", "mink", "daqp")
 
 
 def _git(args: list[str], cwd: Path) -> str | None:
@@ -45,6 +48,36 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def cpu_id() -> str | None:
+    """Vendor, family, model and stepping from /proc/cpuinfo (None elsewhere). Cloud machines
+    often name themselves only "AMD EPYC"; these numbers tell the generations apart."""
+    want = ("vendor_id", "cpu family", "model", "stepping")
+    fields: dict[str, str] = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() in want and key.strip() not in fields:
+                fields[key.strip()] = value.strip()
+            if len(fields) == len(want):
+                break
+    except OSError:
+        return None
+    if "vendor_id" not in fields:
+        return None
+    return "{} family {} model {} stepping {}".format(*(fields.get(k) for k in want))
+
+
+def _torch_cpu_capability() -> str | None:
+    """The vector kernels torch dispatches to here (DEFAULT, AVX2, AVX512): another set sums a
+    matrix product in another order, which is enough to move a marginal trajectory."""
+    try:
+        import torch
+
+        return str(torch.backends.cpu.get_cpu_capability())
+    except (ImportError, AttributeError):
+        return None
 
 
 def _version(name: str) -> str | None:
@@ -70,6 +103,8 @@ def provenance() -> dict[str, Any]:
         "python": sys.version.split()[0],
         **{lib: _version(lib) for lib in LIBRARIES},
         "cpu": cpu_model(),
+        "cpu_id": cpu_id(),
+        "torch_cpu_capability": _torch_cpu_capability(),
         "cpu_count": os.cpu_count(),
         "platform": platform.platform(),
     }
@@ -89,11 +124,15 @@ def read_provenance(out: str | Path) -> list[dict[str, Any]]:
 
 def machine_differences(runs: dict[str, list[dict[str, Any]]]) -> list[str]:
     """One line per MACHINE_FIELDS value that differs across the runs (or within one run's
-    restarts); runs without provenance are left out, as nothing is known of them."""
-    known = {name: recs for name, recs in runs.items() if recs}
+    restarts). A field a run did not record (provenance written before the field existed, or
+    none at all) is left out for that run, as nothing is known of it."""
     lines = []
     for field in MACHINE_FIELDS:
-        seen = {name: sorted({str(r.get(field)) for r in recs}) for name, recs in known.items()}
+        seen = {
+            name: sorted({str(r[field]) for r in recs if r.get(field) is not None})
+            for name, recs in runs.items()
+        }
+        seen = {name: vs for name, vs in seen.items() if vs}
         values = {v for vs in seen.values() for v in vs}
         if len(values) > 1:
             where = "; ".join(f"{name}: {', '.join(vs)}" for name, vs in seen.items())

@@ -368,8 +368,14 @@ def _provenance_lines(starts: Sequence[dict]) -> list[str]:
     code = f"commit `{last['commit'][:10]}`" if last.get("commit") else "no git checkout"
     if last.get("dirty"):
         code += " with uncommitted changes"
+    # The family/model numbers and torch's kernels (recorded since 2026-12-22) tell apart two
+    # machines of one marketing name, which can round differently.
+    detail = ", ".join(
+        str(v) for v in (last.get("cpu_id"), last.get("torch_cpu_capability")) if v is not None
+    )
+    cpu = f"{last.get('cpu')} [{detail}]" if detail else f"{last.get('cpu')}"
     line = (
-        f"- ran on: {last.get('cpu')} ({last.get('cpu_count')} cores), spacedex "
+        f"- ran on: {cpu} ({last.get('cpu_count')} cores), spacedex "
         f"{last.get('spacedex')} ({code}), MuJoCo {last.get('mujoco')}, torch {last.get('torch')}"
     )
     if len(starts) > 1:
