@@ -177,3 +177,24 @@ def test_bad_fingerprints_are_named(tmp_path, capsys) -> None:
     assert main([str(run / "eval" / "SpaceDex"), "--fingerprint", str(fp)]) == 0
     assert main([str(fp), str(run)]) == 2
     assert "is an evaluation but" in capsys.readouterr().err
+
+
+def test_the_machines_each_side_ran_on_are_named_and_kept_in_fingerprints(tmp_path, capsys) -> None:
+    zen3 = {"cpu": "AMD EPYC", "cpu_id": "AuthenticAMD family 25 model 1 stepping 1", "torch": "2.13.0"}  # fmt: skip
+    zen4 = {**zen3, "cpu_id": "AuthenticAMD family 25 model 17 stepping 1", "host": "ignored"}
+    a = _evaluation(tmp_path / "a", [_record(0), _record(1)])
+    b = _evaluation(tmp_path / "b", [_record(0), _record(1, steps=101)])
+    (a / "provenance.jsonl").write_text(json.dumps(zen3) + "\n")
+    (b / "provenance.jsonl").write_text(json.dumps(zen4) + "\n")
+    fp = tmp_path / "a.json"
+    assert main([str(a), "--fingerprint", str(fp)]) == 0
+    assert json.loads(fp.read_text())["stages"]["eval"]["a"]["ran_on"] == [zen3]
+    capsys.readouterr()
+    assert main([str(fp), str(b)]) == 1
+    out = capsys.readouterr().out
+    assert "made on other machines: cpu_id differs (A: AuthenticAMD family 25 model 1 stepping 1; B: AuthenticAMD family 25 model 17" in out  # fmt: skip
+    # The same machine, or a side that recorded nothing (an older fingerprint): nothing is said.
+    (b / "provenance.jsonl").write_text(json.dumps(zen3) + "\n")
+    assert diff_runs(fp, b)["stages"]["eval"]["a"]["machine_differences"] == []
+    (b / "provenance.jsonl").unlink()
+    assert diff_runs(a, b)["stages"]["eval"]["a"]["machine_differences"] == []

@@ -23,8 +23,10 @@ eval   each method's trial records (``eval/<method>/trials.jsonl``) by trial id,
 
 Both sides are reduced to the same digests (blake2b of each array's dtype, shape and bytes, of
 each tensor, of each record field) and the digests compared, so a directory and a fingerprint
-compare exactly as two directories do. Exit status as ``diff``'s: 0 when every stage both hold
-is the same, 1 when one differs, 2 on bad input.
+compare exactly as two directories do. Each part also keeps the machine fields of its
+``provenance.jsonl``, and a part made on machines (or library versions) that differ says so
+under its line. Exit status as ``diff``'s: 0 when every stage both hold is the same, 1 when one
+differs, 2 on bad input.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from typing import Any
 
 from spacedex.errors import InputError, run_job
 from spacedex.io import atomic_write_json, atomic_write_text, read_jsonl
+from spacedex.provenance import machine_differences
 
 STAGES = ("data", "train", "eval")
 WEIGHTS = "model.safetensors"
@@ -60,6 +63,18 @@ def _json_digest(value: Any) -> str:
 
 
 # -- digests of one part ----------------------------------------------------------------------
+def _ran_on(d: Path) -> list[dict[str, Any]]:
+    """The machine fields of each start that wrote the part (its provenance.jsonl; a
+    ``latest/`` checkpoint's is its training run's), so that a difference in the data can be
+    read beside a difference in where it was made. Empty where none was recorded."""
+    from spacedex.provenance import MACHINE_FIELDS, read_provenance
+
+    for where in (d, d.parent) if d.name == "latest" else (d,):
+        if starts := read_provenance(where):
+            return [{k: r[k] for k in MACHINE_FIELDS if r.get(k) is not None} for r in starts]
+    return []
+
+
 def fingerprint_dataset(d: str | Path, progress: bool = False) -> dict[str, Any]:
     """Per episode: its length, its record's digest and each array's digest."""
     from tqdm.auto import tqdm
@@ -75,7 +90,13 @@ def fingerprint_dataset(d: str | Path, progress: bool = False) -> dict[str, Any]
         records.append(_json_digest(r.episodes[i]))
         for k, a in r.episode(i, tuple(keys)).items():
             arrays[k].append(_digest(str(a.dtype).encode(), str(a.shape).encode(), a.tobytes()))
-    return {"image_size": r.image_size, "lengths": lengths, "records": records, "arrays": arrays}
+    return {
+        "image_size": r.image_size,
+        "lengths": lengths,
+        "records": records,
+        "arrays": arrays,
+        "ran_on": _ran_on(Path(d)),
+    }
 
 
 def fingerprint_weights(d: str | Path) -> dict[str, Any]:
@@ -88,7 +109,8 @@ def fingerprint_weights(d: str | Path) -> dict[str, Any]:
     for name, t in sorted(load_file(f).items()):
         raw = t.contiguous().reshape(-1).view(torch.uint8).numpy().tobytes()
         tensors[name] = _digest(str(t.dtype).encode(), str(tuple(t.shape)).encode(), raw)
-    return {"path": str(f), "config": json.loads((f.parent / "config.json").read_text()), "tensors": tensors}  # fmt: skip
+    config = json.loads((f.parent / "config.json").read_text())
+    return {"path": str(f), "config": config, "tensors": tensors, "ran_on": _ran_on(Path(d))}
 
 
 def fingerprint_evaluation(d: str | Path) -> dict[str, Any]:
@@ -101,7 +123,7 @@ def fingerprint_evaluation(d: str | Path) -> dict[str, Any]:
         kept.pop("method", None)  # a label the user chose
         trials[t] = {k: _json_digest(v)[:8] for k, v in sorted(kept.items())}
         success[t] = bool(r.get("success"))
-    return {"trials": trials, "success": success}
+    return {"trials": trials, "success": success, "ran_on": _ran_on(Path(d))}
 
 
 # -- comparisons of two parts' digests ------------------------------------------------------------
@@ -328,6 +350,9 @@ def diff_runs(
             d = _COMPARE[stage](pa[n], pb[n])
             if stage == "train" and both_at_hand:
                 d |= _max_abs(pa[n], pb[n], d["differing"])
+            # Fingerprints written before 2026-12-22 hold no ran_on: nothing is said of them.
+            sides = {"A": pa[n].get("ran_on") or [], "B": pb[n].get("ran_on") or []}
+            d["machine_differences"] = machine_differences(sides)
             out["stages"][stage][n] = d
         unpaired = {"a": sorted(set(pa) - set(pb)), "b": sorted(set(pb) - set(pa))}
         if unpaired["a"] or unpaired["b"]:
@@ -345,6 +370,10 @@ def render(result: dict[str, Any]) -> str:
     for stage, parts in result["stages"].items():
         for name, d in parts.items():
             lines.append(f"{stage:5s}  {name}: {_summary(stage, d)}")
+            if d.get("machine_differences"):
+                lines.append(
+                    f"{'':5s}    made on other machines: {'; '.join(d['machine_differences'])}"
+                )
     for stage, sides in result["unpaired"].items():
         for side, names in sides.items():
             if names:
