@@ -21,7 +21,7 @@ from typing import Any
 from spacedex.io import append_jsonl, read_jsonl
 
 PROVENANCE_FILE = "provenance.jsonl"
-# The numerical ones first: mink and daqp solve the scripted motions' IK, scipy the planner's.
+# The numerical ones first: mink and daqp solve the IK, scipy interpolates the scripted paths.
 LIBRARIES = (
     "mujoco", "torch", "numpy", "scipy", "mink", "daqp", "diffusers", "transformers", "accelerate"
 )  # fmt: skip
