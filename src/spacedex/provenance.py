@@ -39,34 +39,34 @@ def _git(args: list[str], cwd: Path) -> str | None:
     return done.stdout.strip()
 
 
+def _first_cpu() -> dict[str, str]:
+    """The first processor's fields in /proc/cpuinfo ("model name", "cpu family", ...); empty
+    where there is no such file (not Linux)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return {}
+    fields: dict[str, str] = {}
+    for line in text.split("\n\n", 1)[0].splitlines():
+        key, _, value = line.partition(":")
+        fields[key.strip()] = value.strip()
+    return fields
+
+
 def cpu_model() -> str:
     """The CPU's marketing name (Linux /proc/cpuinfo; elsewhere what platform reports)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    return _first_cpu().get("model name") or platform.processor() or platform.machine()
 
 
 def cpu_id() -> str | None:
     """Vendor, family, model and stepping from /proc/cpuinfo (None elsewhere). Cloud machines
     often name themselves only "AMD EPYC"; these numbers tell the generations apart."""
-    want = ("vendor_id", "cpu family", "model", "stepping")
-    fields: dict[str, str] = {}
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            if key.strip() in want and key.strip() not in fields:
-                fields[key.strip()] = value.strip()
-            if len(fields) == len(want):
-                break
-    except OSError:
+    cpu = _first_cpu()
+    if "vendor_id" not in cpu:
         return None
-    if "vendor_id" not in fields:
-        return None
-    return "{} family {} model {} stepping {}".format(*(fields.get(k) for k in want))
+    return "{} family {} model {} stepping {}".format(
+        *(cpu.get(k) for k in ("vendor_id", "cpu family", "model", "stepping"))
+    )
 
 
 def _torch_cpu_capability() -> str | None:

@@ -42,7 +42,7 @@ from typing import Any
 
 from spacedex.errors import InputError, run_job
 from spacedex.io import atomic_write_json, atomic_write_text, read_jsonl
-from spacedex.provenance import machine_differences
+from spacedex.provenance import MACHINE_FIELDS, machine_differences, read_provenance
 
 STAGES = ("data", "train", "eval")
 WEIGHTS = "model.safetensors"
@@ -67,8 +67,6 @@ def _ran_on(d: Path) -> list[dict[str, Any]]:
     """The machine fields of each start that wrote the part (its provenance.jsonl; a
     ``latest/`` checkpoint's is its training run's), so that a difference in the data can be
     read beside a difference in where it was made. Empty where none was recorded."""
-    from spacedex.provenance import MACHINE_FIELDS, read_provenance
-
     for where in (d, d.parent) if d.name == "latest" else (d,):
         if starts := read_provenance(where):
             return [{k: r[k] for k in MACHINE_FIELDS if r.get(k) is not None} for r in starts]

@@ -373,7 +373,7 @@ def _provenance_lines(starts: Sequence[dict]) -> list[str]:
     detail = ", ".join(
         str(v) for v in (last.get("cpu_id"), last.get("torch_cpu_capability")) if v is not None
     )
-    cpu = f"{last.get('cpu')} [{detail}]" if detail else f"{last.get('cpu')}"
+    cpu = f"{last.get('cpu')} [{detail}]" if detail else str(last.get("cpu"))
     line = (
         f"- ran on: {cpu} ({last.get('cpu_count')} cores), spacedex "
         f"{last.get('spacedex')} ({code}), MuJoCo {last.get('mujoco')}, torch {last.get('torch')}"
