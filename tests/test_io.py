@@ -5,6 +5,7 @@ import stat
 
 import pytest
 
+from spacedex.errors import InputError
 from spacedex.io import atomic_directory, atomic_write_bytes, atomic_write_json, read_jsonl
 
 
@@ -46,8 +47,8 @@ def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
 def test_atomic_directory_gets_the_umask_mode_and_replaces_the_old_one(tmp_path, umask_022):
     target = tmp_path / "ckpt"
     target.mkdir()
-    (target / "stale").write_text("x")
-    with atomic_directory(target) as tmp:
+    (target / "config.json").write_text("x")
+    with atomic_directory(target, owned={"config.json", "model.safetensors"}) as tmp:
         (tmp / "model.safetensors").write_bytes(b"w")
     assert _mode(target) == 0o755
     assert sorted(p.name for p in target.iterdir()) == ["model.safetensors"]
@@ -58,7 +59,7 @@ def test_atomic_directory_leaves_the_old_one_when_the_block_raises(tmp_path):
     target = tmp_path / "ckpt"
     target.mkdir()
     (target / "good").write_text("x")
-    with pytest.raises(RuntimeError), atomic_directory(target) as tmp:
+    with pytest.raises(RuntimeError), atomic_directory(target, owned={"good", "half"}) as tmp:
         (tmp / "half").write_text("y")
         raise RuntimeError("killed")
     assert sorted(p.name for p in target.iterdir()) == ["good"]
@@ -69,3 +70,38 @@ def test_read_jsonl_skips_a_truncated_last_line(tmp_path):
     path = tmp_path / "log.jsonl"
     path.write_text('{"a": 1}\n{"a": 2}\n{"a": ')
     assert read_jsonl(path) == [{"a": 1}, {"a": 2}]
+
+
+@pytest.mark.parametrize("content", ["user_notes.txt", "train_log.jsonl"])
+def test_atomic_directory_refuses_a_directory_holding_files_it_does_not_write(tmp_path, content):
+    target = tmp_path / "run"
+    target.mkdir()
+    (target / content).write_text("precious")
+    with (
+        pytest.raises(InputError, match=f"did not write \\({content}\\)"),
+        atomic_directory(target, owned={"config.json", "model.safetensors"}) as tmp,
+    ):
+        (tmp / "config.json").write_text("{}")
+    assert (target / content).read_text() == "precious"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_atomic_directory_refuses_a_file_and_a_file_added_during_the_block(tmp_path):
+    file = tmp_path / "out"
+    file.write_text("a file")
+    with (
+        pytest.raises(InputError, match="is an existing file"),
+        atomic_directory(file, owned={"config.json"}),
+    ):
+        pass
+    assert file.read_text() == "a file"
+    target = tmp_path / "ckpt"
+    target.mkdir()
+    with (
+        pytest.raises(InputError, match="notes"),
+        atomic_directory(target, owned={"config.json"}) as tmp,
+    ):
+        (tmp / "config.json").write_text("{}")
+        (target / "notes").write_text("written meanwhile")
+    assert (target / "notes").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt", "out"]

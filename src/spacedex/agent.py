@@ -153,6 +153,8 @@ class AgentConfig(Config):
 
     def validate(self) -> None:
         check_range("n_action_steps", self.n_action_steps, 0)
+        check_range("policy_seed", self.policy_seed, 0)
+        check_range("aside_pullout_x", self.aside_pullout_x, 0.0)
         check_range("remove_max_steps", self.remove_max_steps, 1)
         check_range("contact_force_n", self.contact_force_n, 0.0)
         check_range("hold_min_fingers", self.hold_min_fingers, 1, 5)

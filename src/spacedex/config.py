@@ -9,6 +9,7 @@ presets here through :func:`register_preset`.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from collections.abc import Callable, Iterable
@@ -111,8 +112,12 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
             except ConfigError as e:
                 raise ConfigError(f"{e} or None") from None
         return value  # wider unions are left to the config's own validate()
-    if tp is float and isinstance(value, int) and not isinstance(value, bool):
+    if tp in (int, float) and isinstance(value, bool):  # bool is an int subclass
+        raise ConfigError(f"{where}={value!r} has type bool; expected {tp.__name__}")
+    if tp is float and isinstance(value, int):
         return float(value)
+    if tp is float and isinstance(value, float) and math.isnan(value):
+        raise ConfigError(f"{where}=nan; expected a number")
     if tp in (int, float, str, bool) and not isinstance(value, tp):
         raise ConfigError(
             f"{where}={value!r} has type {type(value).__name__}; expected {tp.__name__}"

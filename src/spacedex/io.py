@@ -7,7 +7,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -53,23 +53,34 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
+def atomic_directory(path: str | os.PathLike, owned: Collection[str]) -> Iterator[Path]:
     """Yield an empty temporary directory beside ``path``; when the block finishes it replaces
-    ``path`` (an existing one is swapped out, then removed). If the block raises, the temporary
-    directory is removed and ``path`` is left as it was."""
+    ``path``. If the block raises, the temporary directory is removed and ``path`` is left as it
+    was.
+
+    ``owned`` names every file the caller writes. An existing ``path`` is replaced only when it
+    holds nothing else (checked before the block and again before the swap), so a directory of
+    the user's, a training run or a parent folder is refused, never removed.
+    """
+    from spacedex.outputs import check_replaceable, check_writable
+
     path = Path(path)
+    check_replaceable(path, owned)
+    check_writable(path.parent, str(path))
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}."))
     try:
         tmp.chmod(0o777 & ~_umask())  # mkdtemp's 0o700, as for files above
         yield tmp
-        old = path.with_name(f".{path.name}.old")
-        if old.exists():
-            shutil.rmtree(old)
+        check_replaceable(path, owned)
+        old = None
         if path.exists():
+            # A fresh name: a leftover of an earlier swap is never the one removed.
+            old = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.old."))
             os.replace(path, old)
         os.replace(tmp, path)
-        shutil.rmtree(old, ignore_errors=True)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

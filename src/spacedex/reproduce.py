@@ -36,6 +36,7 @@ from typing import Any
 
 from spacedex.errors import InputError, SpaceDexError, run_job
 from spacedex.io import atomic_write_json, atomic_write_text, read_jsonl
+from spacedex.workers import check_workers
 
 STAGES = ("collect", "train", "eval", "report")
 STAGES_FILE = "stages.json"
@@ -218,8 +219,8 @@ def _check_args(a: argparse.Namespace) -> None:
     demo_overrides(a.entry_rise, a.expert_set, a.collect_sim_set)
     if a.collect_max_steps < 1 or a.eval_max_steps < 1:
         raise InputError("--collect-max-steps and --eval-max-steps must be positive integers")
-    if a.train_workers < 1:
-        raise InputError(f"--train-workers {a.train_workers}: expected a positive integer")
+    for flag in ("collect_workers", "train_workers", "workers"):
+        check_workers(getattr(a, flag), "--" + flag.replace("_", "-"))
 
 
 class Reproduction:

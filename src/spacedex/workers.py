@@ -17,6 +17,31 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
+from spacedex.errors import InputError
+
+# More simulator processes than this many per core only thrash: each one holds a MuJoCo world
+# and a policy, and they share the cores (a typo such as --workers 9999 would fork that many).
+WORKERS_PER_CORE = 4
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (its affinity mask, as a container or ``taskset`` sets)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def check_workers(n: int, flag: str = "--workers") -> int:
+    """``n`` if it is a sane process count for this machine, else an InputError naming it."""
+    cap = WORKERS_PER_CORE * usable_cores()
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= cap:
+        raise InputError(
+            f"{flag} {n!r}: expected an integer from 1 to {cap} ({WORKERS_PER_CORE} per core on "
+            f"this machine's {usable_cores()} cores)"
+        )
+    return n
+
 
 def exit_with_parent(parent: int, poll_s: float = 2.0) -> threading.Thread:
     """Exit this process once ``parent`` is no longer its parent (a daemon thread polls)."""
@@ -52,6 +77,7 @@ def spawn_executor(
     poll_s: float = 2.0,
 ) -> ProcessPoolExecutor:
     """A ``ProcessPoolExecutor`` of ``workers`` spawned processes (``initializer`` runs in each)."""
+    check_workers(workers, "workers")
     return ProcessPoolExecutor(
         max_workers=workers,
         mp_context=multiprocessing.get_context("spawn"),
@@ -62,6 +88,7 @@ def spawn_executor(
 
 def spawn_pool(workers: int, poll_s: float = 2.0) -> multiprocessing.pool.Pool:
     """A ``multiprocessing`` pool of ``workers`` spawned processes (``terminate`` kills them)."""
+    check_workers(workers, "workers")
     return multiprocessing.get_context("spawn").Pool(
         workers, initializer=_start_worker, initargs=_initargs(None, (), poll_s)
     )

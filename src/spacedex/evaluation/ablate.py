@@ -54,7 +54,7 @@ from pathlib import Path
 from typing import Any
 
 from spacedex.errors import InputError
-from spacedex.workers import spawn_executor
+from spacedex.workers import check_workers, spawn_executor
 
 # key -> (name in the tables, ablation suffix of the policy preset or "" for the full model,
 #         the paper's success rate in %: Table IV, DexGraspVLA from Table II)
@@ -555,8 +555,7 @@ def ablate_main(argv: Sequence[str]) -> int:
     from spacedex.config import parse_overrides
 
     args = build_parser().parse_args(list(argv))
-    if args.train_workers < 1:
-        raise InputError(f"--train-workers {args.train_workers}: expected a positive integer")
+    check_workers(args.train_workers, "--train-workers")
     base = base_eval_config(args)
     overrides = parse_overrides(args.train_set)
     keys = parse_variants(args.variants)

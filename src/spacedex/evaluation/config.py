@@ -11,6 +11,7 @@ from typing import Any
 
 from spacedex.agent import AgentConfig
 from spacedex.config import Config, check, check_range
+from spacedex.workers import check_workers
 
 STEPS_PER_BLOCKER = 150
 
@@ -41,7 +42,7 @@ class EvalConfig(Config):
         check_range("image_size", self.image_size, 16, 2048)
         check_range("max_steps", self.max_steps, 1)
         check_range("steps_per_blocker", self.steps_per_blocker, 0)
-        check_range("workers", self.workers, 1, 256)
+        check_workers(self.workers, "workers")
         check_range("torch_threads", self.torch_threads, 0)
         check_range("videos", self.videos, 0)
         check(self.trials is None or self.trials >= 1, f"trials={self.trials} must be >= 1")

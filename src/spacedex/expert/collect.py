@@ -60,7 +60,7 @@ from spacedex.config import parse_overrides
 from spacedex.errors import ConfigError, InputError, run_job
 from spacedex.io import append_jsonl, pin_settings, read_jsonl
 from spacedex.provenance import log_provenance
-from spacedex.workers import spawn_pool
+from spacedex.workers import check_workers, spawn_pool
 
 LOG_NAME = "collection_log.jsonl"
 CONFIG_NAME = "collect_config.json"
@@ -186,8 +186,7 @@ def parse_args(argv: list[str]) -> tuple[CollectConfig, bool]:
     check_demo_mix(a)
     if not 16 <= a.resolution <= 2048:
         raise InputError(f"--resolution {a.resolution}: expected 16..2048 pixels")
-    if a.workers < 1:
-        raise InputError(f"--workers {a.workers}: expected at least 1")
+    check_workers(a.workers)
     if a.max_steps < 1:
         raise InputError(f"--max-steps {a.max_steps}: expected a positive integer")
     if not 0.0 <= a.action_noise <= 0.2:

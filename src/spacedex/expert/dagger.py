@@ -46,7 +46,7 @@ from spacedex.expert.collect import (
 )
 from spacedex.expert.collect import read_settings as read_collect_settings
 from spacedex.io import append_jsonl, pin_settings, read_jsonl
-from spacedex.workers import spawn_pool
+from spacedex.workers import check_workers, spawn_pool
 
 LOG_NAME = "dagger_log.jsonl"
 CONFIG_NAME = "dagger_config.json"
@@ -340,7 +340,8 @@ def parse_args(argv: list[str]) -> tuple[DaggerConfig, bool]:
         raise InputError(f"--back {a.back!r}: expected step counts >= 1")
     if a.split not in SPLITS:
         raise InputError(f"--split {a.split!r}: expected one of {list(SPLITS)}")
-    for name in ("policy_steps", "expert_steps", "workers"):
+    check_workers(a.workers)
+    for name in ("policy_steps", "expert_steps"):
         if getattr(a, name) < 1:
             raise InputError(f"--{name.replace('_', '-')} {getattr(a, name)}: expected >= 1")
     if not 16 <= a.resolution <= 2048:

@@ -135,7 +135,10 @@ class PolicyConfig(Config):
             self.n_arm + self.n_hand == self.action_dim,
             f"n_arm + n_hand = {self.n_arm + self.n_hand} must equal action_dim={self.action_dim}",
         )
-        check_range("n_head_views", self.n_head_views, 1)
+        for f in ("n_head_views", "image_size", "vision_width", "d_model"):
+            check_range(f, getattr(self, f), 1)
+        for f in ("vision_mlp_ratio", "dit_mlp_ratio"):
+            check_range(f, getattr(self, f), 1)
         check_range("n_obs_steps", self.n_obs_steps, 1, 16)
         check_range("n_action_steps", self.n_action_steps, 1, self.horizon)
         check_range("patch_size", self.patch_size, 1)

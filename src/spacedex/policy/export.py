@@ -29,6 +29,7 @@ from spacedex.io import atomic_directory
 
 DTYPES = {"float16": torch.float16, "bfloat16": torch.bfloat16, "float32": torch.float32}
 KEEP_FLOAT32 = ("normalizer.",)  # prefixes of tensors that are never down-cast
+CARD_NAME = "README.md"
 
 
 def export_checkpoint(
@@ -60,12 +61,12 @@ def export_checkpoint(
         for k, v in policy.state_dict().items()
     }
     out = Path(out)
-    with atomic_directory(out) as tmp:
+    with atomic_directory(out, owned={CONFIG_NAME, WEIGHTS_NAME, CARD_NAME, AGENT_SETTINGS}) as tmp:
         shutil.copy2(path / CONFIG_NAME, tmp / CONFIG_NAME)
         meta = {"format": "pt", "type": POLICY_TYPE, "dtype": dtype}
         save_file({k: v.contiguous() for k, v in state.items()}, tmp / WEIGHTS_NAME, meta)
         if card is not None:
-            (tmp / "README.md").write_text(card)
+            (tmp / CARD_NAME).write_text(card)
         if settings:
             (tmp / AGENT_SETTINGS).write_text(json.dumps(settings, indent=2, sort_keys=True) + "\n")
     # Round trip: the exported file must load into the same config and keep every tensor.

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from diffusers import DDIMScheduler
+from safetensors import SafetensorError
 from safetensors.torch import load_model, save_model
 from torch import nn
 
@@ -245,7 +246,7 @@ class SpaceDexPolicy(nn.Module):
         """Write config.json + model.safetensors (normaliser included) atomically to ``directory``."""
         directory = Path(directory)
         # An interrupted save leaves the old directory intact.
-        with atomic_directory(directory) as tmp:
+        with atomic_directory(directory, owned={CONFIG_NAME, WEIGHTS_NAME}) as tmp:
             atomic_write_json(
                 tmp / CONFIG_NAME, {"type": POLICY_TYPE, "config": self.cfg.to_dict()}
             )
@@ -272,16 +273,29 @@ class SpaceDexPolicy(nn.Module):
             raise InputError(
                 f"{directory} is not a policy checkpoint: expected {CONFIG_NAME} and {WEIGHTS_NAME}"
             )
-        meta = json.loads(cfg_path.read_text())
+        try:
+            meta = json.loads(cfg_path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise InputError(
+                f"{cfg_path} cannot be read as JSON ({e}); the checkpoint is damaged"
+            ) from None
+        if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
+            raise InputError(f"{cfg_path} holds no policy config ({{'type', 'config'}} expected)")
         if meta.get("type") != POLICY_TYPE:
             raise InputError(f"{cfg_path} has type {meta.get('type')!r}; expected {POLICY_TYPE!r}")
         cfg = saved_config(meta["config"])
         if overrides:
             cfg = cfg.override(**overrides)
         policy = cls(cfg, load_pretrained=False)
-        missing, unexpected = load_model(
-            policy, str(w_path), strict=False, device=str(map_location)
-        )
+        try:
+            missing, unexpected = load_model(
+                policy, str(w_path), strict=False, device=str(map_location)
+            )
+        except (OSError, SafetensorError) as e:
+            # A truncated or overwritten file: safetensors reads its header length first.
+            raise InputError(
+                f"{w_path} cannot be read ({e}); the checkpoint is truncated or damaged"
+            ) from None
         if missing or unexpected:
             raise InputError(
                 f"{w_path} does not match the config: missing {sorted(missing)[:8]}, "

@@ -57,6 +57,8 @@ class SimConfig(Config):
 
     def validate(self) -> None:
         check_range("physics_dt", self.physics_dt, 1e-4, 0.002)
+        for f in ("flex_impratio", "collision_force_n", "crush_threshold"):
+            check_range(f, getattr(self, f), 1e-9)
         check_range("control_hz", self.control_hz, 1.0, 1.0 / self.physics_dt)
         ratio = 1.0 / (self.control_hz * self.physics_dt)
         check(

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import string
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -137,6 +137,15 @@ class TieredShelfGraspEnv(gym.Env):
     # -- Gymnasium API ---------------------------------------------------------------------
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None and (
+            isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0
+        ):
+            raise InputError(f"seed={seed!r}; expected None or an int >= 0")
+        if options is not None and not isinstance(options, Mapping):
+            raise InputError(
+                f"options={options!r} has type {type(options).__name__}; expected a dict such as "
+                f"{{'layer': 1}} (valid keys: {list(RESET_OPTIONS)})"
+            )
         super().reset(seed=seed)
         options = dict(options or {})
         unknown = sorted(set(options) - set(RESET_OPTIONS))
@@ -152,6 +161,12 @@ class TieredShelfGraspEnv(gym.Env):
             if split not in SPLITS:
                 raise InputError(f"split={split!r} is not valid; expected one of {list(SPLITS)}")
             scene_seed = options.get("scene_seed")
+            for key in ("scene_seed", "layer"):
+                v = options.get(key)
+                if v is not None and (isinstance(v, bool) or not isinstance(v, int | np.integer)):
+                    raise InputError(
+                        f"options[{key!r}]={v!r} has type {type(v).__name__}; expected an int"
+                    )
             if scene_seed is None:
                 scene_seed = seed if seed is not None else int(self.np_random.integers(2**31 - 1))
             scene = sample_scene(
@@ -171,7 +186,12 @@ class TieredShelfGraspEnv(gym.Env):
         return obs, info
 
     def step(self, action):
-        a = np.asarray(action, dtype=np.float64)
+        raw = np.asarray(action)
+        if raw.dtype.kind not in "iuf":  # complex, bool, str, object: never a joint target
+            raise InputError(
+                f"action has dtype {raw.dtype}; expected real numbers (float32 joint targets)"
+            )
+        a = raw.astype(np.float64)
         if a.shape != (len(JOINTS),):
             raise InputError(
                 f"action must have shape ({len(JOINTS)},) (7 arm + 15 hand joint targets), got {a.shape}"
