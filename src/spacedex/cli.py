@@ -11,7 +11,7 @@ import importlib
 import json
 import sys
 
-from spacedex.errors import SpaceDexError
+from spacedex.errors import InputError, SpaceDexError, describe_os_error
 
 # Sub-commands whose argument parsing lives in their own module: name -> (module, help).
 _DELEGATED = {
@@ -83,9 +83,14 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
+    from spacedex.outputs import claim_directory
     from spacedex.sim.inspect import render_scene
 
-    summary = render_scene(args.seed, args.out, split=args.split, cfg=_sim_config(args))
+    if args.seed < 0:
+        raise InputError(f"--seed {args.seed}: expected a scene seed >= 0")
+    cfg = _sim_config(args)
+    claim_directory(args.out, "render", legacy=("contact_sheet.png",))
+    summary = render_scene(args.seed, args.out, split=args.split, cfg=cfg)
     print(
         f"wrote {len(summary['files'])} images to {args.out} (contact sheet: {args.out}/contact_sheet.png)"
     )
@@ -96,6 +101,10 @@ def _cmd_render(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from spacedex import demo
 
+    if args.seed is not None and args.seed < 0:
+        raise InputError(f"--seed {args.seed}: expected a scene seed >= 0")
+    if args.trial is not None and args.trial < 0:
+        raise InputError(f"--trial {args.trial}: expected a trial index >= 0")
     if args.scripted_reach:
         summary = demo.run_scripted_reach(
             args.out,
@@ -191,6 +200,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except SpaceDexError as e:
         print(f"spacedex: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # a full disk, a read-only mount, a path that is a file
+        print(f"spacedex: error: {describe_os_error(e)}", file=sys.stderr)
         return 2
 
 

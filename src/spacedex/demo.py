@@ -21,6 +21,7 @@ import numpy as np
 from tqdm import tqdm
 
 from spacedex.io import atomic_write_bytes, atomic_write_json
+from spacedex.outputs import claim_directory
 from spacedex.sim.config import SimConfig
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "spacedex-cpu"
@@ -75,7 +76,7 @@ def run_scripted_reach(
     from spacedex.sim.env import TieredShelfGraspEnv
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    claim_directory(out, "demo", legacy=("summary.json",))
     cfg = cfg or SimConfig()
     env = TieredShelfGraspEnv(cfg, render_mode="rgb_array")
     t0 = time.perf_counter()
@@ -154,7 +155,7 @@ def run_agent_demo(
     # The checkpoint's agent settings (agent.json), then the caller's.
     settings = {**agent_settings(name), **(agent_overrides or {})}
     agent_cfg = AgentConfig(planner="sim").override(**settings)
-    out.mkdir(parents=True, exist_ok=True)
+    claim_directory(out, "demo", legacy=("summary.json",))
     t0 = time.perf_counter()
     cfg = demo_sim_config(cfg)
     env = TieredShelfGraspEnv(cfg, render_mode="rgb_array" if video else None, lazy_images=True)
@@ -244,6 +245,7 @@ def run_demo_seeds(
         raise InputError("--policy-seeds is empty; expected at least one seed")
     out = Path(out)
     sim = demo_sim_config(cfg).to_dict()
+    claim_directory(out, "demo", legacy=("seeds.json",))
     summaries: dict[int, dict[str, Any]] = {}
     t0 = time.perf_counter()
     for i, k in enumerate(tqdm(policy_seeds, desc="demo seeds", disable=not progress)):

@@ -19,6 +19,13 @@ class InputError(SpaceDexError, ValueError):
     """An argument passed at runtime (action, option, file) is invalid."""
 
 
+def describe_os_error(e: OSError) -> str:
+    """One line for a failed file operation: what failed, on which path."""
+    what = e.strerror or type(e).__name__
+    paths = [str(p) for p in (e.filename, e.filename2) if p is not None]
+    return f"{what}: {' -> '.join(paths)}" if paths else f"{what} ({e})"
+
+
 def run_job(
     prog: str, work: Callable[[], Any], interrupted: str = "re-run the same command to resume"
 ) -> tuple[int, Any]:
@@ -28,6 +35,9 @@ def run_job(
         return 0, work()
     except SpaceDexError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2, None
+    except OSError as e:
+        print(f"{prog}: error: {describe_os_error(e)}", file=sys.stderr)
         return 2, None
     except KeyboardInterrupt:
         print(f"{prog}: interrupted; {interrupted}", file=sys.stderr)

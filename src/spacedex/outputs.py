@@ -16,7 +16,7 @@ import fcntl
 import json
 import os
 import tempfile
-from collections.abc import Collection, Iterator
+from collections.abc import Callable, Collection, Iterator
 from pathlib import Path
 
 from spacedex.errors import InputError
@@ -153,3 +153,19 @@ def check_replaceable(path: str | os.PathLike, names: Collection[str]) -> None:
             f"{path} exists and holds files this command did not write ({shown}); refusing to "
             "replace it (give a new or empty directory)"
         )
+
+
+def check_output_file(path: str | os.PathLike, what: str, ours: Callable[[Path], bool]) -> Path:
+    """Refuse ``path`` as a command's output file when it is a directory, an existing file that
+    ``ours`` does not recognise as this command's own kind (replacing that would lose it), or a
+    place that cannot be written."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{what} {path} is a directory; expected a file path")
+    if path.exists() and not ours(path):
+        raise InputError(
+            f"{what} {path} is an existing file this command did not write; refusing to "
+            "replace it (give a new path)"
+        )
+    check_writable(path.parent, f"{what} {path}")
+    return path

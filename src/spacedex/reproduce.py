@@ -36,6 +36,7 @@ from typing import Any
 
 from spacedex.errors import InputError, SpaceDexError, run_job
 from spacedex.io import atomic_write_json, atomic_write_text, read_jsonl
+from spacedex.outputs import output_directory
 from spacedex.workers import check_workers
 
 STAGES = ("collect", "train", "eval", "report")
@@ -541,7 +542,11 @@ def reproduce(args: argparse.Namespace) -> dict[str, Any]:
     stages = parse_stages(args.stages)
     rep = Reproduction(args)
     rep.preflight()
-    rep.out.mkdir(parents=True, exist_ok=True)
+    with output_directory(rep.out, "reproduce", legacy=(PLAN_FILE,)):
+        return _run_stages(rep, stages)
+
+
+def _run_stages(rep: Reproduction, stages: Sequence[str]) -> dict[str, Any]:
     rep.write_plan()
     log = StageLog(rep.out)
     work = {"collect": rep.collect, "train": rep.train, "eval": rep.evaluate, "report": rep.report}

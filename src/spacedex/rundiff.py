@@ -42,6 +42,7 @@ from typing import Any
 
 from spacedex.errors import InputError, run_job
 from spacedex.io import atomic_write_json, atomic_write_text, read_jsonl
+from spacedex.outputs import check_output_file
 from spacedex.provenance import MACHINE_FIELDS, machine_differences, read_provenance
 
 STAGES = ("data", "train", "eval")
@@ -312,6 +313,23 @@ def fingerprint(run: str | Path, stages: Sequence[str] = STAGES, progress: bool 
     return {"format": FORMAT, "source": str(run), "kind": kind, "stages": digests}
 
 
+def _is_diff(path: Path) -> bool:
+    """Whether ``path`` holds an earlier ``--json`` diff (which a rerun may replace)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return isinstance(data, dict) and {"same", "stages"} <= set(data)
+
+
+def _is_fingerprint(path: Path) -> bool:
+    try:
+        load_fingerprint(path)
+    except InputError:
+        return False
+    return True
+
+
 def load_fingerprint(path: str | Path) -> dict[str, Any]:
     try:
         fp = json.loads(Path(path).read_text())
@@ -449,9 +467,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise InputError(f"--stages {args.stages!r}: unknown {bad}; expected some of {list(STAGES)}")  # fmt: skip
         if args.b is None and args.fingerprint is None:
             raise InputError("give B, the run to compare with A, or --fingerprint FILE to keep A's")
+        if args.json:
+            check_output_file(args.json, "--json", _is_diff)
         if args.fingerprint:
             if Path(args.a).is_file():
                 raise InputError(f"{args.a} is a file; --fingerprint takes a run directory")
+            check_output_file(args.fingerprint, "--fingerprint", _is_fingerprint)
             fp = fingerprint(args.a, stages, progress=not args.no_progress)
             # Compact: a 320-demo chain's digests are a few hundred kB.
             atomic_write_text(args.fingerprint, json.dumps(fp, separators=(",", ":")) + "\n")

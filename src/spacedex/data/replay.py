@@ -21,7 +21,8 @@ import numpy as np
 
 from spacedex.data.reader import DatasetReader
 from spacedex.data.schema import HEAD_VIEWS
-from spacedex.errors import InputError, SpaceDexError
+from spacedex.errors import InputError, SpaceDexError, describe_os_error
+from spacedex.outputs import check_output_file
 
 FINGER_NAMES = ("thumb", "index", "middle", "ring", "little")
 MASK_RGB = np.array([255, 40, 40], np.float32)
@@ -165,9 +166,14 @@ def main(argv: list[str] | None = None) -> int:
         out = a.out or Path(a.dir) / f"replay_episode{a.episode}.mp4"
         if a.min_tile < 16:
             raise InputError(f"--min-tile {a.min_tile}: expected at least 16 pixels")
+        if Path(out).suffix.lower() != ".mp4":
+            raise InputError(f"--out {out}: expected a path ending in .mp4")
+        # An existing mp4 is a replay the user asks to redo; any other file is refused.
+        check_output_file(out, "--out", lambda p: p.suffix.lower() == ".mp4")
         summary = replay(a.dir, a.episode, out, fps=a.fps, min_tile=a.min_tile)
-    except SpaceDexError as e:
-        print(f"spacedex replay: error: {e}", file=sys.stderr)
+    except (SpaceDexError, OSError) as e:
+        msg = describe_os_error(e) if isinstance(e, OSError) else e
+        print(f"spacedex replay: error: {msg}", file=sys.stderr)
         return 2
     print(json.dumps(summary))
     return 0

@@ -54,6 +54,7 @@ from pathlib import Path
 from typing import Any
 
 from spacedex.errors import InputError
+from spacedex.outputs import claim_directory
 from spacedex.workers import check_workers, spawn_executor
 
 # key -> (name in the tables, ablation suffix of the policy preset or "" for the full model,
@@ -469,7 +470,7 @@ def run_ablate(
     dims = sim_dims(base.sim_config())
     for r in runs:
         check_policy_fits(r.preset, r.train_cfg.policy, dims)
-    out.mkdir(parents=True, exist_ok=True)
+    claim_directory(out, "ablate", legacy=("ablate.json",))
     atomic_write_json(out / "ablate.json", {
         "data": str(data_dir.resolve()), "family": family, "seed_set": set_name,
         "n_trials": len(specs), "eval": base.to_dict(),

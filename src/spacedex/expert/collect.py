@@ -560,13 +560,19 @@ def _seed_iter(cfg: CollectConfig, done: set[int]) -> Iterator[int]:
 
 def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     """Collect until ``cfg.episodes`` are stored (or the seed range runs out); the summary."""
+    from spacedex.outputs import output_directory
+
+    with output_directory(cfg.out, "collect", legacy=(CONFIG_NAME, LOG_NAME, "dataset.zarr")):
+        return _collect(cfg, progress)
+
+
+def _collect(cfg: CollectConfig, progress: bool) -> dict[str, Any]:
     from tqdm import tqdm
 
     from spacedex.data import DatasetWriter
     from spacedex.sim.config import SimConfig
 
     t_start = time.perf_counter()
-    cfg.out.mkdir(parents=True, exist_ok=True)
     log_path = cfg.out / LOG_NAME
     control_hz = SimConfig().control_hz
     with DatasetWriter(cfg.out, cfg.resolution, control_hz) as writer:

@@ -216,7 +216,6 @@ def _job(job: tuple[DaggerConfig, int]) -> tuple[dict, list]:
 # -- the run ----------------------------------------------------------------------------------
 def _prepare(cfg: DaggerConfig) -> None:
     """Copy the base dataset in (once, atomically) and pin the settings."""
-    cfg.out.mkdir(parents=True, exist_ok=True)
     if cfg.base is not None and not (cfg.out / ZARR_NAME).exists():
         src = cfg.base / ZARR_NAME
         if not src.is_dir():
@@ -230,6 +229,13 @@ def _prepare(cfg: DaggerConfig) -> None:
 
 def run(cfg: DaggerConfig, progress: bool = True) -> dict[str, Any]:
     """Relabel every seed of the range (resuming); the summary."""
+    from spacedex.outputs import output_directory
+
+    with output_directory(cfg.out, "dagger", legacy=(ZARR_NAME, CONFIG_NAME, LOG_NAME)):
+        return _run(cfg, progress)
+
+
+def _run(cfg: DaggerConfig, progress: bool) -> dict[str, Any]:
     from tqdm import tqdm
 
     from spacedex.data import DatasetWriter
