@@ -7,7 +7,8 @@ Outputs in OUT/:
     train_log.jsonl          one line per ``log_every`` steps: step, epoch, losses, lr, samples/s
     checkpoints/step_NNNNNNN policy checkpoints (save_pretrained: config.json + model.safetensors)
     latest/                  the newest policy checkpoint (what ``load_policy(OUT)`` loads)
-    state/step_NNNNNNN       optimizer, scheduler, RNG, EMA state (accelerator.save_state)
+    state/step_NNNNNNN       weights, optimizer, scheduler, EMA, one RNG file per process, as
+                             safetensors + JSON, no pickle (spacedex.policy.training_state)
     state/latest.json        which state to resume from, written after the state itself
 
 Re-running the same command after a kill resumes from state/latest.json: same step count, same
@@ -182,6 +183,7 @@ def train(
     from tqdm.auto import tqdm
 
     from spacedex.data import SequenceDataset, load_stats
+    from spacedex.policy import training_state
     from spacedex.policy.policy import SpaceDexPolicy
 
     data_dir, out = Path(data_dir), Path(out_dir)
@@ -259,16 +261,27 @@ def train(
     policy, optimizer, scheduler, loader = accelerator.prepare(policy, optimizer, scheduler, loader)
     if ema is not None:
         ema.to(accelerator.device)
-        accelerator.register_for_checkpointing(ema)
     if accelerator.num_processes > 1:
         # Different diffusion noise / timesteps / camera dropout on each process.
         set_seed(cfg.seed + accelerator.process_index)
 
     step = 0
     if pointer.is_file():
-        info = json.loads(pointer.read_text())
-        accelerator.load_state(str(out / "state" / info["dir"]))
-        step = int(info["step"])
+        step, name = training_state.read_pointer(pointer)
+        advice = (
+            f"delete {out / 'state'} to restart this run from step 0, or train into a new --out "
+            f"with --set init_from={out / 'latest'} to start from its weights"
+        )
+        training_state.load_training_state(
+            out / "state" / name,
+            accelerator.unwrap_model(policy),
+            optimizer,
+            scheduler,
+            ema=ema,
+            scaler=accelerator.scaler,
+            rank=accelerator.process_index,
+            advice=advice,
+        )
     # Drop log lines of steps whose state was lost with a kill (all of them when the kill came
     # before the first state was saved), so the log never repeats a step.
     log_path = out / "train_log.jsonl"
@@ -278,7 +291,7 @@ def train(
     accelerator.wait_for_everyone()
 
     def save(at: int) -> None:
-        # Called on every process: save_state writes each process's RNG state.
+        # Called on every process: each writes its own RNG state, the main one the rest.
         name = f"step_{at:07d}"
         if main_proc:
             model = accelerator.unwrap_model(policy)
@@ -292,7 +305,17 @@ def train(
             finally:
                 if ema is not None:
                     ema.restore(params)
-        accelerator.save_state(str(out / "state" / name))
+            # Every file is replaced atomically; latest.json still names the previous state
+            # until all of this one is written, so a kill mid-save resumes from that one.
+            training_state.save_training_state(
+                out / "state" / name,
+                model,
+                optimizer,
+                scheduler,
+                ema=ema,
+                scaler=accelerator.scaler,
+            )
+        training_state.save_rng_state(out / "state" / name, accelerator.process_index)
         accelerator.wait_for_everyone()
         if main_proc:
             atomic_write_json(pointer, {"step": at, "dir": name})

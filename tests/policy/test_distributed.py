@@ -69,7 +69,7 @@ def test_two_process_cpu_training_and_resume(tmp_path) -> None:
     assert len(summaries) == 1 and summaries[0]["step"] == 6  # printed by rank 0 only
     state = out / "state" / "step_0000006"
     # One RNG state per process proves two processes ran.
-    assert {"random_states_0.pkl", "random_states_1.pkl"} <= {p.name for p in state.iterdir()}
+    assert {"rng_0.safetensors", "rng_1.safetensors"} <= {p.name for p in state.iterdir()}
     assert json.loads((out / "state" / "latest.json").read_text())["step"] == 6
     assert (out / "checkpoints" / "step_0000004").is_dir() and (out / "latest").is_dir()
     log = read_jsonl(out / "train_log.jsonl")

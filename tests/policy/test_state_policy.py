@@ -96,7 +96,10 @@ def test_a_killed_run_resumes_to_the_same_weights(demos, tmp_path, monkeypatch) 
     with pytest.raises(KeyboardInterrupt):
         train_state_policy(demos, tmp_path / "b", **kw)
     monkeypatch.setattr(torch.optim.AdamW, "step", step)
-    assert not (tmp_path / "b").exists() and (tmp_path / ".b.train-state" / "resume.pt").is_file()
+    assert (
+        not (tmp_path / "b").exists()
+        and (tmp_path / ".b.train-state" / "resume.safetensors").is_file()
+    )
 
     def no_rebuild(*a, **k):  # the scene arrays come from the cache
         raise AssertionError("scenes rebuilt on resume")

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import io
 import json
 import shutil
 import sys
@@ -34,7 +33,7 @@ from torch import nn
 from spacedex.config import Config, check, check_range
 from spacedex.data.schema import ACTION_DIM, CATEGORIES, PROPRIO_DIM, TACTILE_DIM
 from spacedex.errors import InputError, SpaceDexError
-from spacedex.io import atomic_directory, atomic_write_bytes, atomic_write_json
+from spacedex.io import atomic_directory, atomic_write_json
 from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy.site_frame import SITE_STEP_DIM, SiteFrame
 
@@ -334,25 +333,69 @@ def _work_dir(out: Path) -> Path:
     return out.with_name(f".{out.name}.train-state")
 
 
-def _save_torch(path: Path, obj: Any) -> None:
-    buf = io.BytesIO()
-    torch.save(obj, buf)
-    atomic_write_bytes(path, buf.getvalue())
+# Beside them: safetensors + JSON (spacedex.policy.training_state). The pickles of older
+# versions (arrays.pt, resume.pt) are never opened.
+ARRAYS_NAME, RESUME_NAME, OLD_RESUME_NAME = "arrays.safetensors", "resume.safetensors", "resume.pt"
 
 
 def _cached_arrays(
     work: Path, key: dict, build: Callable[[], tuple[np.ndarray, np.ndarray]]
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The training arrays, from ``work/arrays.pt`` when it was built for ``key``: rebuilding
-    every demo's scene is most of a run's time (159 s of 593 s for 600 demos)."""
-    path, text = work / "arrays.pt", json.dumps(key, sort_keys=True)
+    """The training arrays, from ``work/arrays.safetensors`` when it was built for ``key``:
+    rebuilding every demo's scene is most of a run's time (159 s of 593 s for 600 demos). A
+    damaged or foreign cache is rebuilt."""
+    from spacedex.policy.training_state import load_tree, save_tree
+
+    path, text = work / ARRAYS_NAME, json.dumps(key, sort_keys=True)
     if path.is_file():
-        saved = torch.load(path, weights_only=True)
-        if saved["key"] == text:
+        try:
+            saved = load_tree(path, what="the scene arrays")
+        except InputError:
+            saved = None
+        if isinstance(saved, dict) and saved.get("key") == text and _arrays_ok(saved):
             return saved["x"].numpy(), saved["y"].numpy()
     x, y = build()
-    _save_torch(path, {"key": text, "x": torch.from_numpy(x), "y": torch.from_numpy(y)})
+    save_tree(path, {"key": text, "x": torch.from_numpy(x), "y": torch.from_numpy(y)})
     return x, y
+
+
+def _arrays_ok(saved: dict) -> bool:
+    x, y = saved.get("x"), saved.get("y")
+    return (
+        set(saved) == {"key", "x", "y"}
+        and all(isinstance(a, torch.Tensor) and a.dim() == 2 for a in (x, y))
+        and x.dtype == y.dtype == torch.float32
+        and len(x) == len(y) > 0
+    )
+
+
+def _load_resume(path: Path, run_key: str, policy: StatePolicy, opt: Any, sched: Any,
+                 gen: torch.Generator, steps: int) -> tuple[list[float], int]:  # fmt: skip
+    """Load the resume file of ``train_state_policy`` into the live objects, checked against
+    them first; (losses, step) to go on from."""
+    from spacedex.policy import training_state as ts
+
+    saved = ts.load_tree(path, what="a train-state resume state")
+    keys = {"key", "step", "losses", "net", "opt", "sched", "gen"}
+    if not isinstance(saved, dict) or set(saved) != keys:
+        got = sorted(saved) if isinstance(saved, dict) else type(saved).__name__
+        raise InputError(f"{path} holds {got}; expected the keys {sorted(keys)}")
+    if saved["key"] != run_key:
+        raise InputError(
+            f"{path} holds a run with other settings ({saved['key']}); rerun with those, "
+            f"or remove {path.parent} to start again"
+        )
+    step, losses = saved["step"], saved["losses"]
+    if not isinstance(step, int) or not 0 < step <= steps or not isinstance(losses, list):
+        raise InputError(f"{path}: step {step!r} is not in 1..{steps}, or no loss list")
+    if len(losses) != step or not all(isinstance(v, float) for v in losses):
+        raise InputError(f"{path}: expected {step} losses (floats), one per step")
+    ts.restore_module(policy.net, saved["net"], path)
+    ts.restore_optimizer(opt, saved["opt"], path)
+    ts.restore_like(sched, saved["sched"], path)
+    ts.check_like(saved["gen"], gen.get_state(), path, "gen")
+    gen.set_state(saved["gen"])
+    return list(losses), step
 
 
 def train_state_policy(
@@ -374,6 +417,7 @@ def train_state_policy(
     from tqdm import tqdm
 
     from spacedex.data.reader import DatasetReader
+    from spacedex.policy.training_state import save_tree
 
     check_range("steps", steps, 1)
     check_range("batch_size", batch_size, 1)
@@ -401,19 +445,14 @@ def train_state_policy(
     gen = torch.Generator().manual_seed(seed)
     losses: list[float] = []
     start = 0
-    resume = work / "resume.pt"
+    resume = work / RESUME_NAME
+    if (work / OLD_RESUME_NAME).is_file():
+        raise InputError(
+            f"{work / OLD_RESUME_NAME} is a pickle-format resume state from an older SpaceDex, "
+            f"no longer loaded for safety; remove {work} to start this run again"
+        )
     if resume.is_file():
-        saved = torch.load(resume, weights_only=False)
-        if saved["key"] != run_key:
-            raise InputError(
-                f"{resume} holds a run with other settings ({saved['key']}); rerun with those, "
-                f"or remove {work} to start again"
-            )
-        policy.net.load_state_dict(saved["net"])
-        opt.load_state_dict(saved["opt"])
-        sched.load_state_dict(saved["sched"])
-        gen.set_state(saved["gen"])
-        losses, start = list(saved["losses"]), int(saved["step"])
+        losses, start = _load_resume(resume, run_key, policy, opt, sched, gen, steps)
     t1 = time.perf_counter()
     for step in tqdm(range(start, steps), desc="train-state", initial=start, total=steps,
                      disable=not progress):  # fmt: skip
@@ -426,9 +465,9 @@ def train_state_policy(
         sched.step()
         losses.append(loss.item())
         if (step + 1) % RESUME_EVERY == 0 and step + 1 < steps:
-            _save_torch(resume, {"key": run_key, "step": step + 1, "losses": losses,
-                                 "net": policy.net.state_dict(), "opt": opt.state_dict(),
-                                 "sched": sched.state_dict(), "gen": gen.get_state()})  # fmt: skip
+            save_tree(resume, {"key": run_key, "step": step + 1, "losses": losses,
+                               "net": policy.net.state_dict(), "opt": opt.state_dict(),
+                               "sched": sched.state_dict(), "gen": gen.get_state()})  # fmt: skip
     summary = {
         "data": [str(d) for d in data] if isinstance(data, list | tuple) else str(data),
         "frames": len(x),
