@@ -78,6 +78,7 @@ class TrainConfig(Config):
             check_range(f, getattr(self, f), 0)
         check_range("grad_clip", self.grad_clip, 0.0)
         check_range("cache_images_gb", self.cache_images_gb, 0.0)
+        check_range("seed", self.seed, 0, 2**32 - 1)  # numpy's seed range
         check_range("ema_decay", self.ema_decay, 0.0, 1.0)
         check_choice("mixed_precision", self.mixed_precision, ["no", "bf16", "fp16"])
 
@@ -175,7 +176,23 @@ def _init_weights(policy: torch.nn.Module, init_from: str) -> None:
 def train(
     cfg: TrainConfig, data_dir: str | Path, out_dir: str | Path, progress: bool = True
 ) -> dict:
-    """Train (or resume) a policy; returns a summary of the last step."""
+    """Train (or resume) a policy; returns a summary of the last step.
+
+    The main process claims ``out_dir`` and holds its lock for the whole run, so a second
+    ``train`` into it stops with one line instead of interleaving checkpoints."""
+    from accelerate import PartialState
+
+    from spacedex.data.reader import DatasetReader
+    from spacedex.outputs import output_directory
+
+    DatasetReader(data_dir)  # a missing or damaged dataset is refused before --out is touched
+    if not PartialState().is_main_process:
+        return _train(cfg, data_dir, out_dir, progress)
+    with output_directory(out_dir, "train", legacy=("config.json", "train_log.jsonl")):
+        return _train(cfg, data_dir, out_dir, progress)
+
+
+def _train(cfg: TrainConfig, data_dir: str | Path, out_dir: str | Path, progress: bool) -> dict:
     from accelerate import Accelerator
     from accelerate.utils import set_seed
     from diffusers.optimization import get_cosine_schedule_with_warmup

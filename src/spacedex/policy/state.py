@@ -34,6 +34,7 @@ from spacedex.config import Config, check, check_range
 from spacedex.data.schema import ACTION_DIM, CATEGORIES, PROPRIO_DIM, TACTILE_DIM
 from spacedex.errors import InputError, SpaceDexError
 from spacedex.io import atomic_directory, atomic_write_json
+from spacedex.outputs import check_replaceable, check_writable
 from spacedex.perception.goal import GOAL_DIM
 from spacedex.policy.site_frame import SITE_STEP_DIM, SiteFrame
 
@@ -228,7 +229,7 @@ class StatePolicy(nn.Module):
     def save_pretrained(self, path: str | Path, extra: dict | None = None) -> Path:
         from safetensors.torch import save_file
 
-        with atomic_directory(path) as tmp:
+        with atomic_directory(path, owned={CONFIG_NAME, WEIGHTS_NAME}) as tmp:
             state = {k: v.contiguous() for k, v in self.state_dict().items()}
             save_file(state, str(tmp / WEIGHTS_NAME))
             meta = {"type": STATE_TYPE, "config": self.cfg.to_dict(), **(extra or {})}
@@ -424,6 +425,9 @@ def train_state_policy(
     torch.manual_seed(seed)
     policy = StatePolicy(cfg)
     out = Path(out)
+    # Refused now, not after an hour of training: the checkpoint replaces ``out`` whole.
+    check_replaceable(out, {CONFIG_NAME, WEIGHTS_NAME})
+    check_writable(out.parent, f"--out {out}")
     work = _work_dir(out)
     paths = [str(d) for d in data] if isinstance(data, list | tuple) else [str(data)]
     data_key = {"data": paths, "episodes": [len(DatasetReader(d).episodes) for d in paths],
