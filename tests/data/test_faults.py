@@ -20,17 +20,23 @@ def _zarr(d):
     return d / "dataset.zarr"
 
 
+def _garble(chunk) -> None:
+    """Garbage of the chunk's own size: it passes the size check on open, fails to decode."""
+    size = chunk.stat().st_size
+    chunk.write_bytes((b"\x00garbage" * (size // 8 + 1))[:size])
+
+
 def test_corrupt_chunk_names_episode_and_key(dataset_dir) -> None:
     # Episode 1 spans frames 12..24; head_rgb chunks hold 8 frames of one view: chunk 2 is
     # frames 16..23, in episode 1 only.
     chunk = _zarr(dataset_dir) / "data" / "head_rgb" / "c" / "2" / "1" / "0" / "0" / "0"
     assert chunk.is_file()
-    chunk.write_bytes(b"\x00garbage" * 4)
+    _garble(chunk)
     r = DatasetReader(dataset_dir)  # opening reads no image chunk
     with pytest.raises(InputError, match=r"episode 1, key 'data/head_rgb'.*corrupt"):
         r.episode(1)
     with pytest.raises(InputError, match=r"episode 1, key 'data/head_rgb'"):
-        r.verify()
+        r.verify()  # by its checksum now, before decoding
     ds = SequenceDataset(r, horizon=4, include_failures=True, view_rule="front")
     with pytest.raises(InputError, match=r"episode 1, key 'data/head_rgb'"):
         ds[18]
@@ -38,7 +44,7 @@ def test_corrupt_chunk_names_episode_and_key(dataset_dir) -> None:
 
 
 def test_corrupt_low_dim_chunk_names_the_key(dataset_dir) -> None:
-    (_zarr(dataset_dir) / "data" / "proprio" / "c" / "0" / "0").write_bytes(b"broken")
+    _garble(_zarr(dataset_dir) / "data" / "proprio" / "c" / "0" / "0")
     r = DatasetReader(dataset_dir)
     with pytest.raises(InputError, match=r"episode 0, key 'data/proprio'"):
         r.low_dim  # noqa: B018

@@ -3,7 +3,9 @@
 Counts (episodes, frames, successes, recovery demos), the object splits and flags, episodes per
 category and layer, stored array shapes / dtypes / chunks, resolution, control rate, schema
 version, robot signature, and the collection log's attempts when there is one. ``--verify``
-also decodes every stored chunk, so damage is found now rather than mid-training.
+also checks every chunk file's presence, size and crc32 against the chunk index
+(``spacedex.data.integrity``) and decodes every stored chunk, so damage is found now rather
+than mid-training.
 """
 
 from __future__ import annotations
@@ -82,6 +84,7 @@ def dataset_info(directory: str | os.PathLike, verify: bool = False) -> dict[str
         },
         "stats": (directory / STATS_NAME).is_file(),
         "bytes_on_disk": _disk_bytes(directory / ZARR_NAME),
+        "chunk_index": r.chunk_index is not None,  # False: written before it, presence only
         "verified": verify,
     }  # fmt: skip
     log = read_jsonl(directory / LOG_NAME)
@@ -144,7 +147,8 @@ def print_rich(info: dict[str, Any]) -> None:
     con.print(t)
     con.print(f"{info['bytes_on_disk'] / 1e6:.1f} MB on disk; stats: "
               f"{'yes' if info['stats'] else 'not yet'}"
-              + ("; every chunk decoded" if info["verified"] else ""))  # fmt: skip
+              + ("" if info["chunk_index"] else "; no chunk index (older dataset)")
+              + ("; every chunk checked and decoded" if info["verified"] else ""))  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -152,7 +156,11 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="spacedex dataset-info", description=__doc__.splitlines()[0])
     p.add_argument("dir", help="dataset directory (holds dataset.zarr)")
     p.add_argument("--json", action="store_true", help="machine-readable JSON")
-    p.add_argument("--verify", action="store_true", help="decode every stored chunk")
+    p.add_argument(
+        "--verify",
+        action="store_true",
+        help="check every chunk against the chunk index and decode it",
+    )
     a = p.parse_args(argv)
     try:
         info = dataset_info(a.dir, verify=a.verify)

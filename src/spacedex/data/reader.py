@@ -2,13 +2,17 @@
 
 Damage is reported, not hidden: a missing array, a per-frame shape or dtype other than the
 schema's, an array shorter than the episodes recorded in ``meta/episode_ends``, an episode
-record without a required field, or a chunk that no longer decodes each raise ``InputError``
-naming the episode and the key. A writer killed mid-episode is not damage: its partial episode
-is simply not visible (see ``spacedex.data.writer``).
+record without a required field, a chunk file missing or of another size than the chunk index
+records (``spacedex.data.integrity``; checked on open, one stat per chunk), or a chunk that no
+longer decodes each raise ``InputError`` naming the episode and the key. A writer killed
+mid-episode is not damage: its partial episode is simply not visible (see
+``spacedex.data.writer``).
 """
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import json
 import os
 from functools import cached_property
@@ -18,6 +22,7 @@ from typing import Any
 import numpy as np
 import zarr
 
+from spacedex.data.integrity import DatasetDamaged, check_chunks, read_index
 from spacedex.data.schema import (
     EPISODE_ENDS,
     SCHEMA_VERSION,
@@ -45,6 +50,35 @@ def valid_episode_ends(ends: np.ndarray, n_rows: int) -> np.ndarray:
             return ends[:i].copy()
         prev = int(e)
     return ends.copy()
+
+
+def settle_zarr_tasks(timeout: float = 30.0) -> None:
+    """Let the chunk tasks of a failed zarr read finish and take their exceptions.
+
+    Zarr decodes a selection's chunks concurrently on its own event-loop thread and
+    ``asyncio.gather`` raises the first failure without cancelling or awaiting the others.
+    Left alone they fail unobserved and, when the loop is closed at interpreter exit, asyncio
+    prints "Task exception was never retrieved" / "Task was destroyed but it is pending!"
+    with tracebacks after our one-line error.
+    """
+    from zarr.core import sync as zsync
+
+    loop = zsync.loop[0]
+    if loop is None or loop.is_closed() or not loop.is_running():
+        return
+
+    async def settle() -> None:
+        me = asyncio.current_task()
+        while rest := [t for t in asyncio.all_tasks() if t is not me]:
+            await asyncio.gather(*rest, return_exceptions=True)
+
+    # Best effort: the error being reported matters more than a slow or failed settle.
+    with contextlib.suppress(Exception):
+        asyncio.run_coroutine_threadsafe(settle(), loop).result(timeout)
+
+
+def one_line(e: BaseException) -> str:
+    return " ".join(f"{type(e).__name__}: {e}".split())
 
 
 class DatasetReader:
@@ -91,7 +125,10 @@ class DatasetReader:
         except KeyError as e:
             raise InputError(f"{path} lacks the key {EPISODE_ENDS!r}") from e
         except Exception as e:  # a chunk that does not decode: a library error, named here
-            raise InputError(f"{path}: key {EPISODE_ENDS!r} cannot be read ({e}); corrupt") from e
+            settle_zarr_tasks()
+            raise InputError(
+                f"{path}: key {EPISODE_ENDS!r} cannot be read ({one_line(e)}); corrupt"
+            ) from e
         # Every array is resized before its episode's end is written, so a recorded end past
         # one array's rows means that array lost rows: damage, not an interrupted write.
         max_rows = max(a.shape[0] for a in self.arrays.values())
@@ -104,6 +141,14 @@ class DatasetReader:
                     f"at frame {int(self.episode_ends[bad])}; the dataset is truncated"
                 )
         episodes = list(attrs.get("episodes", []))
+        # A record is written just before its end, so at most one record lacks an end; more
+        # means ends were lost (a missing chunk of meta/episode_ends reads as the fill value).
+        if len(episodes) > len(self.episode_ends) + 1:
+            k = len(self.episode_ends)
+            raise InputError(
+                f"{path} has {len(episodes)} episode records but key {EPISODE_ENDS!r} gives "
+                f"only {k} valid ends: episode {k} onwards lost its end; the dataset is damaged"
+            )
         if len(episodes) < len(self.episode_ends):
             raise InputError(
                 f"{path} has {len(self.episode_ends)} episode ends but only {len(episodes)} "
@@ -115,6 +160,9 @@ class DatasetReader:
                 validate_episode_meta(meta)
             except InputError as e:
                 raise InputError(f"{path}: episode {i}: {e}") from None
+        # A missing chunk would read back as zeros: refuse it now (one stat per chunk file).
+        self.chunk_index = read_index(path, attrs, self.n_episodes)
+        check_chunks(path, self.arrays, self.episode_ends, self.chunk_index)
 
     # -- compatibility ----------------------------------------------------------------------
     def require(self, image_size: int | None = None, robot: dict | None | str = "current") -> None:
@@ -161,13 +209,14 @@ class DatasetReader:
         try:
             return np.asarray(self.arrays[key][rows])
         except Exception as e:  # zarr/blosc raise many types; all mean the same thing here
+            settle_zarr_tasks()
             if episode is None:
                 first = rows[0] if isinstance(rows, tuple) else rows
                 start = first.start if isinstance(first, slice) else first
                 episode = self.episode_of_row(int(start or 0))
-            raise InputError(
+            raise DatasetDamaged(
                 f"{self.path}: episode {episode}, key 'data/{key}' cannot be read "
-                f"({type(e).__name__}: {e}); the dataset is corrupt"
+                f"({one_line(e)}); the dataset is corrupt"
             ) from e
 
     @cached_property
@@ -179,6 +228,7 @@ class DatasetReader:
             try:
                 out[k] = np.asarray(self.arrays[k][:n])
             except Exception:
+                settle_zarr_tasks()
                 # Find the damaged episode so the error names it.
                 for i in range(self.n_episodes):
                     s, e = self.episode_range(i)
@@ -197,7 +247,10 @@ class DatasetReader:
         return {k: self.read(k, slice(start, end), episode=i) for k in keys}
 
     def verify(self) -> None:
-        """Decode every stored chunk of every complete episode (slow on big datasets)."""
+        """Check every chunk's presence, size and checksum against the chunk index (presence
+        and blosc header only where a chunk has no record), then decode every complete episode
+        (slow on big datasets)."""
+        check_chunks(self.path, self.arrays, self.episode_ends, self.chunk_index, checksums=True)
         for i in range(self.n_episodes):
             self.episode(i)
 

@@ -5,6 +5,13 @@ then ``meta/episode_ends``. Readers only trust frames below the last valid episo
 kill at any point leaves a dataset that ends at the last complete episode. Re-opening the
 directory resumes: rows and records past that end are dropped and appending continues.
 Zarr's local store writes every chunk and metadata file through a temp file and a rename.
+
+The chunk index (``spacedex.data.integrity``) gets one line per episode, after its data and
+before its record, listing the size and crc32 of every chunk file the episode wrote or
+rewrote. Before appending, the chunk the episode will rewrite (the last, partial one) is
+checked against its record, so damage there is refused rather than copied into a new chunk.
+On re-opening, lines past the last complete episode are cut, and that chunk, which a killed
+append may have rewritten, is decoded and recorded again before the rows past the end go.
 """
 
 from __future__ import annotations
@@ -17,7 +24,15 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec
 
-from spacedex.data.reader import valid_episode_ends
+from spacedex.data.integrity import (
+    INDEX_ATTR,
+    UNRECORDED,
+    IndexAppender,
+    check_chunks,
+    rows_per_chunk,
+    touched_states,
+)
+from spacedex.data.reader import one_line, settle_zarr_tasks, valid_episode_ends
 from spacedex.data.schema import (
     EPISODE_ENDS,
     IMAGE_KEYS,
@@ -143,6 +158,8 @@ class DatasetWriter:
                 )
             self.root = root
             self._truncate_to_complete()
+            if not attrs.get(INDEX_ATTR):  # a dataset from before the index: keep one from now
+                root.attrs[INDEX_ATTR] = 1
             return
         root = zarr.open_group(str(path), mode="w")
         for name, (shape, dtype) in spec.items():
@@ -161,6 +178,7 @@ class DatasetWriter:
             )
         # fill_value -1 marks an end whose chunk write was cut off after the resize.
         root.create_array(EPISODE_ENDS, shape=(0,), chunks=(4096,), dtype=np.int64, fill_value=-1)
+        self._index = IndexAppender(path, 0)  # the file before the attribute that requires it
         # Root attrs last: a directory without them is an unfinished creation, redone on open.
         root.attrs.update(
             {
@@ -169,6 +187,7 @@ class DatasetWriter:
                 "control_hz": self.control_hz,
                 "robot": self.robot,
                 "schema_version": SCHEMA_VERSION,
+                INDEX_ATTR: 1,
             }
         )
         self.root = root
@@ -181,6 +200,30 @@ class DatasetWriter:
         min_len = min(a.shape[0] for a in arrays.values())
         ends = valid_episode_ends(ends_arr[:], min_len)
         n = int(ends[-1]) if len(ends) else 0
+        path = self.directory / ZARR_NAME
+        self._index = IndexAppender(path, len(ends))  # drops lines of uncommitted episodes
+        if n:
+            # A killed append may have rewritten the chunk holding the last committed rows:
+            # check it (skipped where rewritten), decode it, and record what it holds now.
+            last = (n - 1, n)
+            check_chunks(path, arrays, ends, self._index.state, checksums=True, rows=last)
+            for name, a in arrays.items():
+                c0 = rows_per_chunk(a)
+                start = (n - 1) // c0 * c0
+                try:
+                    a[start:n]
+                except Exception as e:  # a library error: the chunk is damaged
+                    settle_zarr_tasks()
+                    raise InputError(
+                        f"{path}: key 'data/{name}' rows {start}-{n} cannot be read "
+                        f"({one_line(e)}); the dataset is damaged"
+                    ) from e
+            changed = {
+                k: s
+                for k, s in touched_states(path, arrays, *last).items()
+                if self._index.state.get(k, UNRECORDED) != s
+            }
+            self._index.append(len(ends), changed)
         for a in arrays.values():
             if a.shape[0] != n:
                 a.resize((n, *a.shape[1:]))
@@ -209,10 +252,17 @@ class DatasetWriter:
         t = len(frames["action"])
         start = self.n_frames
         data = self.root["data"]
+        path = self.directory / ZARR_NAME
+        arrays = {name: data[name] for name in frames}
+        if start:  # the chunk holding the last rows is read back and rewritten: is it sound?
+            check_chunks(
+                path, arrays, self._ends, self._index.state, checksums=True, rows=(start - 1, start)
+            )
         for name, values in frames.items():
-            arr = data[name]
+            arr = arrays[name]
             arr.resize((start + t, *arr.shape[1:]))
             arr[start : start + t] = values
+        self._index.append(self.n_episodes + 1, touched_states(path, arrays, start, start + t))
         episodes = list(self.root.attrs["episodes"])[: self.n_episodes]
         self.root.attrs["episodes"] = [*episodes, meta]
         ends_arr = self.root[EPISODE_ENDS]
