@@ -1,5 +1,6 @@
 """Bad input to an evaluation: refused before any trial with a clear error, or, for a trial that
-raises, recorded as an ``error`` failure with its traceback in errors.log while the rest go on."""
+raises, recorded with outcome ``error`` (in no rate) and its traceback in errors.log while the
+rest go on."""
 
 from __future__ import annotations
 
@@ -164,13 +165,15 @@ def test_trial_that_raises_is_recorded_and_the_rest_go_on(tmp_path, monkeypatch)
     cfg = tiny_eval_config(trials=2, max_steps=6)
     summary = evaluate(cfg, out, progress=False)
     assert summary["n_trials"] == 2 and summary["complete"]
-    assert summary["failures"]["error"] == 1 and summary["errors"][0]["index"] == 0
+    # An error is neither a success nor a failure: in no rate, counted apart.
+    assert summary["n_errors"] == 1 and summary["errors"][0]["index"] == 0
+    assert "error" not in summary["failures"] and summary["overall"]["trials"] == 1
     recs = load_records(out)
     assert recs[0]["failure"] == "error" and recs[0]["error"] == "RuntimeError: boom in trial zero"
     assert recs[1]["failure"] not in (None, "error") or recs[1]["success"]
     log = (out / ERRORS_FILE).read_text()
     assert "trial 0" in log and "Traceback (most recent call last)" in log and "flaky" in log
-    assert "raised an error" in (out / "report.md").read_text()
+    assert "WARNING: 1 of 2 trials ERRORED" in (out / "report.md").read_text()
 
     # A rerun retries the errored trial only, and its new record replaces the error.
     monkeypatch.setattr(trial_mod, "run_trial", real)
@@ -183,7 +186,7 @@ def test_trial_that_raises_is_recorded_and_the_rest_go_on(tmp_path, monkeypatch)
 
     monkeypatch.setattr(runner.TrialWorker, "run", counting)
     summary = evaluate(cfg, out, progress=False)
-    assert ran == [0] and summary["failures"]["error"] == 0 and not summary["errors"]
+    assert ran == [0] and summary["n_errors"] == 0 and not summary["errors"]
     # The finished run lists each trial once, in order; the first attempt's traceback stays.
     lines = [json.loads(x) for x in (out / TRIALS_FILE).read_text().splitlines()]
     assert [r["index"] for r in lines] == [0, 1] and lines[0]["failure"] != "error"

@@ -12,6 +12,7 @@ import pytest
 from PIL import Image
 
 from spacedex.perception import OpenAIChatVLM, Plan, PlannerConfig, TierAwarePlanner
+from spacedex.perception.errors import BackendUnavailable
 
 KEY = "sk-test-do-not-log-4242"
 
@@ -126,12 +127,13 @@ def test_garbage_reply_is_failed_view(server):
     assert a.status == "failed" and "no JSON object" in a.reason
 
 
-def test_unreachable_endpoint_is_failed_view_after_retries():
+def test_unreachable_endpoint_raises_backend_unavailable_after_retries():
+    # Nothing answered on any view: an outage, not a plan that saw nothing (test_backend_faults).
     cfg = PlannerConfig(
         backend="openai", openai_base_url="http://127.0.0.1:9/v1", timeout_s=2, max_retries=1
     )
     planner = TierAwarePlanner(cfg)
     images = {v: np.zeros((30, 30, 3), np.uint8) for v in cfg.views}
-    res = planner.plan("grab the can", images)
-    assert all(a.status == "failed" and a.attempts == 2 for a in res.answers.values())
-    assert "APIConnectionError" in res.answers["left"].reason
+    with pytest.raises(BackendUnavailable, match=r"all 6 attempts .*APIConnectionError") as e:
+        planner.plan("grab the can", images)
+    assert "http://127.0.0.1:9/v1" in str(e.value) and "Qwen" in str(e.value)

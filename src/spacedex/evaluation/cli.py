@@ -5,11 +5,14 @@
                   [--workers K] [--videos N] [--image-size N] [--max-steps N]
                   [--steps-per-blocker N]
                   [--policy-set KEY=VALUE ...] [--agent-set KEY=VALUE ...] [--sim-set KEY=VALUE ...]
+                  [--on-backend-error stop|record]
 
 Rerunning the same command resumes: finished trials are skipped. ``--policy-seeds A:B`` runs
 the evaluation at sampling seeds A..B-1 (``AgentConfig.policy_seed``) into DIR/seed_K/ and
 writes DIR/seeds.json; ``spacedex compare`` takes such a DIR as one method at those seeds.
-See docs/evaluation.md.
+A planner back-end that is down stops the run (exit 2; finished trials stay), or with
+``--on-backend-error record`` its trials are recorded as errors, in no rate. See
+docs/evaluation.md.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from collections.abc import Sequence
 from spacedex.agent import AgentConfig
 from spacedex.config import parse_overrides
 from spacedex.errors import InputError
-from spacedex.evaluation.config import STEPS_PER_BLOCKER, EvalConfig
+from spacedex.evaluation.config import ON_BACKEND_ERROR, STEPS_PER_BLOCKER, EvalConfig
 from spacedex.evaluation.policies import agent_settings
 from spacedex.evaluation.seeds import SEED_SETS
 
@@ -61,6 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(flag, action="append", default=[], metavar="KEY=VALUE", help=f"override a {what} field")  # fmt: skip
     p.add_argument("--policy-seeds", default=None, metavar="A:B",
                    help="evaluate at sampling seeds A..B-1 into OUT/seed_K/ (OUT/seeds.json)")  # fmt: skip
+    p.add_argument("--on-backend-error", choices=ON_BACKEND_ERROR, default="stop",
+                   help="the planner's back-end is down: stop (exit 2, finished trials kept) or "
+                   "record its trials as errors, counted in no rate (default stop)")  # fmt: skip
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -86,6 +92,8 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
         workers=args.workers,
         torch_threads=args.torch_threads,
         videos=args.videos,
+        # Commands that reuse this (ablate) may not have the flag.
+        on_backend_error=getattr(args, "on_backend_error", "stop"),
     )
 
 
@@ -109,6 +117,7 @@ def main(argv: Sequence[str]) -> int:
     print(json.dumps({
         "method": summary["method"], "seed_set": summary["seed_set"], "trials": summary["n_trials"],
         "success_rate": o["rate"], "ci95": o["ci95"], "failures": {k: v for k, v in summary["failures"].items() if v},
+        "errors": summary["n_errors"],
         "report": f"{args.out}/report.md",
     }, indent=2))  # fmt: skip
     return 0

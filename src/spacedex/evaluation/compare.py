@@ -7,7 +7,8 @@ The first directory is the reference. Every directory must hold the same trials 
 ids, i.e. the same seed set and split), all finished; otherwise ``compare`` refuses with the
 differing trials named. For each other method: the success-rate difference to the reference,
 McNemar's exact test on the discordant pairs (two-sided; significant at p < 0.05) and a 95%
-paired bootstrap interval of the difference.
+paired bootstrap interval of the difference. A trial whose outcome is ``error`` in any run (it
+raised, or the planner's back-end was down) is left out of the pairs, with a warning.
 """
 
 from __future__ import annotations
@@ -78,8 +79,38 @@ def check_paired(runs: Mapping[str, Mapping[str, Any]]) -> list[str]:
     return ref_ids
 
 
+def scored(run: Mapping[str, Any]) -> set[str]:
+    """The trial ids with an outcome: an ``error`` trial has none (results.json written before
+    2026-12-24 listed it in ``outcomes`` as a failure; its ``errors`` entry says otherwise)."""
+    errored = {e["trial_id"] for e in run.get("errors") or []}
+    return {t for t in run["outcomes"] if t not in errored}
+
+
+def paired_ids(
+    runs: Mapping[str, Mapping[str, Any]], ids: Sequence[str]
+) -> tuple[list[str], list[str]]:
+    """(``ids`` with an outcome in every run, those left out because some run errored)."""
+    keep = set.intersection(*(scored(s) for s in runs.values()))
+    paired = [t for t in ids if t in keep]
+    if not paired:
+        raise InputError(f"no trial has an outcome in every one of {list(runs)}: all errored")
+    return paired, [t for t in ids if t not in keep]
+
+
+def errored_warning(excluded: Sequence[str]) -> list[str]:
+    if not excluded:
+        return []
+    return [
+        "",
+        f"**WARNING: {len(excluded)} trials ERRORED in at least one run** (they raised, or the "
+        "planner's back-end was down) and are left out of the paired tests; each run's own "
+        f"rates are over its trials that did not error. Left out: {', '.join(excluded[:10])}"
+        + (" ..." if len(excluded) > 10 else ""),
+    ]
+
+
 def compare_runs(runs: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
-    ids = check_paired(runs)
+    ids, excluded = paired_ids(runs, check_paired(runs))
     names = list(runs)
     ref = names[0]
     a = [runs[ref]["outcomes"][t] for t in ids]
@@ -91,6 +122,7 @@ def compare_runs(runs: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
         "reference": ref,
         "methods": names,
         "n_trials": len(ids),
+        "excluded_trials": excluded,
         "seed_set": runs[ref]["seed_set"],
         "overall": {n: runs[n]["overall"] for n in names},
         "tests_vs_reference": tests,
@@ -113,6 +145,7 @@ def render_comparison(runs: Mapping[str, Mapping[str, Any]], result: Mapping[str
     ref = result["reference"]
     L = [
         f"# Comparison on {result['seed_set']} ({result['n_trials']} paired trials)",
+        *errored_warning(result.get("excluded_trials") or []),
         "",
         "Success rate % [95% Wilson interval] per category (Table II layout):",
         "",
@@ -239,6 +272,7 @@ def run_ablation(
     full = next(iter(runs))
     L = [
         f"# Ablations on {result['seed_set']} ({result['n_trials']} paired trials)",
+        *errored_warning(result["excluded_trials"]),
         "",
         "| Model Variant | SR % [95% CI] | Relative Drop (pp) | p (McNemar vs full) |",
         "|---|---|---|---|",

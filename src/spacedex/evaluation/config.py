@@ -10,10 +10,13 @@ import dataclasses
 from typing import Any
 
 from spacedex.agent import AgentConfig
-from spacedex.config import Config, check, check_range
+from spacedex.config import Config, check, check_choice, check_range
 from spacedex.workers import check_workers
 
 STEPS_PER_BLOCKER = 150
+# What a trial does when the planner's back-end is down (perception.errors.BackendUnavailable):
+# stop the evaluation, or record the trial as an ``error`` (counted in no rate; a rerun retries).
+ON_BACKEND_ERROR = ("stop", "record")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,6 +39,7 @@ class EvalConfig(Config):
     workers: int = 1
     torch_threads: int = 0  # per worker; 0 = cores // workers
     videos: int = 0  # record mp4s of the first N trials (by trial index)
+    on_backend_error: str = "stop"  # one of ON_BACKEND_ERROR
 
     def validate(self) -> None:
         check(bool(self.policy), "policy must be 'expert', a checkpoint directory or random:PRESET")
@@ -45,6 +49,7 @@ class EvalConfig(Config):
         check_workers(self.workers, "workers")
         check_range("torch_threads", self.torch_threads, 0)
         check_range("videos", self.videos, 0)
+        check_choice("on_backend_error", self.on_backend_error, ON_BACKEND_ERROR)
         check(self.trials is None or self.trials >= 1, f"trials={self.trials} must be >= 1")
 
     def sim_config(self):
@@ -56,7 +61,8 @@ class EvalConfig(Config):
     def identity(self) -> dict[str, Any]:
         """Fields a resumed run must share with the one that started the directory."""
         d = self.to_dict()
-        for volatile in ("workers", "torch_threads", "videos"):
+        # How an outage is handled changes no finished trial (its error records are retried).
+        for volatile in ("workers", "torch_threads", "videos", "on_backend_error"):
             d.pop(volatile)
         return d
 

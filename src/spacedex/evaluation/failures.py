@@ -21,8 +21,14 @@
 6. ``timeout``: anything else that ran out of steps (the target was lifted but not held for
    ``success_hold_s``, or the blockers' removal used the whole budget).
 
-A seventh class, ``error``, is never returned by ``classify``: the runner gives it to a trial
-that raised an exception (its traceback goes to ``errors.log``); it counts as a failure.
+``planner_no_view`` is the planner's verdict on what the model answered. A back-end that never
+answered (no server, HTTP 5xx, every view timed out: BackendUnavailable) is not: it stops the
+evaluation, or (``--on-backend-error record``) the trial gets the outcome ``error``.
+
+``error`` (``ERROR``) is not a failure class and never returned by ``classify``: the runner
+gives it to a trial that raised (its traceback goes to ``errors.log``), of kind
+``backend_unavailable`` or ``exception``. It is neither a success nor a failure of the method:
+reports leave it out of every rate and list it apart; a rerun retries it.
 """
 
 from __future__ import annotations
@@ -57,8 +63,13 @@ FAILURE_CLASSES: dict[str, tuple[str, str]] = {
     "mask_lost": ("mask lost", "the plan's box no longer covered its object; no mask track"),
     "knocked_off": ("neighbour knocked off", "another object fell off its board"),
     "instability": ("simulation instability", "the physics diverged (state rolled back)"),
-    # Not from classify(): the runner's record of a trial that raised (traceback in errors.log).
-    "error": ("trial error", "the trial raised an exception (traceback in errors.log)"),
+}
+
+# The outcome of a trial that raised (not a failure class: in no rate, counted apart).
+ERROR = "error"
+ERROR_KINDS = {
+    "backend_unavailable": "the planner's back-end was down or unreachable",
+    "exception": "the trial raised an exception",
 }
 
 _ENV_TERMINAL = (

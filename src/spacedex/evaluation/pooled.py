@@ -29,7 +29,14 @@ from pathlib import Path
 from typing import Any
 
 from spacedex.errors import InputError
-from spacedex.evaluation.compare import check_paired, load_run, paired_cells, write_outputs
+from spacedex.evaluation.compare import (
+    check_paired,
+    errored_warning,
+    load_run,
+    paired_cells,
+    paired_ids,
+    write_outputs,
+)
 from spacedex.evaluation.metrics import Rate, paired_test, pooled_paired_test, wilson_interval
 from spacedex.evaluation.report import category_table, layer_rates_table
 from spacedex.evaluation.runner import same_policy
@@ -69,6 +76,8 @@ def evaluate_seeds(
             str(k): r["overall"]["successes"] for k, r in zip(policy_seeds, runs, strict=True)
         },
         "pooled": pool_summary(runs)["overall"],
+        # Trials in no rate: they raised, or the planner's back-end was down.
+        "errors": {str(k): r.get("n_errors", 0) for k, r in zip(policy_seeds, runs, strict=True)},
     }
     atomic_write_json(out / SEEDS_FILE, sweep)
     return sweep
@@ -159,6 +168,7 @@ def pool_summary(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             lay: pooled([r["per_layer"][lay] for r in runs]) for lay in first["per_layer"]
         },
         "failures": failures,
+        "n_errors": sum(r.get("n_errors", 0) for r in runs),
     }
 
 
@@ -175,10 +185,10 @@ def pooled_comparison(
 ) -> dict[str, Any]:
     names = list(groups)
     ref = names[0]
-    # Every run on the same finished trials, whichever method and seed.
-    ids = check_paired(
-        {f"{n} (seed {s})": groups[n][k] for n in names for k, s in enumerate(seeds)}
-    )
+    # Every run on the same finished trials, whichever method and seed; an errored trial in
+    # any run is left out of every pair.
+    every = {f"{n} (seed {s})": groups[n][k] for n in names for k, s in enumerate(seeds)}
+    ids, excluded = paired_ids(every, check_paired(every))
     per_seed = []
     for k, seed in enumerate(seeds):
         runs = {n: groups[n][k] for n in names}
@@ -203,6 +213,7 @@ def pooled_comparison(
         "pooled_over": "training runs" if training_runs else "sampling seeds",
         "seeds": list(seeds),
         "n_trials": len(ids),
+        "excluded_trials": excluded,
         "seed_set": groups[ref][0]["seed_set"],
         "per_seed": per_seed,
         "pooled": {n: pool_summary(groups[n])["overall"] for n in names},
@@ -223,6 +234,7 @@ def render_pooled(pooled: Mapping[str, Mapping[str, Any]], result: Mapping[str, 
     seed_cols = " | ".join(runs)
     L = [
         f"# Comparison on {result['seed_set']} over {over} ({n} paired trials at each)",
+        *errored_warning(result.get("excluded_trials") or []),
         "",
         "Pooled success rate % [95% Wilson interval] per category (Table II layout):",
         "",

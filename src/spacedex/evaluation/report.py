@@ -4,6 +4,10 @@ report.md sections: success by category in Table II's layout (every rate with it
 interval), success by layer (Sec. IV-D: the height gradient and what fails where), failure
 breakdown by class (definitions in failures.py), occluded vs unoccluded scenes, recoveries,
 effort (steps, time), the tactile figure's trials, videos.
+
+Trials whose outcome is ``error`` (they raised, or the planner's back-end was down) are in no
+number here but ``n_errors`` and ``errors``: a rate is over the other trials, and the report
+says so at the top.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from typing import Any
 
 from spacedex.agent import REMOVED
 from spacedex.evaluation.config import upgrade_identity
-from spacedex.evaluation.failures import FAILURE_CLASSES
+from spacedex.evaluation.failures import ERROR, FAILURE_CLASSES
 from spacedex.evaluation.metrics import Rate, group_rates, mean_or_nan, rate
 from spacedex.evaluation.plots import (
     CATEGORY_LABELS,
@@ -187,8 +191,10 @@ def disturbed_targets(records: Sequence[dict]) -> dict[str, int]:
 def build_summary(
     records: Sequence[dict], method: str, seed_set: str, planned: Sequence[str]
 ) -> dict[str, Any]:
-    """Every number the report shows, JSON-ready; ``records`` ordered by trial index."""
-    recs = list(records)
+    """Every number the report shows, JSON-ready; ``records`` ordered by trial index.
+    ``n_trials`` counts every record, ``error`` ones too; every rate leaves those out."""
+    errored = [r for r in records if r["failure"] == ERROR]
+    recs = [r for r in records if r["failure"] != ERROR]
     failures = Counter(r["failure"] for r in recs if not r["success"])
     variants = sorted({r["shelf_variant"] for r in recs})
     rec_kinds = Counter(x["kind"] for r in recs for x in r["recoveries"])
@@ -197,9 +203,10 @@ def build_summary(
     return {
         "method": method,
         "seed_set": seed_set,
-        "n_trials": len(recs),
+        "n_trials": len(records),
+        "n_errors": len(errored),
         "n_planned": len(planned),
-        "complete": len(recs) == len(planned),
+        "complete": len(records) == len(planned),
         "overall": rate(r["success"] for r in recs).to_dict(),
         "per_category": _rates(group_rates(recs, "category", CATEGORY_ORDER)),
         "per_layer": _rates(group_rates(recs, "layer", LAYERS)),
@@ -252,12 +259,17 @@ def build_summary(
         "trials_per_minute": 60.0 * len(recs) / wall if wall > 0 else None,
         "mean_policy_s": mean_or_nan(r["policy_s"] for r in recs),
         "mean_planner_s": mean_or_nan(r["planner_s"] for r in recs),
-        "trial_ids": [r["trial_id"] for r in recs],
+        "trial_ids": [r["trial_id"] for r in records],
+        # Paired comparisons use these: an errored trial has no outcome.
         "outcomes": {r["trial_id"]: bool(r["success"]) for r in recs},
         "errors": [
-            {"index": r["index"], "trial_id": r["trial_id"], "error": r.get("error")}
-            for r in recs
-            if r["failure"] == "error"
+            {
+                "index": r["index"],
+                "trial_id": r["trial_id"],
+                "error": r.get("error"),
+                "kind": r.get("error_kind", "exception"),
+            }
+            for r in errored
         ],
     }
 
@@ -324,7 +336,7 @@ def layer_table(s: dict) -> list[str]:
 
 
 def failure_table(s: dict) -> list[str]:
-    n = s["n_trials"]
+    n = s["overall"]["trials"]  # errored trials are no failure
     n_fail = sum(s["failures"].values())
     lines = [
         "| Failure class | Count | % of trials | % of failures | Definition |",
@@ -389,21 +401,15 @@ def render_report(
 ) -> str:
     L: list[str] = [f"# Evaluation: {s['method']} on {s['seed_set']}", ""]
     status = "complete" if s["complete"] else f"PARTIAL: {s['n_trials']} of {s['n_planned']} trials"
+    if s.get("n_errors"):
+        status += f"; {s['n_errors']} ERRORED, in no rate"
     L += [
         f"- trials: {s['n_trials']} ({status}); policy `{cfg['policy']}`, planner `{cfg['planner']}`, "
         f"image {cfg['image_size']} px, max {cfg['max_steps']} steps per trial "
         f"(+{upgrade_identity(cfg)['steps_per_blocker']} per blocker)",
         f"- overall success: **{_fmt(s['overall'])}** (% [95% Wilson interval])",
         *_provenance_lines(s.get("provenance") or []),
-        *(
-            [
-                f"- **{len(s['errors'])} trial(s) raised an error** (counted as failures; "
-                "tracebacks in `errors.log`; a rerun retries them): "
-                + "; ".join(f"trial {e['index']}: {e['error']}" for e in s["errors"][:5])
-            ]
-            if s.get("errors")
-            else []
-        ),
+        *_error_lines(s),
         "",
         "## Success by object category (Table II layout)",
         "",
@@ -514,6 +520,20 @@ def render_report(
         L += ["", "## Videos", ""] + [f"- `{v}`" for v in videos]
     L.append("")
     return "\n".join(L)
+
+
+def _error_lines(s: dict) -> list[str]:
+    errors = s.get("errors") or []
+    if not errors:
+        return []
+    down = sum(e.get("kind") == "backend_unavailable" for e in errors)
+    why = f", {down} of them with the planner's back-end unavailable" if down else ""
+    return [
+        f"- **WARNING: {len(errors)} of {s['n_trials']} trials ERRORED{why}.** They are neither "
+        f"successes nor failures: every rate here is over the other {s['overall']['trials']} "
+        "trials (tracebacks in `errors.log`; a rerun retries them): "
+        + "; ".join(f"trial {e['index']}: {e['error']}" for e in errors[:5])
+    ]
 
 
 def collision_place_table(runs: Mapping[str, Mapping[str, Mapping[str, int]]]) -> list[str]:

@@ -11,8 +11,15 @@
   finished runs is then the same trial;
 * ``results.json``, ``report.md``, ``plots/*.png`` and ``videos/*.mp4`` (see report.py);
 * ``provenance.jsonl`` -- code commit, library versions and CPU of each start or resume;
-* ``errors.log`` -- the traceback of every trial that raised. Such a trial is recorded as a
-  failure of class ``error`` and the evaluation goes on; a rerun retries it.
+* ``errors.log`` -- the traceback of every trial that raised. Such a trial is recorded with
+  outcome ``error`` (in no success rate, counted apart) and the evaluation goes on; a rerun
+  retries it.
+
+A planner back-end that is down (``BackendUnavailable``: no server listening, HTTP 5xx/401/404,
+every view timed out, weights that do not load) is not a trial's outcome. With
+``on_backend_error="stop"`` (the default) it stops the evaluation with that error, from any
+worker process; the trials already recorded stay, so a rerun resumes. With ``"record"`` each
+such trial is recorded as an ``error`` of kind ``backend_unavailable`` and the run goes on.
 
 Before any trial runs, the policy is checked against the simulator (``preflight``): a missing or
 corrupt checkpoint, or one whose action / proprio / tactile dimensions, head-camera count or
@@ -28,6 +35,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import json
 import os
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -46,6 +54,7 @@ from spacedex.evaluation.policies import (
 )
 from spacedex.evaluation.seeds import TrialSpec, resolve_trials
 from spacedex.io import append_jsonl, atomic_write_json, atomic_write_text, read_jsonl
+from spacedex.perception.errors import BackendUnavailable
 from spacedex.provenance import PROVENANCE_FILE, log_provenance, read_provenance
 from spacedex.workers import spawn_executor
 
@@ -82,11 +91,18 @@ class TrialWorker:
         except BaseException:
             self.env.close()
             raise
-        self.agent = SpaceDexAgent(policy, cfg.agent.override(planner=cfg.planner))
         self.method = method_name(cfg)
+        # A planner back-end that cannot load (transformers weights) is kept and met by every
+        # trial, so a worker process reports it the way it reports an outage mid-trial.
+        self.down: BackendUnavailable | None = None
+        try:
+            self.agent = SpaceDexAgent(policy, cfg.agent.override(planner=cfg.planner))
+        except BackendUnavailable as e:
+            self.agent, self.down = None, e
 
     def run(self, spec: TrialSpec, video_path: str | None) -> dict[str, Any]:
-        """The trial's record; a trial that raises gives an ``error`` record (with traceback)."""
+        """The trial's record; a trial that raises gives an ``error`` record (with traceback).
+        A back-end outage raises BackendUnavailable unless ``on_backend_error="record"``."""
         import time
         import traceback
 
@@ -94,7 +110,14 @@ class TrialWorker:
 
         t0 = time.perf_counter()
         try:
+            if self.down is not None:
+                raise self.down.with_traceback(None)
             return run_trial(spec, self.env, self.agent, self.method, video_path)
+        except BackendUnavailable as e:
+            if self.cfg.on_backend_error == "stop":
+                raise
+            tb, dt = traceback.format_exc(), time.perf_counter() - t0
+            return error_record(spec, self.method, e, tb, dt, kind="backend_unavailable")
         except Exception as e:
             return error_record(
                 spec, self.method, e, traceback.format_exc(), time.perf_counter() - t0
@@ -300,13 +323,45 @@ def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict[st
         else:
             with spawn_executor(n_workers, _init_worker, (cfg.to_dict(), threads)) as pool:
                 futures = [pool.submit(_run_in_worker, s, video_for(s)) for s in todo]
-                for fut in cf.as_completed(futures):
-                    finish(fut.result())
+                try:
+                    for fut in cf.as_completed(futures):
+                        finish(fut.result())
+                except BackendUnavailable:
+                    for f in futures:  # the trials not yet started; those in flight end soon
+                        f.cancel()
+                    raise
+    except BackendUnavailable as e:
+        kept = len(load_records(out, ids))
+        raise BackendUnavailable(
+            e.backend,
+            e.where,
+            f"{e.detail}. Stopped: {kept} of {len(ids)} trials are recorded in {out}; rerun the "
+            "same command to resume once the back-end is up, or pass --on-backend-error record "
+            "to record such trials as errors",
+        ) from None
     finally:
         bar.close()
     records = load_records(out, ids)
     _write_in_trial_order(path, records)
-    return write_report(out, records, cfg, set_name)
+    summary = write_report(out, records, cfg, set_name)
+    _warn_errors(summary, out)
+    return summary
+
+
+def _warn_errors(summary: dict[str, Any], out: Path) -> None:
+    """Say loudly on stderr that some trials errored: they are in no rate, so the rate is of
+    fewer trials than planned."""
+    errors = summary.get("errors") or []
+    if not errors:
+        return
+    down = sum(e.get("kind") == "backend_unavailable" for e in errors)
+    why = f", {down} with the planner back-end unavailable" if down else ""
+    print(
+        f"WARNING: {len(errors)} of {summary['n_trials']} trials ERRORED{why}; they count in no "
+        f"success rate (it is over the other {summary['overall']['trials']}); see "
+        f"{out / ERRORS_FILE}; a rerun retries them",
+        file=sys.stderr,
+    )
 
 
 def _write_in_trial_order(path: Path, records: list[dict]) -> None:

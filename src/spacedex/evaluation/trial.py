@@ -17,6 +17,7 @@ from spacedex.agent import PLACE_ASIDE_MARK, SpaceDexAgent
 from spacedex.evaluation.failures import classify
 from spacedex.evaluation.seeds import TrialSpec
 from spacedex.evaluation.video import write_video
+from spacedex.perception.redact import MAX_REASON_CHARS, safe
 from spacedex.robot_interface import SimRobot
 
 RECORD_VERSION = 1
@@ -102,13 +103,28 @@ def run_trial(
     }
 
 
-def error_record(
-    spec: TrialSpec, method: str, exc: BaseException, tb: str, wall_time_s: float
-) -> dict[str, Any]:
-    """The record of a trial that raised: a failure of class ``error``, with the traceback.
+def _short_traceback(tb: str, head: int = 4000, tail: int = 12000) -> str:
+    # The head says where it began, the tail what raised; scrubbed, since a client's error
+    # can quote a server's reply (and the reply an echoed API key).
+    if len(tb) > head + tail:
+        tb = f"{tb[:head]}\n... [{len(tb) - head - tail} characters cut] ...\n{tb[-tail:]}"
+    return safe(tb, head + tail + 200) or ""
 
-    It has every field a normal record has (unknown ones empty), so summaries, tables and
-    paired comparisons count it as a failed trial.
+
+def error_record(
+    spec: TrialSpec,
+    method: str,
+    exc: BaseException,
+    tb: str,
+    wall_time_s: float,
+    kind: str = "exception",
+) -> dict[str, Any]:
+    """The record of a trial that raised: outcome ``error``, with the (scrubbed) traceback.
+
+    It has every field a normal record has (unknown ones empty). An ``error`` trial is neither
+    a success nor a failure of the method: summaries leave it out of every rate and count it
+    apart, paired comparisons leave it out of the pairs, and a rerun retries it. ``kind`` is
+    ``backend_unavailable`` when the planner's back-end was down, else ``exception``.
     """
     return {
         "version": RECORD_VERSION,
@@ -143,6 +159,7 @@ def error_record(
         "saturated_trace": [],
         "lift_trace": [],
         "video": None,
-        "error": f"{type(exc).__name__}: {exc}",
-        "traceback": tb,
+        "error": safe(f"{type(exc).__name__}: {exc}", MAX_REASON_CHARS),
+        "error_kind": kind,
+        "traceback": _short_traceback(tb),
     }

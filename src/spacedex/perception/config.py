@@ -16,6 +16,9 @@ BACKENDS = ("sim", "openai", "transformers")
 SEGMENTERS = ("sim", "sam")
 TRACKERS = ("sim", "sam_propagation")
 RELATION_SOURCES = ("all", "chosen")
+# Longest reply parsed (characters): about 16k tokens, far above max_new_tokens' range, so only
+# a broken or hostile server hits it, and parsing never outlives the view's timeout.
+MAX_REPLY_CHARS = 65536
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,6 +56,8 @@ class PlannerConfig(Config):
     timeout_s: float = 60.0
     max_retries: int = 1
     retry_on_parse_failure: bool = True
+    # A longer reply fails its view unparsed (see MAX_REPLY_CHARS).
+    max_reply_chars: int = MAX_REPLY_CHARS
     # Images are resized before sending so both sides are multiples of resize_factor (Qwen2.5-VL's
     # 28 px = 14 px patch x 2 merge) and the long side is about send_long_side; the model's
     # absolute-pixel bbox_2d then refers to exactly the image we sent, and is scaled back.
@@ -95,6 +100,7 @@ class PlannerConfig(Config):
         check_range("confidence_threshold", self.confidence_threshold, 0.0, 1.0)
         check_range("timeout_s", self.timeout_s, 1e-3)
         check_range("max_retries", self.max_retries, 0, 10)
+        check_range("max_reply_chars", self.max_reply_chars, 1024, 10_000_000)
         check_range("resize_factor", self.resize_factor, 1, 256)
         check_range("send_long_side", self.send_long_side, self.resize_factor, 8192)
         check_range("min_send_side", self.min_send_side, self.resize_factor, self.send_long_side)

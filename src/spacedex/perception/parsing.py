@@ -3,10 +3,18 @@
 Every path out of here is a ViewAnswer. Anything wrong with the reply (no JSON, a missing field,
 a box outside the image, a confidence outside [0, 1]) becomes a ``failed`` view with a reason
 naming the bad value, so one bad camera never crashes the planner or reads as a silent zero.
+
+Parsing is linear in the reply and bounded: a reply over ``max_chars`` is refused unread, the
+fence is found with ``str.find``, strict JSON is tried first, and json-repair (pure Python)
+only mends a reply of at most MAX_REPAIR_CHARS whose brackets nest no deeper than an answer's.
+The reply is scrubbed of credentials before anything derived from it (reasons, names, ``raw``)
+is kept.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import re
 from typing import Any
 
@@ -14,9 +22,17 @@ import json_repair
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from spacedex.perception.answers import BlockerAnswer, Box, ViewAnswer
+from spacedex.perception.config import MAX_REPLY_CHARS
+from spacedex.perception.redact import MAX_REASON_CHARS, clip, safe, scrub
 from spacedex.perception.scene_truth import RELATIONS
 
-_FENCE = re.compile(r"```(?:json|JSON)?\s*(.*?)```", re.DOTALL)
+FENCE = "```"
+# The prompt's answer nests 4 deep ({ blocked_by: [ { bbox_2d: [ ); far deeper is not an answer.
+MAX_NESTING = 32
+_BRACKETS = re.compile(r"[\[\]{}]")
+_INPUT_CHARS = 120  # of a bad value, quoted in a reason
+# json-repair is pure Python (~5 us a character): a longer broken reply is refused, not mended.
+MAX_REPAIR_CHARS = 16384
 
 
 def _relation(value: Any) -> Any:
@@ -57,18 +73,40 @@ class VLMReply(BaseModel):
     reason: str | None = None
 
 
+def _too_deep(text: str) -> bool:
+    """Whether brackets nest past MAX_NESTING (strings not told apart: an upper bound)."""
+    depth = 0
+    for m in _BRACKETS.finditer(text):
+        depth = depth + 1 if m.group() in "[{" else max(depth - 1, 0)
+        if depth > MAX_NESTING:
+            return True
+    return False
+
+
 def extract_json(text: str) -> Any:
     """The JSON value in a reply: inside a ```json fence if any, else from the first brace on.
 
     json-repair then mends what models commonly break (trailing commas, single quotes, a cut-off
     closing brace, words after the object).
     """
-    m = _FENCE.search(text)
-    body = m.group(1) if m else text
+    body = text
+    if (i := text.find(FENCE)) >= 0 and (j := text.find(FENCE, i + 3)) >= 0:
+        body = text[i + 3 : j]
     starts = [i for i in (body.find("{"), body.find("[")) if i >= 0]
     if not starts:
         raise ValueError("no JSON object in the reply")
-    value = json_repair.loads(body[min(starts) :])
+    body = body[min(starts) :]
+    if _too_deep(body):
+        raise ValueError(f"brackets nested more than {MAX_NESTING} deep")
+    try:  # well-formed JSON (with words after it) needs no repair
+        value, _ = json.JSONDecoder().raw_decode(body)
+    except ValueError as e:
+        if len(body) > MAX_REPAIR_CHARS:
+            raise ValueError(f"not valid JSON ({e}) and too long to repair") from None
+        try:
+            value = json_repair.loads(body)
+        except RecursionError:
+            raise ValueError("JSON nested too deeply to repair") from None
     if isinstance(value, list) and len(value) == 1:
         value = value[0]  # Qwen2.5-VL's native grounding format wraps one object in a list
     if not isinstance(value, dict):
@@ -78,7 +116,7 @@ def extract_json(text: str) -> Any:
 
 def _check_box(box: list[float] | None, width: int, height: int, what: str) -> tuple[float, ...]:
     if box is None or len(box) != 4:
-        raise ValueError(f"{what} {box!r} must be [x1, y1, x2, y2]")
+        raise ValueError(f"{what} {clip(repr(box), _INPUT_CHARS)} must be [x1, y1, x2, y2]")
     x1, y1, x2, y2 = box
     if not (0 <= x1 < x2 <= width and 0 <= y1 < y2 <= height):
         raise ValueError(
@@ -98,14 +136,37 @@ def _pydantic_reason(e: ValidationError) -> str:
     parts = []
     for err in e.errors():
         loc = ".".join(str(p) for p in err["loc"]) or "reply"
-        parts.append(f"{loc}: {err['msg']} (got {err.get('input')!r})")
+        got = clip(repr(err.get("input")), _INPUT_CHARS)
+        parts.append(f"{loc}: {err['msg']} (got {got})")
     return "invalid reply: " + "; ".join(parts)
 
 
 def parse_reply(
-    text: str, view: str, sent_wh: tuple[int, int], orig_wh: tuple[int, int]
+    text: str,
+    view: str,
+    sent_wh: tuple[int, int],
+    orig_wh: tuple[int, int],
+    max_chars: int = MAX_REPLY_CHARS,
 ) -> ViewAnswer:
-    """Parse one view's reply. Boxes come in the sent image's pixels and leave in the original's."""
+    """Parse one view's reply. Boxes come in the sent image's pixels and leave in the original's.
+
+    What the answer keeps of the reply (``raw``, reasons, warnings) is scrubbed and cut short.
+    """
+    if len(text) > max_chars:
+        why = (
+            f"reply too long: {len(text)} characters, over max_reply_chars={max_chars}; not parsed"
+        )
+        return ViewAnswer.failed(view, why, raw=safe(text))
+    a = _parse(scrub(text), view, sent_wh, orig_wh)
+    return dataclasses.replace(
+        a,
+        raw=clip(a.raw) if a.raw is not None else None,
+        reason=clip(a.reason, MAX_REASON_CHARS) if a.reason is not None else None,
+        warnings=tuple(clip(w, MAX_REASON_CHARS) for w in a.warnings),
+    )
+
+
+def _parse(text: str, view: str, sent_wh: tuple[int, int], orig_wh: tuple[int, int]) -> ViewAnswer:
     try:
         data = extract_json(text)
     except (ValueError, TypeError) as e:

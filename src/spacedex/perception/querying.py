@@ -4,6 +4,12 @@ One event loop over futures (no thread per view waiting on another thread): all 
 start together, a finished attempt is either final or retried, and an attempt that outlives its
 timeout is abandoned (its thread finishes in the background; its reply is ignored). The wall time
 of a plan is therefore about the slowest view, not the sum.
+
+A failed attempt is either one bad answer or an outage (the back-end's ``is_outage``: connection
+refused, DNS, HTTP 401/403/404/5xx, a back-end that cannot run) or a timeout. When every attempt
+of every view ended in an outage or a timeout, no model answered at all: that raises
+BackendUnavailable rather than returning failed views, so an outage never reads as "the planner
+saw nothing". Error texts are scrubbed of credentials before they become reasons.
 """
 
 from __future__ import annotations
@@ -17,6 +23,8 @@ import numpy as np
 
 from spacedex.perception.answers import ViewAnswer
 from spacedex.perception.backends.base import VLMBackend
+from spacedex.perception.errors import BackendUnavailable
+from spacedex.perception.redact import MAX_REASON_CHARS, safe
 
 
 def _attempt(
@@ -25,11 +33,21 @@ def _attempt(
     image: np.ndarray,
     instruction: str,
     objects: Sequence[str] | None,
-) -> ViewAnswer:
+) -> tuple[ViewAnswer, bool]:
+    """The view's answer, and whether the attempt failed because the back-end is down."""
     try:
-        return backend.query(view, image, instruction, objects)
+        return backend.query(view, image, instruction, objects), False
     except Exception as e:  # a transport or back-end error is this view's failure, not the plan's
-        return ViewAnswer.failed(view, f"{type(e).__name__}: {e}")
+        is_outage = getattr(backend, "is_outage", None)  # duck-typed back-ends: never an outage
+        return ViewAnswer.failed(view, _describe(e)), bool(is_outage and is_outage(e))
+
+
+def _describe(e: BaseException) -> str:
+    # Clients wrap the socket's error ("Connection error."); its cause says refused, DNS, ...
+    why = f"{type(e).__name__}: {e}"
+    if (cause := e.__cause__ or e.__context__) is not None and str(cause) not in why:
+        why += f" ({type(cause).__name__}: {cause})"
+    return safe(why, MAX_REASON_CHARS)
 
 
 def query_views(
@@ -50,6 +68,7 @@ def query_views(
     history: dict[str, list[str]] = {v: [] for v in views}
     running: dict[cf.Future, tuple[str, float]] = {}  # future -> (view, deadline)
     done: dict[str, ViewAnswer] = {}
+    answered = False  # whether any attempt got past the transport (a reply, good or bad)
 
     def launch(view: str) -> None:
         attempts[view] += 1
@@ -84,7 +103,9 @@ def query_views(
                 view, deadline = running[fut]
                 if fut in finished:
                     del running[fut]
-                    settle(view, fut.result())
+                    answer, outage = fut.result()
+                    answered = answered or not outage
+                    settle(view, answer)
                 elif now >= deadline:
                     del running[fut]
                     fut.cancel()
@@ -92,4 +113,13 @@ def query_views(
                     settle(view, ViewAnswer.failed(view, msg))
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
+    if not answered:
+        first = done[views[0]]
+        describe = getattr(backend, "describe", None)
+        raise BackendUnavailable(
+            getattr(backend, "name", type(backend).__name__),
+            describe() if describe else type(backend).__name__,
+            f"all {sum(attempts.values())} attempts on views {list(views)} failed, none "
+            f"answered; view {first.view!r}: {first.reason}",
+        )
     return {v: done[v] for v in views}

@@ -2,19 +2,23 @@
 
 A back-end only has to turn (view, image, instruction) into reply text plus the size of the image
 the model actually saw; ``query`` then parses that text with the same code for every back-end,
-so the simulator's answers go through the parser a real model's do.
+so the simulator's answers go through the parser a real model's do. ``is_outage`` tells an
+exception that means "the back-end is down" (the planner then raises BackendUnavailable once
+every attempt of every view failed so) from one bad answer.
 """
 
 from __future__ import annotations
 
 import abc
 import dataclasses
+import socket
 from collections.abc import Sequence
 
 import numpy as np
 
 from spacedex.perception.answers import ViewAnswer
-from spacedex.perception.config import PlannerConfig
+from spacedex.perception.config import MAX_REPLY_CHARS, PlannerConfig
+from spacedex.perception.errors import BackendUnavailable
 from spacedex.perception.imaging import check_rgb, resize_rgb, send_size
 from spacedex.perception.parsing import parse_reply
 from spacedex.perception.prompts import planner_messages
@@ -41,7 +45,18 @@ class VLMBackend(abc.ABC):
         image = check_rgb(f"image for view {view!r}", image)
         reply = self.complete(view, image, instruction, scene_objects)
         h, w = image.shape[:2]
-        return parse_reply(reply.text, view, reply.sent_wh, (w, h))
+        limit = getattr(getattr(self, "cfg", None), "max_reply_chars", MAX_REPLY_CHARS)
+        return parse_reply(reply.text, view, reply.sent_wh, (w, h), max_chars=limit)
+
+    def describe(self) -> str:
+        """Where this back-end lives (URL, model), for an error that says which one is down."""
+        return self.name
+
+    def is_outage(self, exc: BaseException) -> bool:
+        """Whether ``exc`` from ``complete`` means the back-end is down, not one bad answer."""
+        return isinstance(
+            exc, BackendUnavailable | ConnectionError | TimeoutError | socket.gaierror
+        )
 
     @abc.abstractmethod
     def complete(

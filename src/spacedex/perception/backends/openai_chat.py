@@ -2,11 +2,14 @@
 
 The image goes as a base64 PNG data URL at the size the model will see, so the reply's
 absolute-pixel ``bbox_2d`` is in that image's frame. The API key is read from the environment
-variable the config names, sent only in the Authorization header, and never logged or printed.
+variable the config names, sent only in the Authorization header, and never logged or printed;
+its value is also scrubbed from every reply and error text stored (``redact``).
 """
 
 from __future__ import annotations
 
+import contextlib
+import importlib
 import os
 from collections.abc import Sequence
 
@@ -15,6 +18,20 @@ import numpy as np
 from spacedex.perception.backends.base import PromptedVLM, Reply
 from spacedex.perception.config import PlannerConfig
 from spacedex.perception.imaging import png_data_url
+from spacedex.perception.redact import register_secret_env
+
+# An endpoint that answers these statuses is not serving this model: wrong URL, path or model
+# (404), a key it refuses (401, 403), or a server error (5xx). 400/422/429 are one request's.
+OUTAGE_STATUSES = (401, 403, 404)
+
+
+def _transport_errors() -> tuple[type[BaseException], ...]:
+    # The client wraps these itself; a custom client may not. openai >= 3 vendors httpx as httpx2.
+    out = []
+    for mod in ("httpx2", "httpx"):
+        with contextlib.suppress(ImportError, AttributeError):
+            out.append(importlib.import_module(mod).TransportError)
+    return tuple(out)
 
 
 class OpenAIChatVLM(PromptedVLM):
@@ -22,6 +39,7 @@ class OpenAIChatVLM(PromptedVLM):
 
     def __init__(self, cfg: PlannerConfig, client: object | None = None) -> None:
         super().__init__(cfg)
+        register_secret_env(cfg.openai_api_key_env)
         if client is None:
             from openai import OpenAI
 
@@ -38,6 +56,18 @@ class OpenAIChatVLM(PromptedVLM):
             f"OpenAIChatVLM(base_url={self.cfg.openai_base_url!r}, model={self.cfg.openai_model!r},"
             f" api_key=<redacted, from ${self.cfg.openai_api_key_env}>)"
         )
+
+    def describe(self) -> str:
+        return f"{self.cfg.openai_base_url}, model {self.cfg.openai_model!r}"
+
+    def is_outage(self, exc: BaseException) -> bool:
+        import openai
+
+        if isinstance(exc, openai.APIConnectionError):  # refused, DNS, reset, timed out
+            return True
+        if isinstance(exc, openai.APIStatusError):
+            return exc.status_code in OUTAGE_STATUSES or exc.status_code >= 500
+        return isinstance(exc, _transport_errors()) or super().is_outage(exc)
 
     def complete(
         self,

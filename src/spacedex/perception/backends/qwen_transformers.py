@@ -20,6 +20,8 @@ from PIL import Image
 from spacedex.errors import InputError
 from spacedex.perception.backends.base import PromptedVLM, Reply
 from spacedex.perception.config import PlannerConfig
+from spacedex.perception.errors import BackendUnavailable
+from spacedex.perception.redact import MAX_REASON_CHARS, safe
 
 IMAGE_PAD = "<|image_pad|>"
 
@@ -98,6 +100,9 @@ class QwenVLTransformersVLM(PromptedVLM):
         model = model.to(cfg.transformers_device).eval()
         return cls(cfg, model, tokenizer, image_processor, _chat_template(path, tokenizer))
 
+    def describe(self) -> str:
+        return f"model {self.cfg.transformers_model!r} on {self.cfg.transformers_device}"
+
     def complete(
         self,
         view: str,
@@ -126,16 +131,23 @@ class QwenVLTransformersVLM(PromptedVLM):
         enc = self.tokenizer([text], return_tensors="pt")
         device = self.model.device
         with self._lock, torch.inference_mode():
-            out = self.model.generate(
-                input_ids=enc["input_ids"].to(device),
-                attention_mask=enc["attention_mask"].to(device),
-                pixel_values=vision["pixel_values"].to(device, self.model.dtype),
-                image_grid_thw=grid.to(device),
-                max_new_tokens=self.cfg.max_new_tokens,
-                do_sample=self.cfg.temperature > 0,
-                **({"temperature": self.cfg.temperature} if self.cfg.temperature > 0 else {}),
-            )
+            try:
+                out = self._generate(enc, vision, grid, device)
+            except (RuntimeError, MemoryError) as e:  # out of memory, a device error: not an answer
+                detail = safe(f"{type(e).__name__}: {e}", MAX_REASON_CHARS)
+                raise BackendUnavailable(self.name, self.describe(), detail) from e
         reply = self.tokenizer.decode(out[0, enc["input_ids"].shape[1] :], skip_special_tokens=True)
         patch = int(getattr(self.image_processor, "patch_size", 14))
         seen_wh = (int(grid[0, 2]) * patch, int(grid[0, 1]) * patch)
         return Reply(reply, seen_wh)
+
+    def _generate(self, enc: Any, vision: Any, grid: Any, device: Any) -> Any:
+        return self.model.generate(
+            input_ids=enc["input_ids"].to(device),
+            attention_mask=enc["attention_mask"].to(device),
+            pixel_values=vision["pixel_values"].to(device, self.model.dtype),
+            image_grid_thw=grid.to(device),
+            max_new_tokens=self.cfg.max_new_tokens,
+            do_sample=self.cfg.temperature > 0,
+            **({"temperature": self.cfg.temperature} if self.cfg.temperature > 0 else {}),
+        )
