@@ -56,6 +56,12 @@ CLI_ROWS = {
     "info-negative-force": Row("info --set collision_force_n=-5", "collision_force_n=-5"),
     "info-unknown-preset": Row("info --preset huge", "unknown sim preset 'huge'"),
     "unknown-command": Row("fly", "invalid choice", usage=True),
+    # -- plan
+    "plan-negative-seed": Row("plan --seed -1 --out {new}", "--seed -1"),
+    "plan-out-is-file": Row("plan --out {file}", "is an existing file"),
+    "plan-out-user-dir": Row("plan --out {user}", "did not write"),
+    "plan-unknown-backend": Row("plan --vlm gpt9 --out {new}", "gpt9", usage=True),
+    "plan-negative-planner-seed": Row("plan --set seed=-2 --out {new}", "seed=-2"),
     # -- demo
     "demo-trial-out-of-range": Row("demo --trial 999 --out {new}", "--trial 999"),
     "demo-negative-trial": Row("demo --trial -1 --out {new}", "--trial -1"),
@@ -128,6 +134,9 @@ CLI_ROWS = {
     "train-state-zero-steps": Row("train-state --data {data} --out {new} --steps 0", "steps=0"),
     # -- datasets
     "dataset-info-no-dataset": Row("dataset-info {user}", "holds no dataset"),
+    "dataset-info-missing-chunk": Row("dataset-info {damaged} --verify", "data/action/c/0/0"),
+    "train-missing-chunk": Row("train --data {damaged} --out {new} --no-progress", "missing"),
+    "replay-missing-chunk": Row("replay {damaged} --out {new}.mp4", "missing"),
     "replay-episode-out-of-range": Row("replay {data} --episode 99 --out {new}.mp4", "99"),
     "replay-negative-episode": Row("replay {data} --episode -1 --out {new}.mp4", "-1"),
     "replay-out-is-other-file": Row("replay {data} --out {file}", ".mp4"),
@@ -182,6 +191,10 @@ def world(tmp_path_factory):
     weights = truncated / "model.safetensors"
     weights.write_bytes(weights.read_bytes()[: weights.stat().st_size // 3])
     paths["truncated"] = truncated
+    damaged = root / "damaged"
+    shutil.copytree(paths["data"], damaged)
+    (damaged / "dataset.zarr" / "data" / "action" / "c" / "0" / "0").unlink()  # its only chunk
+    paths["damaged"] = damaged
     paths["file"] = root / "results.txt"
     paths["file"].write_text("a user's file\n")
     user = root / "user"

@@ -8,7 +8,9 @@ the sequence sampler's clamping at episode ends; ``action_site`` the same chunks
 
 from __future__ import annotations
 
+import errno
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -129,5 +131,14 @@ def load_stats(
             if fresh and complete and meta.get("horizon") == str(horizon):
                 return {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
     stats = compute_stats(reader, horizon)
-    save_stats(directory, stats, reader.n_frames, horizon)
+    try:
+        save_stats(directory, stats, reader.n_frames, horizon)
+    except OSError as e:  # a read-only dataset (a shared copy): use them uncached
+        if e.errno not in (errno.EACCES, errno.EPERM, errno.EROFS):
+            raise
+        print(
+            f"spacedex: note: statistics not cached in {directory} ({e.strerror}); "
+            "they are recomputed on each use",
+            file=sys.stderr,
+        )
     return stats

@@ -417,7 +417,7 @@ def render_report(
         )
     errors = {r.name: len(summaries[r.name].get("errors") or []) for r in runs}
     if any(errors.values()):
-        L += ["", "Trials that raised (counted as failures; see each errors.log): "
+        L += ["", "Trials that raised (in no success rate; see each errors.log): "
               + ", ".join(f"{k}: {v}" for k, v in errors.items() if v)]  # fmt: skip
     if data_counts["recovery"] == 0 and any(r.key == "no_recovery" for r in runs):
         L += ["", "Note: the dataset holds no recovery demos, so `w/o Recovery Data` trained on "

@@ -203,7 +203,9 @@ def write_outputs(
     out: str | Path, result: Mapping[str, Any], text: str, summaries: Mapping[str, Any]
 ) -> None:
     """compare.json, compare.md and the grouped plots of ``summaries`` (one per method) in OUT."""
-    out = Path(out)
+    from spacedex.outputs import claim_directory
+
+    out = claim_directory(out, "compare", legacy=("compare.json",))
     atomic_write_json(out / "compare.json", result)
     atomic_write_text(out / "compare.md", text)
     plot_success_by_category(summaries, out / "success_by_category.png")

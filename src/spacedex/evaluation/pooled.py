@@ -58,10 +58,12 @@ def evaluate_seeds(
     method named NAME-sK; OUT/seeds.json lists the runs and the pooled rate. Each seed's run
     resumes as ``spacedex eval`` does."""
     from spacedex.evaluation.runner import evaluate, method_name
+    from spacedex.outputs import claim_directory
 
     if not policy_seeds:
         raise InputError("--policy-seeds is empty; expected at least one seed")
     out, name = Path(out), method_name(cfg)
+    claim_directory(out, "eval", legacy=(SEEDS_FILE,))
     runs = []
     for k in policy_seeds:
         seed_cfg = cfg.override(**{"agent.policy_seed": k, "method": f"{name}-s{k}"})

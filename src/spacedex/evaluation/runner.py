@@ -54,6 +54,7 @@ from spacedex.evaluation.policies import (
 )
 from spacedex.evaluation.seeds import TrialSpec, resolve_trials
 from spacedex.io import append_jsonl, atomic_write_json, atomic_write_text, read_jsonl
+from spacedex.outputs import output_directory
 from spacedex.perception.errors import BackendUnavailable
 from spacedex.provenance import PROVENANCE_FILE, log_provenance, read_provenance
 from spacedex.workers import spawn_executor
@@ -265,16 +266,28 @@ def adopt_evaluation(src: str | Path, out: str | Path, cfg: EvalConfig) -> int:
 
 
 def evaluate(cfg: EvalConfig, out: str | Path, progress: bool = True) -> dict[str, Any]:
-    """Run (or resume) an evaluation into ``out``; returns the summary written to results.json."""
-    from spacedex.evaluation.report import write_report
-
+    """Run (or resume) an evaluation into ``out``; returns the summary written to results.json.
+    One evaluation writes into ``out`` at a time (spacedex.outputs)."""
     out = Path(out)
     set_name, specs = resolve_trials(cfg.seed_set, cfg.seeds, cfg.split, cfg.trials)
     ids = [s.trial_id for s in specs]
     if len(set(ids)) != len(ids):
         raise InputError(f"trial set {set_name!r} has duplicate trials")
     preflight(cfg)
-    out.mkdir(parents=True, exist_ok=True)
+    with output_directory(out, "eval", legacy=(TRIALS_FILE, "config.json")):
+        return _run_trials(cfg, out, set_name, specs, ids, progress)
+
+
+def _run_trials(
+    cfg: EvalConfig,
+    out: Path,
+    set_name: str,
+    specs: list[TrialSpec],
+    ids: list[str],
+    progress: bool,
+) -> dict[str, Any]:
+    from spacedex.evaluation.report import write_report
+
     _check_same_run(out, cfg, ids)
     _write_config(out, cfg, set_name, ids)
     path = out / TRIALS_FILE

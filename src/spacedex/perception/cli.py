@@ -41,6 +41,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
 
+    from spacedex.errors import InputError
+    from spacedex.outputs import claim_directory
     from spacedex.perception.overlay import draw_overlay
     from spacedex.perception.planner import TierAwarePlanner
     from spacedex.sim.config import HEAD_CAMERAS, SimConfig
@@ -52,6 +54,9 @@ def main(argv: list[str]) -> int:
         overrides["backend"] = args.vlm
     if overrides:
         cfg = cfg.override(**overrides)
+    if args.seed < 0:
+        raise InputError(f"--seed {args.seed}: expected a scene seed >= 0")
+    claim_directory(args.out, "plan", legacy=("plan.json",))
     env = TieredShelfGraspEnv(SimConfig(image_size=args.image_size), split=args.split)
     try:
         obs, info = env.reset(seed=args.seed)

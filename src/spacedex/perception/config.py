@@ -95,6 +95,7 @@ class PlannerConfig(Config):
 
     def validate(self) -> None:
         check_choice("backend", self.backend, BACKENDS)
+        check_range("seed", self.seed, 0)
         check(len(self.views) >= 1, "views must name at least one camera")
         check(len(set(self.views)) == len(self.views), f"views={self.views} has repeats")
         check_range("confidence_threshold", self.confidence_threshold, 0.0, 1.0)
