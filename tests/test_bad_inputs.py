@@ -60,6 +60,7 @@ CLI_ROWS = {
     "plan-negative-seed": Row("plan --seed -1 --out {new}", "--seed -1"),
     "plan-out-is-file": Row("plan --out {file}", "is an existing file"),
     "plan-out-user-dir": Row("plan --out {user}", "did not write"),
+    "plan-read-only": Row("plan --out {ro}/p", "cannot write", writes_as_root=True),
     "plan-unknown-backend": Row("plan --vlm gpt9 --out {new}", "gpt9", usage=True),
     "plan-negative-planner-seed": Row("plan --set seed=-2 --out {new}", "seed=-2"),
     # -- demo
@@ -140,6 +141,7 @@ CLI_ROWS = {
     "replay-episode-out-of-range": Row("replay {data} --episode 99 --out {new}.mp4", "99"),
     "replay-negative-episode": Row("replay {data} --episode -1 --out {new}.mp4", "-1"),
     "replay-out-is-other-file": Row("replay {data} --out {file}", ".mp4"),
+    "replay-read-only": Row("replay {data} --out {ro}/r.mp4", "cannot write", writes_as_root=True),
     "replay-out-is-directory": Row("replay {data} --out {user}", ".mp4"),
     "replay-out-existing-non-mp4": Row("replay {data} --out {user}/notes.txt", ".mp4"),
     # -- compare / diff-runs
@@ -150,6 +152,9 @@ CLI_ROWS = {
         "diff-runs {data} --fingerprint {file} --no-progress", "did not write"
     ),
     "diff-runs-json-over-a-file": Row("diff-runs {data} {data} --json {file}", "did not write"),
+    "diff-runs-read-only": Row(
+        "diff-runs {data} {data} --json {ro}/d.json", "cannot write", writes_as_root=True
+    ),
     "diff-runs-unknown-stage": Row("diff-runs {data} {data} --stages fit", "fit"),
     # -- dagger / ablate / reproduce
     "dagger-out-user-dir": Row(
@@ -159,6 +164,7 @@ CLI_ROWS = {
     "dagger-too-many-workers": Row(
         "dagger --policy {ckpt} --out {new} --seeds 0:2 --workers 9999", "9999"
     ),
+    "ablate-out-user-dir": Row("ablate --data {data} --out {user} --no-progress", "did not write"),
     "ablate-zero-train-workers": Row(
         "ablate --data {data} --out {new} --train-workers 0", "--train-workers 0"
     ),
