@@ -169,7 +169,7 @@ def test_bad_input_is_refused_before_any_work(tmp_path, capsys):
     assert main(["--out", str(out), "--collect-sim-set", "shelf_paint=purple"]) == 2
     assert "shelf_paint='purple'" in capsys.readouterr().err
     assert main(["--out", str(out), "--train-workers", "0"]) == 2
-    assert "--train-workers 0: expected a positive integer" in capsys.readouterr().err
+    assert "--train-workers 0: expected an integer from 1 to" in capsys.readouterr().err
     assert main(["--out", str(out), "--data", str(tmp_path / "none")]) == 2
     assert "holds no dataset" in capsys.readouterr().err
     assert not out.exists()

@@ -36,7 +36,7 @@ from typing import Any
 
 from spacedex.errors import InputError, SpaceDexError, run_job
 from spacedex.io import atomic_write_json, atomic_write_text, read_jsonl
-from spacedex.outputs import output_directory
+from spacedex.outputs import claim_directory, output_directory
 from spacedex.workers import check_workers
 
 STAGES = ("collect", "train", "eval", "report")
@@ -391,6 +391,8 @@ class Reproduction:
                     )
             before = len(load_records(r.eval_dir, self.trial_ids))
             _log(f"eval: {r.name} on {self.seed_set} ({len(self.specs)} trials, {before} done)")
+            # Claimed for `eval` first: the source record is not one of an evaluation's files.
+            claim_directory(r.eval_dir, "eval", legacy=(SOURCE_FILE,))
             atomic_write_json(src_path, source)
             evaluate(self.eval_cfg(r), r.eval_dir, progress=self.progress)
             ran = True

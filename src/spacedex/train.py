@@ -180,13 +180,13 @@ def train(
 
     The main process claims ``out_dir`` and holds its lock for the whole run, so a second
     ``train`` into it stops with one line instead of interleaving checkpoints."""
-    from accelerate import PartialState
-
     from spacedex.data.reader import DatasetReader
     from spacedex.outputs import output_directory
 
     DatasetReader(data_dir)  # a missing or damaged dataset is refused before --out is touched
-    if not PartialState().is_main_process:
+    # The launcher's global rank: the Accelerator (which would tell) is not made yet, and a
+    # PartialState made this early reports every process as the main one.
+    if int(os.environ.get("RANK", "0")) != 0:
         return _train(cfg, data_dir, out_dir, progress)
     with output_directory(out_dir, "train", legacy=("config.json", "train_log.jsonl")):
         return _train(cfg, data_dir, out_dir, progress)

@@ -5,7 +5,6 @@ recorded as ``error`` and counted in no rate, with a loud warning; compare leave
 from __future__ import annotations
 
 import json
-import pickle
 import socket
 
 import pytest
@@ -109,13 +108,17 @@ def test_a_backend_that_cannot_load_is_met_by_every_trial(tmp_path, monkeypatch)
     assert s["n_errors"] == 2 and s["overall"]["trials"] == 0
 
 
+def _raise_unavailable() -> None:
+    raise BackendUnavailable("openai", "http://h/v1", "refused")
+
+
 def test_the_error_crosses_process_boundaries_intact():
-    e = pickle.loads(pickle.dumps(BackendUnavailable("openai", "http://h/v1", "refused")))
-    assert isinstance(e, BackendUnavailable) and (e.backend, e.where, e.detail) == (
-        "openai",
-        "http://h/v1",
-        "refused",
-    )
+    from spacedex.workers import spawn_executor
+
+    with spawn_executor(1) as pool, pytest.raises(BackendUnavailable) as info:
+        pool.submit(_raise_unavailable).result()
+    e = info.value
+    assert (e.backend, e.where, e.detail) == ("openai", "http://h/v1", "refused")
 
 
 def run_summary(outcomes: dict[str, bool], errors: tuple[str, ...] = ()) -> dict:
