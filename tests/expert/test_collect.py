@@ -205,6 +205,21 @@ def test_a_cleared_start_has_the_blockers_where_the_agent_drops_them(seed) -> No
         u.put_aside(u.goal, release)
 
 
+def test_the_data_layer_drops_blockers_where_the_agent_releases_them() -> None:
+    # data.first_frame keeps a copy of the agent's release point (data sits below the agent):
+    # if the agent's default moves, move the copy too, or cleared demos no longer rebuild.
+    from spacedex.agent import AgentConfig
+    from spacedex.data.first_frame import ASIDE_RELEASE, aside_point
+    from spacedex.scripted_paths import release_point
+
+    assert tuple(AgentConfig().aside_release) == ASIDE_RELEASE
+    for y in (0.14, -0.02, 0.0):
+        held = np.array([0.47, y, 0.33])
+        np.testing.assert_array_equal(
+            aside_point(held), release_point(AgentConfig().aside_release, held)
+        )
+
+
 def test_cleared_demos_extend_a_dataset_and_rebuild_to_their_first_frame(tmp_path) -> None:
     from spacedex.data.goals import _rebuild_env, rebuild_first_frame
     from spacedex.sim.cameras import CameraRig

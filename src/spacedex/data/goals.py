@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from spacedex.data.first_frame import start_first_subtask
 from spacedex.data.reader import DatasetReader
 from spacedex.errors import InputError
 from spacedex.io import atomic_write_json
@@ -150,8 +151,6 @@ def rebuild_first_frame(env, reader: DatasetReader, episode: int) -> None:
 
     The datasets do not store object poses; a scene is a pure function of its seed and split
     (docs/world.md), so the reset gives the pose the expert planned from."""
-    from spacedex.expert.collect import start_first_subtask
-
     meta = reader.episodes[episode]
     if meta.get("removed"):
         raise InputError(

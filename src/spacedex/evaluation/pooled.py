@@ -29,15 +29,16 @@ from pathlib import Path
 from typing import Any
 
 from spacedex.errors import InputError
-from spacedex.evaluation.compare import (
+from spacedex.evaluation.metrics import Rate, paired_test, pooled_paired_test, wilson_interval
+from spacedex.evaluation.pairing import (
     check_paired,
     errored_warning,
     load_run,
     paired_cells,
     paired_ids,
+    set_line,
     write_outputs,
 )
-from spacedex.evaluation.metrics import Rate, paired_test, pooled_paired_test, wilson_interval
 from spacedex.evaluation.report import category_table, layer_rates_table
 from spacedex.evaluation.runner import same_policy
 from spacedex.io import atomic_write_json
@@ -236,6 +237,8 @@ def render_pooled(pooled: Mapping[str, Mapping[str, Any]], result: Mapping[str, 
     seed_cols = " | ".join(runs)
     L = [
         f"# Comparison on {result['seed_set']} over {over} ({n} paired trials at each)",
+        "",
+        set_line(result),
         *errored_warning(result.get("excluded_trials") or []),
         "",
         "Pooled success rate % [95% Wilson interval] per category (Table II layout):",

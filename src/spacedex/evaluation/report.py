@@ -29,6 +29,7 @@ from spacedex.evaluation.plots import (
     plot_success_by_layer,
     plot_tactile_profiles,
 )
+from spacedex.evaluation.seeds import describe_seed_set, seed_set_role
 from spacedex.io import atomic_write_json, atomic_write_text
 from spacedex.provenance import machine_differences, read_provenance
 
@@ -203,6 +204,7 @@ def build_summary(
     return {
         "method": method,
         "seed_set": seed_set,
+        "seed_set_role": seed_set_role(seed_set, len(planned)),
         "n_trials": len(records),
         "n_errors": len(errored),
         "n_planned": len(planned),
@@ -399,7 +401,12 @@ def _provenance_lines(starts: Sequence[dict]) -> list[str]:
 def render_report(
     s: dict, cfg: dict, plots: dict[str, str], tactile: dict, videos: list[str]
 ) -> str:
-    L: list[str] = [f"# Evaluation: {s['method']} on {s['seed_set']}", ""]
+    L: list[str] = [
+        f"# Evaluation: {s['method']} on {s['seed_set']}",
+        "",
+        describe_seed_set(s["seed_set"], s.get("n_planned")),
+        "",
+    ]
     status = "complete" if s["complete"] else f"PARTIAL: {s['n_trials']} of {s['n_planned']} trials"
     if s.get("n_errors"):
         status += f"; {s['n_errors']} ERRORED, in no rate"
@@ -606,16 +613,17 @@ def _hold_lines(s: dict, agent: dict) -> list[str]:
 
 
 def write_report(
-    out: str | Path, records: Sequence[dict], cfg: Any, seed_set: str
+    out: str | Path,
+    records: Sequence[dict],
+    cfg: Any,
+    seed_set: str,
+    method: str,
+    planned: Sequence[str],
 ) -> dict[str, Any]:
-    """Write results.json, report.md and plots/ in ``out``; returns the summary."""
-    import json
-
-    from spacedex.evaluation.runner import CONFIG_FILE, method_name
-
+    """Write results.json, report.md and plots/ in ``out`` for ``method``'s ``records`` of the
+    ``planned`` trial ids; returns the summary."""
     out = Path(out)
-    meta = json.loads((out / CONFIG_FILE).read_text())
-    summary = build_summary(records, method_name(cfg), seed_set, meta["trial_ids"])
+    summary = build_summary(records, method, seed_set, planned)
     plots_dir = out / "plots"
     plots = {
         "success by category": plot_success_by_category(

@@ -356,7 +356,7 @@ def _run_trials(
         bar.close()
     records = load_records(out, ids)
     _write_in_trial_order(path, records)
-    summary = write_report(out, records, cfg, set_name)
+    summary = write_report(out, records, cfg, set_name, method_name(cfg), ids)
     _warn_errors(summary, out)
     return summary
 

@@ -15,18 +15,30 @@ layers too (unseen-100: 50 held-out, 16-17 per train variant; 12-13 held-out per
 scene seed (``SimConfig.occluded_fraction``, 0.6 by default), so occluded scenes are included
 in every set; the trial record keeps the truth (blockers, per-view visibility).
 
-Named sets (``SEED_SETS``):
+Named sets (``SEED_SETS``), each with its role in the validation-before-test discipline
+(docs/evaluation.md, "Validation before test"):
 
-=============  =======  ========  ======  =====================================================
-name           split    base      trials  use
-=============  =======  ========  ======  =====================================================
-unseen-100     unseen   100000    100     the paper's protocol: 25 per category, unseen objects
-train-100      train    200000    100     the same protocol on training objects and shelves
-smoke-8        unseen   100000    8       the first 8 trials of unseen-100 (2 per category)
-unseen-12      unseen   100000    12      the first 12 of unseen-100: each (category, layer) once
-=============  =======  ========  ======  =====================================================
+==========  ======  ======  ======  ==============================================================
+name        split   base    trials  role
+==========  ======  ======  ======  ==============================================================
+unseen-100  unseen  100000  100     test: the paper's protocol, 25 per category, unseen objects;
+                                    evaluated once per reported result, after the choices
+val-100     unseen  300000  100     validation: unseen-100's dealing on other scenes; every
+                                    setting, recipe, checkpoint and demo scene is chosen here
+train-100   train   200000  100     validation (training objects): the protocol on training
+                                    objects and shelves
+smoke-8     unseen  100000  8       smoke: the first 8 of unseen-100 (2 per category)
+unseen-12   unseen  100000  12      smoke: the first 12 of unseen-100, each (category, layer) once
+==========  ======  ======  ======  ==============================================================
 
-An explicit range ``A:B`` (``--seeds``) is indices A..B-1 with base 0 on the chosen split.
+The smoke sets are subsets of the test set: they check that a pipeline runs, never to choose.
+val-100's scene seeds (300000..300099) are apart from the other sets' and far above every seed
+range the docs and code use for collection, DAgger and earlier checks (the highest closed one
+ends at 60200; reproduce collects from 0:20*episodes; open collection ranges stop after their
+episodes); tests/evaluation/test_seeds.py checks both.
+
+An explicit range ``A:B`` (``--seeds``) is indices A..B-1 with base 0 on the chosen split;
+its role is ad hoc (neither validation nor test).
 """
 
 from __future__ import annotations
@@ -46,17 +58,60 @@ class SeedSet:
     base: int
     n_trials: int
     description: str
+    role: str
 
+
+TEST = "test"
+VALIDATION = "validation"
+VALIDATION_TRAIN = "validation (training objects)"
+SMOKE = "smoke (subsets of the test set; never for choices)"
+AD_HOC = "ad hoc (an explicit range; neither validation nor test)"
 
 SEED_SETS: dict[str, SeedSet] = {
     s.name: s
     for s in (
-        SeedSet("unseen-100", "unseen", 100_000, 100, "paper protocol, unseen objects"),
-        SeedSet("train-100", "train", 200_000, 100, "paper protocol, training objects"),
-        SeedSet("smoke-8", "unseen", 100_000, 8, "first 8 trials of unseen-100"),
-        SeedSet("unseen-12", "unseen", 100_000, 12, "first 12 trials of unseen-100"),
+        SeedSet("unseen-100", "unseen", 100_000, 100, "paper protocol, unseen objects", TEST),
+        SeedSet("val-100", "unseen", 300_000, 100, "paper protocol, unseen objects", VALIDATION),
+        SeedSet(
+            "train-100", "train", 200_000, 100, "paper protocol, training objects", VALIDATION_TRAIN
+        ),
+        SeedSet("smoke-8", "unseen", 100_000, 8, "first 8 trials of unseen-100", SMOKE),
+        SeedSet("unseen-12", "unseen", 100_000, 12, "first 12 trials of unseen-100", SMOKE),
     )
 }
+
+# What each role is for, said once per report (report.md's header, the compare tables).
+_ROLE_USE = {
+    TEST: "the TEST set: evaluated once per reported result, after every choice was made on "
+    "validation",
+    VALIDATION: "the validation set: choose settings, recipes, checkpoints and demo scenes here",
+    VALIDATION_TRAIN: "the validation set on training objects and shelves: choose settings, "
+    "recipes, checkpoints and demo scenes here",
+    SMOKE: "a smoke set, a subset of the test set: it checks that things run, never to choose",
+    AD_HOC: "an explicit range, neither validation nor test: for diagnoses, not for choices or "
+    "reported results",
+}
+
+
+def seed_set_role(name: str, n_trials: int | None = None) -> str:
+    """The role of trial set ``name`` (a ``SEED_SETS`` key, else an explicit range: ad hoc);
+    the first ``n_trials`` of the test set only are a smoke set, not a test result."""
+    s = SEED_SETS.get(name)
+    if s is None:
+        return AD_HOC
+    if s.role == TEST and n_trials is not None and n_trials < s.n_trials:
+        return SMOKE
+    return s.role
+
+
+def describe_seed_set(name: str, n_trials: int | None = None) -> str:
+    """One sentence naming the trial set and its role, e.g. for report.md's header."""
+    role = seed_set_role(name, n_trials)
+    s = SEED_SETS.get(name)
+    label = name
+    if s is not None and n_trials is not None and n_trials < s.n_trials:
+        label = f"the first {n_trials} trials of {name}"
+    return f"Trial set: {label}, {_ROLE_USE[role]}."
 
 
 @dataclasses.dataclass(frozen=True)

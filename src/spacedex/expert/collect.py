@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from spacedex.config import parse_overrides
+from spacedex.data.first_frame import start_first_subtask  # here too, for its users
 from spacedex.errors import ConfigError, InputError, run_job
 from spacedex.io import append_jsonl, pin_settings, read_jsonl
 from spacedex.provenance import log_provenance
@@ -281,31 +282,6 @@ def parse_sim_set(sim_set: Sequence[str], job: str = "collect") -> dict[str, Any
         )
     sim_config(128, 300, sim)  # any size and length: only the overrides are being checked
     return sim
-
-
-def start_first_subtask(env, seed: int, split: str, cleared: bool = False) -> dict:
-    """Reset to scene ``seed`` with its first sub-task as the goal; the observation.
-
-    One demonstration is one grasp: the scene's first sub-task by ground truth, a blocker when
-    the target is blocked, as the agent runs the controller once per sub-task. ``cleared``
-    starts a blocked scene where the agent leaves it after the last removal: every blocker
-    dropped where the agent releases it (``AgentConfig.aside_release``), the arm at home and
-    the target the goal. The target is not nudged as a real removal may nudge it.
-    """
-    from spacedex.agent import AgentConfig
-    from spacedex.scripted_paths import release_point
-
-    env.reset(seed=seed, options={"split": split})
-    u = env.unwrapped
-    subtasks = u.world.scene.subtasks
-    if not cleared:
-        u.set_goal(subtasks[0])
-        return u.observe()
-    release = AgentConfig().aside_release
-    for body in subtasks[:-1]:
-        held = u.data.xipos[u.world.object_body_ids[u.world.object_bodies.index(body)]]
-        u.put_aside(body, release_point(release, held))
-    return u.observe()
 
 
 def choose_cleared(seed: int, fraction: float) -> bool:
