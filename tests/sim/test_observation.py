@@ -61,7 +61,9 @@ def test_an_image_first_read_after_the_next_step_is_refused(envs):
         obs["wrist_rgb"]
     with pytest.raises(KeyError):
         obs["no_such_key"]
-    assert "head_seg" in obs and len(obs) == len(IMAGES) + 6
+    # Seven state keys besides the images: tactile_raw, tactile, tactile_saturated, proprio, qvel,
+    # effort and the instruction.
+    assert "head_seg" in obs and len(obs) == len(IMAGES) + 7
     before = lazy.observe()
     lazy.reset(seed=4)  # another scene: another model, data and renderer
     with pytest.raises(InputError, match="'head_depth'"):

@@ -8,9 +8,11 @@
    locate (PlannerError);
 3. the simulator's terminal failure, mapped one to one: ``shelf_collision`` (robot-shelf contact
    force above ``SimConfig.collision_force_n``: arm-shelf collision), ``deformable_crushed``
-   (the goal's deformation above ``crush_threshold``), ``slip_or_drop`` (the goal was lifted and
-   then lost, at the step limit), ``knocked_off`` (another object fell off its board),
-   ``instability`` (the physics diverged);
+   (the target's, a blocker's or the goal's deformation above ``crush_threshold``),
+   ``slip_or_drop`` (the target was lifted and then lost, at the step limit), ``knocked_off``
+   (another object fell off its board), ``wrong_object`` (an object that is neither the target
+   nor one of its blockers was lifted and held as success requires), ``instability`` (the
+   physics diverged);
 4. ``mask_lost``: a sub-task's box no longer covered its object, so no mask track could start;
 5. the step budget ran out (``timeout`` from the simulator) and the target's grasp sub-task ran:
    ``tactile_saturation`` if the target was never lifted to ``success_lift_m`` and some fingertip
@@ -42,8 +44,11 @@ FAILURE_CLASSES: dict[str, tuple[str, str]] = {
         "arm-shelf collision",
         "robot-shelf contact force above SimConfig.collision_force_n",
     ),
-    "slip_or_drop": ("slip or drop", "the goal was lifted, then lost before the hold completed"),
-    "deformable_crushed": ("deformable crushed", "the goal's deformation exceeded crush_threshold"),
+    "slip_or_drop": ("slip or drop", "the target was lifted, then lost before the hold completed"),
+    "deformable_crushed": (
+        "deformable crushed",
+        "the target's, a blocker's or the goal's deformation exceeded crush_threshold",
+    ),
     "tactile_saturation": (
         "tactile saturation",
         "out of steps, target never lifted, a fingertip saturated during the grasp",
@@ -62,6 +67,10 @@ FAILURE_CLASSES: dict[str, tuple[str, str]] = {
     ),
     "mask_lost": ("mask lost", "the plan's box no longer covered its object; no mask track"),
     "knocked_off": ("neighbour knocked off", "another object fell off its board"),
+    "wrong_object": (
+        "wrong object",
+        "an object neither the target nor its blocker was lifted and held for success_hold_s",
+    ),
     "instability": ("simulation instability", "the physics diverged (state rolled back)"),
 }
 
@@ -77,6 +86,7 @@ _ENV_TERMINAL = (
     "deformable_crushed",
     "slip_or_drop",
     "knocked_off",
+    "wrong_object",
     "instability",
 )
 

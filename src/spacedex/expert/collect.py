@@ -510,7 +510,8 @@ def _env(resolution: int, max_steps: int, overrides: dict[str, Any] | None = Non
         from spacedex.sim.env import TieredShelfGraspEnv
 
         cfg = sim_config(resolution, max_steps, overrides)
-        env = _ENV_CACHE[key] = TieredShelfGraspEnv(cfg, lazy_images=True)
+        # subtask_success: a demo of a blocker's grasp ends, a success, once the blocker is held.
+        env = _ENV_CACHE[key] = TieredShelfGraspEnv(cfg, lazy_images=True, subtask_success=True)
     return env
 
 

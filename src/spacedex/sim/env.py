@@ -5,20 +5,32 @@ some blocking it. The action is 22 joint-position targets (7 arm + 15 hand) held
 period (``SimConfig.control_hz``, 20 Hz by default, 25 physics steps of 2 ms). Outcomes are
 documented in ``docs/world.md``; in short:
 
-* success: the goal is raised ``success_lift_m`` above where it rested, touched by the hand and
-  clear of every board, for ``success_hold_s`` without a break;
+* success: the scene's target (``SceneSpec.objects[0]``, the one the instruction names) is raised
+  ``success_lift_m`` above where it rested, touched by the hand and clear of every board, for
+  ``success_hold_s`` without a break. The environment judges it on the target whatever
+  ``set_goal`` says: ``set_goal`` only steers the current sub-task's diagnostics (``goal_*`` in
+  ``info``, the ``goal_held`` and ``slip_or_drop`` events, ``head_mask``). Only an env made with
+  ``subtask_success=True`` (the privileged expert's data collection, ``spacedex.expert.collect``)
+  ends an episode as a success when the goal given to ``set_goal(..., terminate_on_success=True)``
+  is held, as one-grasp demos of a blocker need; evaluation never does;
 * terminal failures: ``shelf_collision`` (robot–shelf contact force above ``collision_force_n``),
-  ``deformable_crushed`` (goal deformation above ``crush_threshold``), ``knocked_off`` (another
-  object fell off its board), ``instability`` (NaN or a MuJoCo warning; the state is rolled back);
-* at the step limit the episode is truncated as ``slip_or_drop`` if the goal was lifted and then
-  lost, otherwise ``timeout``.
+  ``deformable_crushed`` (the target's, a blocker's or the goal's deformation above
+  ``crush_threshold``), ``knocked_off`` (another object fell off its board), ``wrong_object``
+  (an object that is neither the target nor one of its blockers, ``SceneSpec.blockers``, was
+  lifted and held as success would require), ``instability`` (NaN or a MuJoCo warning; the state
+  is rolled back);
+* at the step limit the episode is truncated as ``slip_or_drop`` if the target (with
+  ``subtask_success``: the goal) was lifted and then lost, otherwise ``timeout``.
 
 Lighter shelf contacts and drops are reported in ``info`` without ending the episode, so an agent
-can recover locally.
+can recover locally. ``info["blockers_cleared"]`` says, for each of the scene's blockers, whether
+it is out of the target's approach region (``spacedex.sim.scene.approach_region``); like the
+other scene truth in ``info`` it is for the evaluator's records, not for control.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import string
 from collections.abc import Mapping, Sequence
@@ -36,7 +48,7 @@ from spacedex.sim.cameras import CameraRig
 from spacedex.sim.config import HEAD_CAMERAS, SPLITS, SimConfig
 from spacedex.sim.observation import LazyObservation
 from spacedex.sim.robot import JOINTS, home_qpos
-from spacedex.sim.scene import SceneSpec, sample_scene
+from spacedex.sim.scene import SceneSpec, approach_region, sample_scene
 from spacedex.sim.shelf import GEOM_PREFIX
 from spacedex.sim.tactile import RAW_DIM, REDUCED_DIM, TactileSensor
 from spacedex.sim.world import World, build_world
@@ -46,6 +58,7 @@ FAILURES = (
     "slip_or_drop",
     "deformable_crushed",
     "knocked_off",
+    "wrong_object",
     "timeout",
     "instability",
 )
@@ -72,6 +85,7 @@ _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 _BOOKKEEPING = (
     "_goal", "_goal_rest_z", "_handled", "_terminate_on_success", "_held_for", "_lifted",
     "_dropped", "_touched", "_steps", "_failure", "_success",
+    "_rest_z", "_obj_held_s", "_target_lifted", "_target_dropped", "_wrong",
 )  # fmt: skip
 
 
@@ -95,8 +109,12 @@ class TieredShelfGraspEnv(gym.Env):
         split: str = "train",
         render_mode: str | None = None,
         lazy_images: bool = False,
+        subtask_success: bool = False,
     ) -> None:
         self.cfg = cfg if cfg is not None else SimConfig()
+        # Privileged data collection only: holding a set_goal goal (a blocker) is the episode's
+        # success. Off, success is always the scene target's (evaluation judges the instruction).
+        self.subtask_success = bool(subtask_success)
         # Observations render their images on first read (spacedex.sim.observation): for
         # agents that read them every few steps. Off, every observation is a plain dict.
         self.lazy_images = bool(lazy_images)
@@ -124,6 +142,7 @@ class TieredShelfGraspEnv(gym.Env):
             "tactile_saturated": spaces.MultiBinary(REDUCED_DIM),
             "proprio": spaces.Box(-np.inf, np.inf, (len(JOINTS),), np.float32),
             "qvel": spaces.Box(-np.inf, np.inf, (len(JOINTS),), np.float32),
+            "effort": spaces.Box(*self._effort_bounds(), dtype=np.float32),
             "instruction": spaces.Text(max_length=200, charset=INSTRUCTION_CHARSET),
         }  # fmt: skip
         if self.cfg.render_segmentation:
@@ -228,14 +247,18 @@ class TieredShelfGraspEnv(gym.Env):
         self._steps += 1
         if failure is None:
             failure = self._update_outcome(shelf_force, events)
-        held = failure is None and self._held_for >= self.cfg.success_hold_s - 1e-9
-        # Holding an intermediate goal (a blocker being removed) is an event, not the episode's
-        # success: only the final goal ends the episode.
-        success = held and self._terminate_on_success
+        hold = self.cfg.success_hold_s - 1e-9
+        if self.subtask_success:
+            # Collection: holding a sub-task's goal (a blocker demo) ends its episode, unless
+            # set_goal said it is an intermediate one.
+            success = failure is None and self._held_for >= hold and self._terminate_on_success
+        else:  # the evaluator's criterion: the instruction's target, whatever the goal is
+            success = failure is None and bool(self._obj_held_s[0] >= hold)
         terminated = success or failure is not None
         truncated = not terminated and self._steps >= self.max_steps
         if truncated:
-            failure = "slip_or_drop" if self._dropped else "timeout"
+            dropped = self._dropped if self.subtask_success else self._target_dropped
+            failure = "slip_or_drop" if dropped else "timeout"
         self._failure = failure
         self._success = success
         reward = 1.0 if success else 0.0
@@ -259,7 +282,14 @@ class TieredShelfGraspEnv(gym.Env):
     # -- task control for agents -----------------------------------------------------------
 
     def set_goal(self, body_or_name: str, *, terminate_on_success: bool = True) -> None:
-        """Make another scene object the goal (e.g. a blocker to remove) without a reset."""
+        """Make another scene object the goal (e.g. a blocker to remove) without a reset.
+
+        The goal steers the sub-task's diagnostics (``info["goal"]``, ``goal_lift``,
+        ``goal_held_s``, ``goal_touched``, the ``goal_held`` and ``slip_or_drop`` events, the
+        observation's ``head_mask``) and exempts the objects that were goals from
+        ``knocked_off``. Success and termination stay the scene target's; only an env made with
+        ``subtask_success=True`` ends the episode as a success when this goal is held and
+        ``terminate_on_success`` is set (the privileged expert's one-grasp demos)."""
         index = self.object_index(body_or_name)
         self._handled.add(self._goal)
         self._goal = index
@@ -305,11 +335,19 @@ class TieredShelfGraspEnv(gym.Env):
         mujoco.mj_step(m, d, nstep=round(_SETTLE_S / self.cfg.physics_dt))
         self._steps = 0
         self._start_goal()
+        self._start_judging()
 
     def _start_goal(self) -> None:
         """The goal's grasp starts now: its lift counts from its height here, nothing held yet."""
         self._goal_rest_z = float(self.data.xipos[self.world.object_body_ids[self._goal]][2])
         self._held_for, self._lifted, self._dropped, self._touched = 0.0, False, False, False
+
+    def _start_judging(self) -> None:
+        """The evaluator's per-object bookkeeping starts now: every object rests where it is."""
+        self._rest_z = self.data.xipos[self.world.object_body_ids][:, 2].copy()
+        self._obj_held_s = np.zeros(len(self.world.object_bodies))
+        self._target_lifted = self._target_dropped = False
+        self._wrong: int | None = None
 
     def observe(self) -> dict[str, Any]:
         """The observation now, without stepping (after ``set_goal`` its mask is the new goal's)."""
@@ -334,8 +372,7 @@ class TieredShelfGraspEnv(gym.Env):
         m, d = self.model, self.data
         state = np.empty(mujoco.mj_stateSize(m, _STATE_SPEC))
         mujoco.mj_getState(m, d, state, _STATE_SPEC)
-        book = {k: getattr(self, k) for k in _BOOKKEEPING}
-        book["_handled"] = set(book["_handled"])
+        book = {k: copy.copy(getattr(self, k)) for k in _BOOKKEEPING}  # sets and arrays too
         rng = self._sensor_rng.bit_generator.state
         return EnvSnapshot(self.world.scene, state, book, rng)
 
@@ -347,7 +384,7 @@ class TieredShelfGraspEnv(gym.Env):
         mujoco.mj_setState(m, d, snap.state, _STATE_SPEC)
         mujoco.mj_forward(m, d)
         for k, v in snap.bookkeeping.items():
-            setattr(self, k, set(v) if k == "_handled" else v)
+            setattr(self, k, copy.copy(v))  # the snapshot stays restorable again
         obs = self._observe()
         # After the observation's noise draw: the steps that follow draw what they drew before.
         self._sensor_rng.bit_generator.state = snap.rng_state
@@ -394,11 +431,29 @@ class TieredShelfGraspEnv(gym.Env):
         self._board_top = np.array(
             [self.world.shelf.layer(o.layer).board_top_z for o in scene.objects]
         )
-        self._rest_z = np.array([d.xipos[b][2] for b in self.world.object_body_ids])
+        blockers = dict.fromkeys(self.object_index(b) for b, _, _ in scene.blockers)
+        self._blockers = tuple(blockers)
+        # Objects whose lift and hold is a failure: neither the target nor one of its blockers.
+        self._foreign = np.ones(n_obj, dtype=bool)
+        self._foreign[[0, *self._blockers]] = False
+        # Deformables whose crushing ends the episode besides the goal: the target, its blockers.
+        self._judged_deformables = tuple(
+            i
+            for i in (0, *self._blockers)
+            if objects_lib.get_object(scene.objects[i].key).deformable
+        )
+        self._approach = tuple(np.asarray(v) for v in approach_region(scene, self.world.shelf))
+        self._flex_verts: dict[int, tuple[int, int, float]] = {}
+        for i, body in enumerate(self.world.object_bodies):
+            f = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_FLEX, f"{body}/flex")
+            if f >= 0:
+                adr, num = int(m.flex_vertadr[f]), int(m.flex_vertnum[f])
+                self._flex_verts[i] = (adr, num, float(m.flex_radius[f]))
         self._goal = 0
         self._handled: set[int] = set()
         self._terminate_on_success = True
         self._start_goal()
+        self._start_judging()
         self._steps = 0
         self.max_steps = self.cfg.max_steps + self.cfg.steps_per_blocker * len(scene.blockers)
         self._failure: str | None = None
@@ -484,8 +539,10 @@ class TieredShelfGraspEnv(gym.Env):
                 self._lifted = False  # one event per drop; a re-grasp can lift it again
                 events.append("slip_or_drop")
             self._held_for = 0.0
-        if objects_lib.deformation(self.model, d, w.object_bodies[goal]) > cfg.crush_threshold:
-            return "deformable_crushed"
+        self._judge_objects(obj, robot)
+        for i in dict.fromkeys((goal, *self._judged_deformables)):
+            if objects_lib.deformation(self.model, d, w.object_bodies[i]) > cfg.crush_threshold:
+                return "deformable_crushed"
         z = d.xipos[w.object_body_ids][:, 2]
         fallen = z < self._board_top - 0.005
         fallen[goal] = False
@@ -493,9 +550,66 @@ class TieredShelfGraspEnv(gym.Env):
             fallen[i] = False
         if fallen.any():
             return "knocked_off"
+        wrong = np.flatnonzero(self._foreign & (self._obj_held_s >= cfg.success_hold_s - 1e-9))
+        if wrong.size:
+            self._wrong = int(wrong[0])
+            return "wrong_object"
         if self._held_for >= cfg.success_hold_s - 1e-9:
             events.append("goal_held")
         return None
+
+    def _judge_objects(self, obj: np.ndarray, robot: np.ndarray) -> None:
+        """The evaluator's view of every object, whatever the goal: the success rule (lifted
+        ``success_lift_m`` above where it rested, touched by the robot, touching no shelf part)
+        applied to each, and how long each has met it without a break."""
+        cfg, d, w = self.cfg, self.data, self.world
+        n = len(w.object_bodies)
+        shelf = self._is_shelf_side()
+        hand, on_shelf = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        for side in (0, 1):
+            o = obj[:, side]
+            hand[o[(o >= 0) & robot[:, 1 - side]]] = True
+            on_shelf[o[(o >= 0) & shelf[:, side]]] = True
+        z = d.xipos[w.object_body_ids][:, 2]
+        lift = z - self._rest_z
+        lifted = (lift >= cfg.success_lift_m) & hand & ~on_shelf
+        self._obj_held_s = np.where(lifted, self._obj_held_s + cfg.control_dt, 0.0)
+        # Standing on the shelf untouched, an object rests where it is now: one toppled by a
+        # removal is judged from where it lies (the set_goal-free counterpart of _start_goal).
+        self._rest_z = np.where(on_shelf & ~hand, z, self._rest_z)
+        # A blocker the hand has lifted off its board is being removed: it may leave the shelf.
+        self._handled.update(i for i in self._blockers if lifted[i])
+        if lifted[0]:
+            self._target_lifted = True
+        elif self._target_lifted and not hand[0] and lift[0] < 0.5 * cfg.success_lift_m:
+            self._target_dropped, self._target_lifted = True, False
+
+    def blockers_cleared(self) -> dict[str, bool]:
+        """For each of the scene's blockers (by name): whether it is out of the target's
+        approach region now (``spacedex.sim.scene.approach_region``), i.e. its world-aligned
+        bounding box, from its geoms' boxes or its flex vertices, does not overlap that region.
+        Evaluator-side truth for the records; not latched (a blocker put back reads False)."""
+        d, m = self.data, self.model
+        lo_r, hi_r = self._approach
+        out = {}
+        for i in self._blockers:
+            geoms = self.world.object_geoms[i]
+            los, his = [], []
+            if len(geoms):
+                rot = d.geom_xmat[geoms].reshape(-1, 3, 3)
+                centre = d.geom_xpos[geoms] + np.einsum("nij,nj->ni", rot, m.geom_aabb[geoms, :3])
+                half = np.einsum("nij,nj->ni", np.abs(rot), m.geom_aabb[geoms, 3:])
+                los.append(centre - half)
+                his.append(centre + half)
+            if i in self._flex_verts:
+                adr, num, radius = self._flex_verts[i]
+                verts = d.flexvert_xpos[adr : adr + num]
+                los.append(verts - radius)
+                his.append(verts + radius)
+            lo, hi = np.vstack(los).min(axis=0), np.vstack(his).max(axis=0)
+            inside = bool(np.all(lo < hi_r) and np.all(hi > lo_r))
+            out[self.world.scene.objects[i].name] = not inside
+        return out
 
     def _is_shelf_side(self) -> np.ndarray:
         n = self.data.ncon
@@ -513,6 +627,8 @@ class TieredShelfGraspEnv(gym.Env):
             "tactile_saturated": reading.saturated.astype(np.int8),
             "proprio": d.qpos[robot.qpos].astype(np.float32),
             "qvel": d.qvel[robot.qvel].astype(np.float32),
+            # The servos' forces/torques (N·m), as a real arm reports joint torques or currents.
+            "effort": d.actuator_force[robot.actuators].astype(np.float32),
             "instruction": self._instruction,
         }
 
@@ -548,6 +664,14 @@ class TieredShelfGraspEnv(gym.Env):
 
         obs = LazyObservation(state, renders, is_current)
         return obs if self.lazy_images else obs.to_dict()
+
+    def _effort_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The actuators' force limits in ``JOINTS`` order (unbounded where not limited)."""
+        m, act = self.model, self.world.robot.actuators
+        limited = m.actuator_forcelimited[act].astype(bool)
+        lo = np.where(limited, m.actuator_forcerange[act, 0], -np.inf).astype(np.float32)
+        hi = np.where(limited, m.actuator_forcerange[act, 1], np.inf).astype(np.float32)
+        return lo, hi
 
     def target_visibility(self) -> dict[str, float]:
         """Visible share of the scene target in each head view (1 = unoccluded)."""
@@ -625,6 +749,13 @@ class TieredShelfGraspEnv(gym.Env):
             ),
             "goal_held_s": float(self._held_for),
             "goal_touched": bool(self._touched),
+            # The evaluator's view, whatever the goal (see _judge_objects, blockers_cleared).
+            "target_lift": float(
+                self.data.xipos[self.world.object_body_ids[0]][2] - self._rest_z[0]
+            ),
+            "target_held_s": float(self._obj_held_s[0]),
+            "wrong_object": None if self._wrong is None else s.objects[self._wrong].name,
+            "blockers_cleared": self.blockers_cleared(),
             "tactile_saturated": self._last_saturated.astype(bool).tolist(),
             "steps": self._steps,
             "max_steps": self.max_steps,

@@ -195,6 +195,33 @@ def _relation(target: _Foot, other: _Foot) -> tuple[str, str] | None:
     return None
 
 
+# The hand's clearance on either side of the target in its approach region: its lane's width,
+# so a ``beside`` blocker (closer than HAND_LANE on the grasp side) starts inside the region.
+APPROACH_CLEARANCE = HAND_LANE
+
+
+def approach_region(
+    scene: SceneSpec, shelf: ShelfLayout, clearance: float = APPROACH_CLEARANCE
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The target's approach region: the world-frame box ``(lo, hi)`` the hand passes through
+    from the shelf's open face to the target, as the scene placed it.
+
+    x runs from the open face (``shelf.front_x``) to the target's far side, y over the target's
+    yaw-rotated footprint widened by ``clearance`` on both sides, z over its layer, from the
+    board top to the underside of the board above. Every blocker of the scene starts inside it
+    (``in_front_of``: between the face and the target; ``beside``: within ``HAND_LANE`` of its
+    side; ``on_top_of``: above it, under the ceiling). Evaluator-side truth (the env's
+    ``info["blockers_cleared"]``), never an input to control.
+    """
+    t = scene.target_object
+    hx, hy = _half_footprint(get_object(t.key), t.yaw)
+    layer = shelf.layer(t.layer)
+    x, y = t.position[0], t.position[1]
+    lo = (shelf.front_x, y - hy - clearance, layer.board_top_z)
+    hi = (x + hx, y + hy + clearance, layer.ceiling_bottom_z)
+    return lo, hi
+
+
 # -- sampling ---------------------------------------------------------------------------------
 
 
