@@ -71,7 +71,7 @@ def main(argv: list[str]) -> None:
     out = Path(argv[2]) if len(argv) > 2 else None
     overrides = json.loads(argv[3]) if len(argv) > 3 else {"blocker_along": 0.01}
     done = {r["seed"]: r for r in read_jsonl(out)} if out else {}
-    env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False))
+    env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False), subtask_success=True)
     recs = []
     for seed in range(first, last):
         if seed not in done:

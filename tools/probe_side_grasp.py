@@ -31,7 +31,7 @@ def main(argv: list[str]) -> None:
     overrides = json.loads(argv[2]) if len(argv) > 2 else {}
     options = json.loads(argv[3]) if len(argv) > 3 else {}
     cfg = dataclasses.replace(SideGraspConfig(), **overrides)
-    env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False))
+    env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False), subtask_success=True)
     tally: dict[str, list[int]] = collections.defaultdict(lambda: [0, 0])
     failures: collections.Counter[str] = collections.Counter()
     for seed in range(first, last):

@@ -135,9 +135,9 @@ def run_agent_demo(
     from spacedex.errors import InputError
     from spacedex.evaluation.policies import agent_settings, check_loaded_policy, load_eval_policy
     from spacedex.evaluation.seeds import SEED_SETS, trial_spec
+    from spacedex.evaluation.sim_robot import SimRobot
     from spacedex.evaluation.video import write_video
     from spacedex.perception.overlay import draw_overlay
-    from spacedex.robot_interface import SimRobot
     from spacedex.sim.config import HEAD_CAMERAS
     from spacedex.sim.env import TieredShelfGraspEnv
 
@@ -162,15 +162,23 @@ def run_agent_demo(
     try:
         controller = load_eval_policy(name, env=env)
         check_loaded_policy(name, controller, env)
+        if callable(getattr(controller, "reset", None)) and "policy" not in agent_cfg.oracles:
+            agent_cfg = agent_cfg.override(oracles=[*agent_cfg.oracles, "policy"])  # the expert
         agent = SpaceDexAgent(controller, agent_cfg)
+        agent.check_oracles()
         robot = SimRobot(env, record_frames=video)
         obs, info = robot.reset(seed=spec.scene_seed, options=spec.reset_options())
         images = {v: obs["head_rgb"][i] for i, v in enumerate(HEAD_CAMERAS)}
         bar = tqdm(desc="demo", unit="step", disable=not progress)
         result = agent.run(
-            robot, obs["instruction"], seed=spec.scene_seed, on_step=lambda *_: bar.update()
+            robot,
+            obs["instruction"],
+            seed=spec.scene_seed,
+            on_step=lambda *_: bar.update(),
+            oracles=robot.oracles(agent_cfg.oracles),
         )
         bar.close()
+        final = robot.judge.info
         if agent.last_plan is not None:
             draw_overlay(images, agent.last_plan, out / "plan_overlay.png")
         mp4 = (
@@ -192,8 +200,9 @@ def run_agent_demo(
         "blockers": [list(b) for b in scene.blockers],
         "plan": [f"{s.kind} {s.object}" for s in result.subtasks],
         "subtask_outcomes": [s.outcome for s in result.subtasks],
-        "success": result.success,
-        "failure": result.robot_failure,
+        "success": bool(final.get("is_success", False)),
+        "failure": final.get("failure"),
+        "oracles": list(agent_cfg.oracles),
         "recoveries": [r.kind for r in result.recoveries],
         "steps": result.steps,
         "agent_overrides": dict(agent_overrides or {}),

@@ -38,7 +38,9 @@ def test_act_before_reset_is_an_error():
 def test_holding_an_intermediate_goal_is_an_event_not_the_episode_end():
     """A blocker being removed is held (goal_held) without ending the episode or counting as
     the episode's success; only the final goal does that."""
-    env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False, max_steps=190))
+    env = TieredShelfGraspEnv(
+        SimConfig(image_size=32, render_depth=False, max_steps=190), subtask_success=True
+    )
     try:
         obs, info = env.reset(seed=3, options={"layer": 1})
         env.set_goal(info["target"], terminate_on_success=False)

@@ -4,10 +4,10 @@ clear error for an image first read after the simulator moved on."""
 import numpy as np
 import pytest
 
-from spacedex.agent import _MaskFeed
+from spacedex.agent.masks import MaskFeed as _MaskFeed
 from spacedex.errors import InputError
+from spacedex.evaluation.sim_robot import SimRobot
 from spacedex.perception.config import MaskConfig
-from spacedex.robot_interface import SimRobot
 from spacedex.sim.config import SimConfig
 from spacedex.sim.env import TieredShelfGraspEnv
 from spacedex.sim.observation import LazyObservation
@@ -87,7 +87,9 @@ def test_a_frame_by_frame_tracker_sees_every_step_and_the_sim_one_only_reads(env
     _, lazy = envs
     robot = SimRobot(lazy)
     robot.reset(seed=3)
-    feed = _MaskFeed(MaskConfig(), lambda: robot.segmentation("front"), robot, 1)
+    masks = robot.oracles(("masks",))
+    seg = lambda: masks.get("masks", "the renderer's segmentation", "front")  # noqa: E731
+    feed = _MaskFeed(MaskConfig(), seg, robot, 1)
     feed.stream.tracker = tracker = _CountingTracker(every_frame)
     for _ in range(3):
         robot.apply(home_qpos())

@@ -97,7 +97,8 @@ class TrialWorker:
         # trial, so a worker process reports it the way it reports an outage mid-trial.
         self.down: BackendUnavailable | None = None
         try:
-            self.agent = SpaceDexAgent(policy, cfg.agent.override(planner=cfg.planner))
+            self.agent = SpaceDexAgent(policy, agent_config(cfg, policy))
+            self.agent.check_oracles()
         except BackendUnavailable as e:
             self.agent, self.down = None, e
 
@@ -126,6 +127,16 @@ class TrialWorker:
 
     def close(self) -> None:
         self.env.close()
+
+
+def agent_config(cfg: EvalConfig, policy: Any) -> Any:
+    """The evaluation's agent settings for ``policy``: a privileged controller (the scripted
+    expert, the state policy) reads the scene, so it brings oracle ``policy`` with it, named in
+    every record as any other oracle."""
+    agent = cfg.agent.override(planner=cfg.planner)
+    if callable(getattr(policy, "reset", None)) and "policy" not in agent.oracles:
+        agent = agent.override(oracles=[*agent.oracles, "policy"])
+    return agent
 
 
 _WORKER: TrialWorker | None = None

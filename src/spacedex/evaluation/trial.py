@@ -16,9 +16,9 @@ from typing import Any
 from spacedex.agent import PLACE_ASIDE_MARK, SpaceDexAgent
 from spacedex.evaluation.failures import classify
 from spacedex.evaluation.seeds import TrialSpec
+from spacedex.evaluation.sim_robot import SimRobot
 from spacedex.evaluation.video import write_video
 from spacedex.perception.redact import MAX_REASON_CHARS, safe
-from spacedex.robot_interface import SimRobot
 
 RECORD_VERSION = 1
 # Fields that time the machine, not the trial: two runs of one trial differ only here.
@@ -42,22 +42,37 @@ def run_trial(
     method: str,
     video_path: str | Path | None = None,
 ) -> dict[str, Any]:
+    """Run the agent on ``spec``'s scene through ``SimRobot``, lending it only the oracles its
+    config names, and judge the trial from the simulator's truth (``SimJudge``)."""
     t0 = time.perf_counter()
     robot = SimRobot(env, record_frames=video_path is not None)
     obs, info = robot.reset(seed=spec.scene_seed, options=spec.reset_options())
-    u = robot.unwrapped
+    u = env.unwrapped
     scene = u.world.scene
-    result = agent.run(robot, obs["instruction"], seed=spec.scene_seed)
+    enabled = tuple(agent.cfg.oracles)
+    result = agent.run(
+        robot, obs["instruction"], seed=spec.scene_seed, oracles=robot.oracles(enabled)
+    )
     r = result.to_dict()
-    final = robot.info
+    judge = robot.judge
+    final = judge.info
+    # The truth of each sub-task's steps, beside what the agent did in them.
+    for sub in r["subtasks"]:
+        sub.update(judge.span(sub["first_step"], sub["steps"]))
+    r["success"] = bool(final.get("is_success", False))
+    r["robot_failure"] = final.get("failure")
     video = None
     if video_path is not None and robot.frames:
         video = str(write_video(robot.frames, video_path, fps=int(u.cfg.control_hz)))
     failure = classify(r, u.cfg.success_lift_m)
-    # What the removals did to the target before its grasp began (blocked trials only).
-    moved = robot.moved_before_its_subtask(scene.subtasks[-1]) if scene.blockers else None
-    # ... and what the blocker's grasp alone had done, when the first place-aside began.
-    grasped = robot.moved_at_mark(scene.subtasks[-1], PLACE_ASIDE_MARK) if moved else None
+    # What the removals did to the target before its grasp began (blocked trials only), and
+    # what the blocker's grasp alone had done, when the first place-aside began.
+    target_mark = f"subtask_{len(r['subtasks']) - 1}"
+    moved = judge.moved_at_mark(0, target_mark) if scene.blockers and r["subtasks"] else None
+    grasped = judge.moved_at_mark(0, PLACE_ASIDE_MARK) if moved else None
+    grasp = next((x for x in r["subtasks"] if x["kind"] == "grasp"), None)
+    first = grasp["first_step"] if grasp else len(judge.steps)
+    lift_trace = [round(x["target_lift"], 5) for x in judge.steps[first:]] if grasp else []
     plan = r["plan"]
     return {
         "version": RECORD_VERSION,
@@ -66,15 +81,17 @@ def run_trial(
         "object": scene.objects[0].name,
         "object_key": scene.target,
         "instruction": r["instruction"],
+        "oracles": list(enabled),
         "occluded": bool(scene.blockers),
         "blockers": [list(b) for b in scene.blockers],
+        "blockers_cleared": final.get("blockers_cleared"),
         "target_visibility": info.get("target_visibility"),
         "plan_type": plan.get("type"),
         "chosen_view": r["chosen_view"],
         "plan_confidence": plan.get("confidence"),
         "plan_reason": plan.get("reason") or plan.get("error"),
         "subtasks": r["subtasks"],
-        "success": bool(r["success"]),
+        "success": r["success"],
         "failure": failure,
         "env_failure": r["robot_failure"],
         "recoveries": r["recoveries"],
@@ -84,12 +101,12 @@ def run_trial(
         "wall_time_s": time.perf_counter() - t0,
         "planner_s": r["planner_s"],
         "policy_s": r["policy_s"],
-        "max_shelf_force": max((s["max_shelf_force"] for s in r["subtasks"]), default=0.0),
+        "max_shelf_force": max((x["shelf_force"] for x in judge.steps), default=0.0),
         # [robot body, shelf part] of the contact that ended a shelf_collision trial.
         "collision_contact": final.get("shelf_contact")
         if r["robot_failure"] == "shelf_collision"
         else None,
-        "goal_touched": bool(r["touched"]),
+        "goal_touched": bool(grasp and grasp["touched"]),
         "target_moved_m": None if moved is None else round(moved[0], 4),
         "target_tipped_deg": None if moved is None else round(moved[1], 1),
         "target_moved_at_aside_m": None if grasped is None else round(grasped[0], 4),
@@ -98,7 +115,7 @@ def run_trial(
         "control_hz": float(u.cfg.control_hz),
         "tactile_trace": r["tactile_trace"],
         "saturated_trace": r["saturated_trace"],
-        "lift_trace": r["lift_trace"],
+        "lift_trace": lift_trace,
         "video": video,
     }
 
@@ -133,8 +150,10 @@ def error_record(
         "object": None,
         "object_key": None,
         "instruction": None,
+        "oracles": None,
         "occluded": None,  # unknown: counted in neither occlusion row
         "blockers": [],
+        "blockers_cleared": None,
         "target_visibility": None,
         "plan_type": None,
         "chosen_view": None,

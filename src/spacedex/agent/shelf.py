@@ -1,0 +1,65 @@
+"""What the agent knows of the shelf: a description a user measured once, or, only under the
+``shelf`` oracle, the scene's exact model. The shelf guard, the place-aside's IK and the
+grasp site's forward kinematics are built from it."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from spacedex.agent.oracles import Oracles
+
+
+class ShelfKnowledge:
+    """Kinematic models of the robot with the shelf the agent believes in, built on first use.
+
+    ``exact`` is the scene's variant name from the ``shelf`` oracle; without it the agent uses
+    ``description`` ("nominal" or a JSON file, ``spacedex.sim.shelf.load_shelf_description``).
+    """
+
+    def __init__(self, description: str, oracles: Oracles, guard_kwargs: dict[str, Any]) -> None:
+        self.exact = (
+            oracles.get("shelf", "the shelf variant", None) if "shelf" in oracles.enabled else None
+        )
+        self.description = description
+        self._guard_kwargs = guard_kwargs
+        self._ik: Any | None = None
+        self._fk: Any | None = None
+        self._guard: Any | None = None
+
+    def model(self) -> Any:
+        """What ArmIK and ShelfGuard take: a variant name (the oracle) or a description."""
+        if self.exact is not None:
+            return self.exact
+        from spacedex.sim.shelf import load_shelf_description
+
+        return load_shelf_description(self.description)
+
+    @property
+    def front_x(self) -> float:
+        """x of the shelf's open face in the world frame."""
+        return float(self.ik().front_x)
+
+    def ik(self) -> Any:
+        if self._ik is None:
+            from spacedex.expert.ik import ArmIK
+
+            self._ik = ArmIK(self.model())
+        return self._ik
+
+    def guard(self, q_now: np.ndarray) -> Any:
+        if self._guard is None:
+            from spacedex.expert.ik import ShelfGuard
+
+            self._guard = ShelfGuard(self.model(), **self._guard_kwargs)
+        self._guard.reset(np.asarray(q_now, np.float64))
+        return self._guard
+
+    def site_height(self, proprio: np.ndarray) -> float:
+        """Grasp-site height (m) of the measured joints (the robot's own kinematic model)."""
+        if self._fk is None:
+            from spacedex.expert.ik import ArmIK
+
+            self._fk = ArmIK(None)
+        return float(self._fk.site_poses(np.asarray(proprio, np.float64))[0][2])
