@@ -30,7 +30,12 @@ from spacedex.evaluation.pairing import (  # also importable from here, as befor
     set_line,
     write_outputs,
 )
-from spacedex.evaluation.report import category_table, collision_place_table, layer_rates_table
+from spacedex.evaluation.report import (
+    category_table,
+    collision_place_table,
+    layer_rates_table,
+    oracle_line,
+)
 from spacedex.io import atomic_write_json, atomic_write_text
 from spacedex.provenance import machine_differences
 
@@ -51,6 +56,7 @@ def compare_runs(runs: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
         "excluded_trials": excluded,
         "seed_set": runs[ref]["seed_set"],
         "overall": {n: runs[n]["overall"] for n in names},
+        "oracles": {n: runs[n].get("oracles") or ["(all: pre-boundary)"] for n in names},
         "tests_vs_reference": tests,
         "machine_differences": machine_differences(
             {n: runs[n].get("provenance") or [] for n in names}
@@ -65,6 +71,8 @@ def render_comparison(runs: Mapping[str, Mapping[str, Any]], result: Mapping[str
         "",
         set_line(result),
         *errored_warning(result.get("excluded_trials") or []),
+        "",
+        *(f"- {n}: {oracle_line(o)}" for n, o in (result.get("oracles") or {}).items()),
         "",
         "Success rate % [95% Wilson interval] per category (Table II layout):",
         "",

@@ -205,6 +205,9 @@ def build_summary(
         "method": method,
         "seed_set": seed_set,
         "seed_set_role": seed_set_role(seed_set, len(planned)),
+        # The simulator's truth the agent used (spacedex.agent.oracles); records made before
+        # the boundary have no field and used every oracle of their day.
+        "oracles": sorted({o for r in recs for o in (r.get("oracles") or ["(all: pre-boundary)"])}),
         "n_trials": len(records),
         "n_errors": len(errored),
         "n_planned": len(planned),
@@ -398,6 +401,16 @@ def _provenance_lines(starts: Sequence[dict]) -> list[str]:
     return [line]
 
 
+def oracle_line(oracles: Sequence[str] | None) -> str:
+    """Which of the simulator's truth the agent used, for the header of every table."""
+    if not oracles:
+        return "Oracles: none (the agent ran on what a real robot senses)."
+    from spacedex.agent.oracles import ORACLES
+
+    named = "; ".join(f"**{o}** ({ORACLES[o]})" if o in ORACLES else o for o in oracles)
+    return f"Oracles (the simulator's truth the agent used): {named}."
+
+
 def render_report(
     s: dict, cfg: dict, plots: dict[str, str], tactile: dict, videos: list[str]
 ) -> str:
@@ -405,6 +418,8 @@ def render_report(
         f"# Evaluation: {s['method']} on {s['seed_set']}",
         "",
         describe_seed_set(s["seed_set"], s.get("n_planned")),
+        "",
+        oracle_line(s.get("oracles")),
         "",
     ]
     status = "complete" if s["complete"] else f"PARTIAL: {s['n_trials']} of {s['n_planned']} trials"
