@@ -116,6 +116,10 @@ CLI_ROWS = {
     "eval-bad-agent-set": Row(
         "eval --policy expert --out {new} --agent-set n_action_steps=true", "bool"
     ),
+    "eval-unknown-oracle": Row("eval --policy expert --out {new} --oracles telepathy", "telepathy"),
+    "eval-oracle-not-switched-on": Row(
+        "eval --policy expert --out {new} --oracles none --no-progress", "['planner'"
+    ),
     "eval-read-only": Row(
         "eval --policy expert --out {ro}/e --no-progress", "cannot write", writes_as_root=True
     ),

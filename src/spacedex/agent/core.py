@@ -25,6 +25,35 @@ from spacedex.robot_interface import RobotInterface, StepFeedback
 from spacedex.scripted_paths import N_ARM
 
 
+def oracles_needed(planner_cfg: Any, policy_cfg: Any, privileged: bool) -> tuple[str, ...]:
+    """The oracles an agent with these parts cannot run without: the sim planner, the sim
+    masks, a goal-vector policy's depth (no sensor model yet: the rendered depth), its shelf
+    fields, and a privileged controller's scene."""
+    need = []
+    if getattr(planner_cfg, "backend", None) == "sim":
+        need.append("planner")
+    masks = getattr(planner_cfg, "masks", None)
+    if masks is not None and "sim" in (masks.segmenter, masks.tracker):
+        need.append("masks")
+    if getattr(policy_cfg, "goal_vector", False):
+        need.append("depth")
+    if getattr(policy_cfg, "goal_shelf", False):
+        need.append("shelf")
+    if privileged:
+        need.append("policy")
+    return tuple(need)
+
+
+def check_oracles(needed: tuple[str, ...], enabled: tuple[str, ...]) -> None:
+    missing = [n for n in needed if n not in enabled]
+    if missing:
+        raise PrivilegeError(
+            f"this agent needs the oracle(s) {missing} (its planner, masks or controller read "
+            f"the simulator's truth) but oracles={list(enabled)}; switch them on by name "
+            "(--oracles), or use components that run on the robot's own sensing"
+        )
+
+
 class SpaceDexAgent(MotionsMixin):
     """Planner + controller + local recovery on any :class:`RobotInterface`."""
 
@@ -69,28 +98,11 @@ class SpaceDexAgent(MotionsMixin):
 
     def required_oracles(self) -> tuple[str, ...]:
         """The oracles this agent's parts cannot run without (checked before a trial)."""
-        need = []
-        if getattr(self.planner.cfg, "backend", None) == "sim":
-            need.append("planner")
-        masks = getattr(self.planner.cfg, "masks", None)
-        if masks is not None and "sim" in (masks.segmenter, masks.tracker):
-            need.append("masks")
-        if self.needs_goal:
-            need.append("depth")  # no depth sensor model yet: the rendered depth
-        if self.goal_shelf:
-            need.append("shelf")
-        if callable(getattr(self.policy, "reset", None)):
-            need.append("policy")
-        return tuple(need)
+        privileged = callable(getattr(self.policy, "reset", None))
+        return oracles_needed(self.planner.cfg, getattr(self.policy, "cfg", None), privileged)
 
     def check_oracles(self) -> None:
-        missing = [n for n in self.required_oracles() if n not in self.cfg.oracles]
-        if missing:
-            raise PrivilegeError(
-                f"this agent needs the oracle(s) {missing} (its planner, masks or controller "
-                f"read the simulator's truth) but oracles={list(self.cfg.oracles)}; switch "
-                "them on by name, or use components that run on the robot's own sensing"
-            )
+        check_oracles(self.required_oracles(), self.cfg.oracles)
 
     # -- public ---------------------------------------------------------------------------
     def run(

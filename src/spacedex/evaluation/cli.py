@@ -22,6 +22,7 @@ import json
 from collections.abc import Sequence
 
 from spacedex.agent import AgentConfig
+from spacedex.agent.oracles import DEFAULT_ORACLES, ORACLES
 from spacedex.config import parse_overrides
 from spacedex.errors import InputError
 from spacedex.evaluation.config import ON_BACKEND_ERROR, STEPS_PER_BLOCKER, EvalConfig
@@ -67,13 +68,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--on-backend-error", choices=ON_BACKEND_ERROR, default="stop",
                    help="the planner's back-end is down: stop (exit 2, finished trials kept) or "
                    "record its trials as errors, counted in no rate (default stop)")  # fmt: skip
+    p.add_argument("--oracles", default=None, metavar="LIST",
+                   help="the simulator's truth the agent may use: 'default' (planner, masks, "
+                   "depth), 'all', 'none', or a comma list of "
+                   f"{', '.join(ORACLES)}; every record and report names them")  # fmt: skip
     p.add_argument("--no-progress", action="store_true")
     return p
+
+
+def parse_oracles(text: str | None) -> list[str] | None:
+    """``--oracles``: None (the config's), or the names it lists."""
+    if text is None:
+        return None
+    keyword = {"default": list(DEFAULT_ORACLES), "all": list(ORACLES), "none": []}
+    if text in keyword:
+        return keyword[text]
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = sorted(set(names) - set(ORACLES))
+    if unknown:
+        raise InputError(
+            f"--oracles {text!r}: unknown {unknown}; expected default, all, none or some of "
+            f"{list(ORACLES)}"
+        )
+    return names
 
 
 def config_from_args(args: argparse.Namespace) -> EvalConfig:
     # The checkpoint's own agent settings (its agent.json), then the command line's.
     settings = {**agent_settings(args.policy), **parse_overrides(args.agent_set)}
+    oracles = parse_oracles(getattr(args, "oracles", None))
+    if oracles is not None:
+        settings["oracles"] = oracles
     agent = AgentConfig().override(**settings)
     return EvalConfig(
         policy=args.policy,

@@ -130,11 +130,15 @@ class TrialWorker:
 
 
 def agent_config(cfg: EvalConfig, policy: Any) -> Any:
-    """The evaluation's agent settings for ``policy``: a privileged controller (the scripted
-    expert, the state policy) reads the scene, so it brings oracle ``policy`` with it, named in
-    every record as any other oracle."""
+    """The evaluation's agent settings for ``policy``."""
+    return agent_config_for(cfg, callable(getattr(policy, "reset", None)))
+
+
+def agent_config_for(cfg: EvalConfig, privileged: bool) -> Any:
+    """A privileged controller (the scripted expert, the state policy) reads the scene, so it
+    brings oracle ``policy`` with it, named in every record as any other oracle."""
     agent = cfg.agent.override(planner=cfg.planner)
-    if callable(getattr(policy, "reset", None)) and "policy" not in agent.oracles:
+    if privileged and "policy" not in agent.oracles:
         agent = agent.override(oracles=[*agent.oracles, "policy"])
     return agent
 
@@ -198,9 +202,14 @@ def load_records(out: str | Path, trial_ids: Sequence[str] | None = None) -> lis
 def preflight(cfg: EvalConfig) -> None:
     """Refuse a policy that cannot run on ``cfg``'s simulator, before any trial (and before
     any worker starts): unreadable checkpoints and dimension mismatches, named."""
-    check_policy_fits(
-        cfg.policy, policy_config(cfg.policy, cfg.policy_overrides), sim_dims(cfg.sim_config())
-    )
+    pcfg = policy_config(cfg.policy, cfg.policy_overrides)
+    check_policy_fits(cfg.policy, pcfg, sim_dims(cfg.sim_config()))
+    from spacedex.agent.core import check_oracles, oracles_needed
+    from spacedex.config import get_preset
+
+    privileged = pcfg is None  # the scripted expert or a state policy
+    enabled = agent_config_for(cfg, privileged).oracles
+    check_oracles(oracles_needed(get_preset("planner", cfg.planner), pcfg, privileged), enabled)
 
 
 def _log_error(out: Path, rec: dict[str, Any]) -> None:
