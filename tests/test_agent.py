@@ -1,5 +1,8 @@
 """The agent on the real simulator with the sim planner and a tiny random SpaceDexPolicy;
-recovery detectors on synthetic tactile/force sequences, and injected into a real episode."""
+recovery detectors on synthetic tactile/force sequences, and injected into a real episode.
+
+Every run lends the agent only the oracles its config names (``robot.oracles(cfg.oracles)``);
+what happened is read from the evaluator's side (``robot.judge``, or ``run_trial``'s record)."""
 
 from __future__ import annotations
 
@@ -8,17 +11,27 @@ import json
 import numpy as np
 import pytest
 
-from spacedex.agent import PLACE_ASIDE_MARK, REMOVED, AgentConfig, SpaceDexAgent
+from spacedex.agent import (
+    DEFAULT_ORACLES,
+    PLACE_ASIDE_MARK,
+    REMOVED,
+    AgentConfig,
+    Oracles,
+    SpaceDexAgent,
+)
+from spacedex.agent.shelf import ShelfKnowledge
 from spacedex.detectors import CollisionDetector, SlipDetector
 from spacedex.errors import ConfigError, InputError
 from spacedex.evaluation.policies import load_eval_policy
 from spacedex.evaluation.seeds import trial_spec
+from spacedex.evaluation.sim_robot import SimOracles, SimRobot
 from spacedex.evaluation.trial import run_trial
 from spacedex.expert.ik import ArmIK
-from spacedex.robot_interface import RobotInterface, SimRobot, StepFeedback
+from spacedex.robot_interface import RobotInterface
 from spacedex.sim.config import SimConfig
 from spacedex.sim.env import TieredShelfGraspEnv
 from spacedex.sim.robot import home_qpos
+from spacedex.sim.shelf import NOMINAL, ShelfDescription
 
 TINY = {
     "image_size": 28, "vision_width": 32, "vision_layers": 1, "vision_heads": 2,
@@ -26,6 +39,11 @@ TINY = {
     "wrist_layers": 1, "num_inference_steps": 2, "n_action_steps": 4,
 }  # fmt: skip
 SPEC = trial_spec("unseen", 100_000, 1)  # planned at 32 px: remove a blocker, then grasp
+
+
+def run(agent: SpaceDexAgent, robot: SimRobot, **kw):
+    """One episode, the agent lent exactly the oracles its config names."""
+    return agent.run(robot, oracles=robot.oracles(agent.cfg.oracles), **kw)
 
 
 def slip() -> SlipDetector:
@@ -113,7 +131,9 @@ def test_policy_sees_tracked_mask_on_the_chosen_view_only(env, policy):
 
     robot = SimRobot(env)
     robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
-    result = SpaceDexAgent(Spy(), AgentConfig(planner="cpu", remove_max_steps=4)).run(robot, seed=1)
+    result = run(
+        SpaceDexAgent(Spy(), AgentConfig(planner="cpu", remove_max_steps=4)), robot, seed=1
+    )
     v = ("left", "front", "right").index(result.chosen_view)
     first = seen[0]
     assert first["view"] == v and first["head_mask"][v].any()
@@ -155,7 +175,7 @@ def test_slip_triggers_regrasp_and_opens_the_hand(policy):
         robot = InjectedHold(e, at=2, steps=4)
         robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
         cfg = AgentConfig(planner="cpu", max_backoffs=0, remove_max_steps=25, regrasp_open_steps=4)
-        result = SpaceDexAgent(policy, cfg).run(robot, seed=0)
+        result = run(SpaceDexAgent(policy, cfg), robot, seed=0)
     finally:
         e.close()
     regrasps = [r for r in result.recoveries if r.kind == "regrasp"]
@@ -179,10 +199,10 @@ def test_a_blocker_held_when_the_removal_budget_ends_is_still_placed_aside(polic
     try:
         held = InjectedHold(e, at=2)
         held.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
-        result = SpaceDexAgent(policy, cfg).run(held, seed=0)
+        result = run(SpaceDexAgent(policy, cfg), held, seed=0)
         plain = SimRobot(e)
         plain.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
-        without = SpaceDexAgent(policy, cfg).run(plain, seed=0)
+        without = run(SpaceDexAgent(policy, cfg), plain, seed=0)
     finally:
         e.close()
     removal, target = result.subtasks[0], result.subtasks[-1]
@@ -232,7 +252,7 @@ def test_an_abandoned_removal_retreats_home_with_the_hand_open():
         _, rot = ik.site_poses(home)
         reach = ik.solve(home, np.array([0.30, -0.10, 0.60]), rot).q
         reach[7:] += 0.4  # fingers half closed, as at a blocker
-        result = SpaceDexAgent(Reach(reach), cfg).run(robot, seed=0)
+        result = run(SpaceDexAgent(Reach(reach), cfg), robot, seed=0)
     finally:
         e.close()
     removal, target = result.subtasks[0], result.subtasks[-1]
@@ -244,7 +264,8 @@ def test_an_abandoned_removal_retreats_home_with_the_hand_open():
     # Then straight back out: the commanded grasp site keeps its y and height (1 cm up)
     # until it is aside_pullout_x in front of the shelf.
     start = ik.site_poses(opened)[0]
-    front = robot.shelf_front_x - cfg.aside_pullout_x
+    # The agent knows the shelf by its description (no oracle "shelf"): the nominal one's front.
+    front = ShelfKnowledge(cfg.shelf_description, Oracles(), {}).front_x - cfg.aside_pullout_x
     assert start[0] > front + 0.02, start  # the reach got the hand forward
     n = int(np.ceil(np.linalg.norm([start[0] - front, 0.01]) / cfg.aside_step_m))
     sites = ik.site_poses(actions[first : first + n])[0]
@@ -262,38 +283,50 @@ def test_a_removal_that_ends_during_the_scripted_place_aside_says_so(policy):
     try:
         held = InjectedHold(e, at=2)
         held.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
-        result = SpaceDexAgent(policy, AgentConfig(planner="cpu", remove_max_steps=8)).run(
-            held, seed=0
-        )
+        # No back-off: the random policy's jerks read as a push on the sensed efforts (12.8 N
+        # at step 6, nothing touched), and a back-off would start the hold over.
+        cfg = AgentConfig(planner="cpu", remove_max_steps=8, max_backoffs=0)
+        result = run(SpaceDexAgent(policy, cfg), held, seed=0)
     finally:
         e.close()
     removal = result.subtasks[0]
     assert removal.outcome == "aside_failed" and removal.steps > 8, removal
-    assert result.subtasks[-1].outcome == "skipped" and not result.success
+    assert result.subtasks[-1].outcome == "skipped"
+    assert held.judge.info["is_success"] is False
+
+
+class HitOracles(SimOracles):
+    """The simulator's truth, but the "contact" oracle reports a 40 N shelf hit on the robot's
+    ``at``-th step (the agent asks for it after each step)."""
+
+    def __init__(self, robot: InjectedHit, *args) -> None:
+        super().__init__(*args)
+        self._robot = robot
+
+    def _get(self, what, *args):
+        if what.startswith("the shelf contact force") and self._robot.n == self._robot.at:
+            return 40.0, True
+        return super()._get(what, *args)
 
 
 class InjectedHit(SimRobot):
+    """The real env, with the exact shelf contact force (oracle "contact") reporting a hit
+    after step ``at``; records the measured arm joints before each step and the commands."""
+
     def __init__(self, env, at: int) -> None:
         super().__init__(env)
         self.at, self.n = at, 0
         self.arms: list[np.ndarray] = []
         self.actions: list[np.ndarray] = []
 
+    def oracles(self, enabled):
+        return HitOracles(self, self._env, self.judge, lambda: self._raw, tuple(enabled))
+
     def apply(self, action):
         self.arms.append(np.asarray(self.observe()["proprio"], float)[:7])
         self.actions.append(np.asarray(action, float))
         fb = super().apply(action)
         self.n += 1
-        if self.n == self.at:
-            return StepFeedback(
-                ("shelf_contact",),
-                40.0,
-                fb.terminated,
-                fb.truncated,
-                fb.success,
-                fb.failure,
-                fb.info,
-            )
         return fb
 
 
@@ -303,11 +336,13 @@ def test_shelf_hit_triggers_backoff_along_the_recent_path(policy):
         robot = InjectedHit(e, at=5)
         robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
         cfg = AgentConfig(
-            planner="cpu", max_regrasps=0, backoff_steps=3, contact_persist_steps=1000
-        )
-        result = SpaceDexAgent(policy, cfg).run(robot, seed=0)
+            planner="cpu", max_regrasps=0, backoff_steps=3, contact_persist_steps=1000,
+            oracles=(*DEFAULT_ORACLES, "contact"),
+        )  # fmt: skip
+        result = run(SpaceDexAgent(policy, cfg), robot, seed=0)
     finally:
         e.close()
+    assert result.oracles == cfg.oracles
     backoffs = [r for r in result.recoveries if r.kind == "backoff"]
     assert backoffs and backoffs[0].step == 5 and backoffs[0].trigger["shelf_force"] == 40.0
     # The next actions revisit the arm positions measured before steps 5, 4, 3, 2 (newest first).
@@ -322,23 +357,52 @@ def test_bad_policies_are_refused(env):
         SpaceDexAgent(object())
 
 
-def test_agent_with_the_expert_removes_the_blocker_then_grasps_the_target():
-    """Train scene 23: a bottle with a blocker in the hand's lane. The agent plans with the sim
-    back-end, runs the scripted expert on the blocker, places it aside, then grasps the target."""
+def _expert_run(oracles: tuple[str, ...]) -> tuple[dict, SimRobot]:
+    """Train scene 23 (a bottle with a blocker in the hand's lane) with the scripted expert as
+    the controller (oracle "policy": it is pointed at what the agent's mask covers)."""
     env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False, max_steps=400))
     try:
         robot = SimRobot(env)
         _, info = robot.reset(seed=23, options={"split": "train"})
         assert [b[1] for b in info["blockers"]] == ["beside"]
         expert = load_eval_policy("expert", {}, env)
-        result = SpaceDexAgent(expert, AgentConfig(planner="sim")).run(robot, seed=23).to_dict()
+        agent = SpaceDexAgent(expert, AgentConfig(planner="sim", oracles=oracles))
+        return run(agent, robot, seed=23).to_dict(), robot
     finally:
         env.close()
+
+
+def test_agent_with_the_expert_removes_the_blocker_then_grasps_the_target():
+    """The agent plans with the sim back-end, runs the scripted expert on the blocker, senses
+    the removal itself (RemovalDetector: no oracle "removal"), places the blocker aside, then
+    grasps the target; the evaluator judges the trial a success."""
+    result, robot = _expert_run((*DEFAULT_ORACLES, "policy", "contact"))
     assert [(s["kind"], s["outcome"]) for s in result["subtasks"]] == [
         ("remove", "done"),
-        ("grasp", "success"),
+        ("grasp", "ended"),
     ]
-    assert result["success"] is True
+    assert "removal" not in result["oracles"]
+    assert result["recoveries"] == []
+    assert robot.judge.info["is_success"] is True
+
+
+def test_the_experts_trial_with_every_control_signal_sensed_is_lost_to_a_false_back_off():
+    """What the fully sensed run of the test above gives (no oracle "contact" either): the
+    sensed removal still ends ``done``, but the effort-based collision detector fires in the
+    target's grasp on a step with no robot-shelf contact (estimated push ~13 N over the 12 N
+    threshold from the expert's own fast approach), and the back-off's replay under the
+    stepwise expert leads into a real strike. Documents a known gap of
+    EffortCollisionDetector's calibration; when it is closed this test should be updated
+    to expect the success above."""
+    result, robot = _expert_run((*DEFAULT_ORACLES, "policy"))
+    assert [(s["kind"], s["outcome"]) for s in result["subtasks"]] == [
+        ("remove", "done"),
+        ("grasp", "ended"),
+    ]
+    first = next(r for r in result["recoveries"] if r["kind"] == "backoff")
+    assert first["subtask"] == 1 and "force_n" in first["trigger"]
+    assert robot.judge.steps[first["step"] - 1]["shelf_force"] == 0.0  # nothing struck
+    assert robot.judge.info["is_success"] is False
 
 
 class RamPolicy:
@@ -352,10 +416,8 @@ class RamPolicy:
         return np.stack([q + np.clip(self.goal - q, -0.05 * k, 0.05 * k) for k in range(1, 9)])
 
 
-def _ram_run(guard: bool) -> dict:
-    from spacedex.expert.ik import ArmIK
-
-    env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False, max_steps=90))
+def _ram_run(guard: bool, max_backoffs: int = 0, **sim) -> tuple[dict, SimRobot]:
+    env = TieredShelfGraspEnv(SimConfig(image_size=32, render_depth=False, max_steps=90, **sim))
     try:
         robot = SimRobot(env)
         obs, _ = robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
@@ -368,28 +430,58 @@ def _ram_run(guard: bool) -> dict:
             )
             .q
         )
-        cfg = AgentConfig(planner="cpu", max_backoffs=0, remove_max_steps=90, shelf_guard=guard)
-        return SpaceDexAgent(RamPolicy(goal), cfg).run(robot, seed=0).to_dict()
+        cfg = AgentConfig(
+            planner="cpu", max_backoffs=max_backoffs, remove_max_steps=90, shelf_guard=guard
+        )
+        return run(SpaceDexAgent(RamPolicy(goal), cfg), robot, seed=0).to_dict(), robot
     finally:
         env.close()
 
 
 def test_the_shelf_guard_turns_a_strike_into_a_stop():
-    hit, guarded = _ram_run(False), _ram_run(True)
-    assert hit["robot_failure"] == "shelf_collision" and hit["guarded_steps"] == 0
-    assert guarded["robot_failure"] != "shelf_collision", guarded["subtasks"]
+    (hit, struck), (guarded, held) = _ram_run(False), _ram_run(True)
+    assert struck.judge.info["failure"] == "shelf_collision" and hit["guarded_steps"] == 0
+    assert held.judge.info["failure"] != "shelf_collision", guarded["subtasks"]
     assert guarded["guarded_steps"] > 10  # it held the arm back, step after step
-    assert max(s["max_shelf_force"] for s in guarded["subtasks"]) < 1.0
+    assert max(s["shelf_force"] for s in held.judge.steps) < 1.0
 
 
-def test_the_shelf_guard_needs_a_robot_that_names_its_shelf(env, policy):
-    class Bare(SimRobot):
-        shelf_variant = None
+def test_the_sensed_back_off_fires_from_the_joint_efforts_when_the_arm_rams_a_board():
+    # No guard, no oracle "contact": the push the arm's efforts show beyond what the commanded
+    # motion needs triggers the back-off.
+    # The strike goes from 0 to ~58 N in one control step, which the simulator's default
+    # collision_force_n ends the episode on, before any detector reading the step after it
+    # could act: the shelf is made unbreakable here, so the arm keeps pressing.
+    result, robot = _ram_run(False, max_backoffs=3, collision_force_n=1e9)
+    assert "contact" not in result["oracles"]
+    backoffs = [r for r in result["recoveries"] if r["kind"] == "backoff"]
+    assert backoffs, (result["recoveries"], robot.judge.info["failure"])
+    first = backoffs[0]
+    assert first["trigger"]["force_n"] >= AgentConfig().backoff_push_n
+    # It fired on the strike itself: the first step the evaluator saw the arm on the shelf.
+    struck = next(i for i, s in enumerate(robot.judge.steps) if s["shelf_force"] > 0)
+    assert first["step"] == struck + 1 and first["steps_used"] > 0
 
-    robot = Bare(env)
+
+def test_the_shelf_is_known_by_its_description_unless_oracle_shelf(env, policy):
+    robot = SimRobot(env)
     robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
-    with pytest.raises(InputError, match="shelf_variant"):
-        SpaceDexAgent(policy, AgentConfig(planner="cpu", shelf_guard=True)).run(robot, seed=0)
+    variant = env.unwrapped.world.scene.shelf_variant
+    sensed = ShelfKnowledge(NOMINAL, robot.oracles(DEFAULT_ORACLES), {})
+    assert sensed.exact is None
+    model = sensed.model()
+    assert isinstance(model, ShelfDescription) and model.name == NOMINAL
+    exact = ShelfKnowledge(NOMINAL, robot.oracles((*DEFAULT_ORACLES, "shelf")), {})
+    assert exact.exact == exact.model() == variant
+    # The agent's own: the guard plans against the nominal shelf unless the oracle is on.
+    for oracles, want in ((DEFAULT_ORACLES, None), ((*DEFAULT_ORACLES, "shelf"), variant)):
+        agent = SpaceDexAgent(
+            policy, AgentConfig(planner="cpu", remove_max_steps=2, shelf_guard=True,
+                                retreat_abandoned=False, oracles=oracles)
+        )  # fmt: skip
+        robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+        result = run(agent, robot, seed=0)
+        assert result.steps > 0 and agent._shelf.exact == want
 
 
 def test_a_goal_vector_policy_is_told_each_subtasks_goal(env):
@@ -406,7 +498,7 @@ def test_a_goal_vector_policy_is_told_each_subtasks_goal(env):
         cfg = goal_policy.cfg
 
         def predict_chunk(self, obs, seed=None):
-            seen.append((env.unwrapped.goal, obs["goal"].copy()))
+            seen.append((obs["instruction"], obs["goal"].copy()))
             return goal_policy.predict_chunk(obs, seed=seed)
 
     robot = SimRobot(env)
@@ -415,12 +507,20 @@ def test_a_goal_vector_policy_is_told_each_subtasks_goal(env):
     start = {o.name: (u.data.xipos[b].copy(), o) for o, b in
              zip(u.world.scene.objects, u.world.object_body_ids, strict=True)}  # fmt: skip
     # No retreat: it would spend the short episode's steps before the target's sub-task.
-    cfg = AgentConfig(planner="cpu", remove_max_steps=4, retreat_abandoned=False)
-    SpaceDexAgent(Spy(), cfg).run(robot, seed=1)
-    names = list(dict.fromkeys(name for name, _ in seen))
+    # goal_shelf: the bay comes from the scene's exact shelf (oracle "shelf").
+    cfg = AgentConfig(
+        planner="cpu", remove_max_steps=4, retreat_abandoned=False,
+        oracles=("planner", "masks", "depth", "shelf"),
+    )  # fmt: skip
+    agent = SpaceDexAgent(Spy(), cfg)
+    run(agent, robot, seed=1)
+    # Each sub-task's instruction names its object (the sim planner's names are the scene's).
+    object_of = {t.instruction: t.object for t in agent.last_plan.subtasks}
+    names = list(dict.fromkeys(object_of[i] for i, _ in seen))
     assert len(names) >= 2  # a blocker, then the target
+    assert names[-1] == u.world.scene.objects[0].name
     for name in names:
-        goals = np.array([g for n, g in seen if n == name])
+        goals = np.array([g for i, g in seen if object_of[i] == name])
         assert np.ptp(goals, axis=0).max() == 0  # one measurement per sub-task
         centre, obj = start[name]
         assert np.linalg.norm(goals[0][:3] - centre) < 0.08
@@ -429,55 +529,61 @@ def test_a_goal_vector_policy_is_told_each_subtasks_goal(env):
         assert goals[0][11] == pytest.approx(u.world.shelf.layer(obj.layer).board_top_z + lip)
 
 
-class HiddenInView(SimRobot):
-    """The real env, with the target hidden from head view ``view`` from step ``at`` on, in
-    everything the sim planner and tracker read (its segmentation), as when a blocker that was
-    pushed but not lifted covers it there."""
+class HiddenOracles(SimOracles):
+    """The simulator's truth with the target (object 0) hidden from head view ``view`` after
+    the robot's step ``at``, in everything the sim planner and the sim masks read (the
+    renderer's segmentation, the scene's objects), as when a blocker that was pushed but not
+    lifted covers it there."""
 
+    def __init__(self, robot: HiddenInView, *args) -> None:
+        super().__init__(*args)
+        self._robot = robot
+
+    def _hide(self, seg: np.ndarray) -> np.ndarray:
+        return np.where(seg == 0, -1, seg) if self._robot.n >= self._robot.at else seg
+
+    def _get(self, what, *args):
+        import dataclasses
+
+        out = super()._get(what, *args)
+        view = self._robot.view
+        if what.startswith("the renderer's segmentation") and args[0] == view:
+            return self._hide(np.asarray(out))
+        if what.startswith("the scene's objects"):
+            views = dict(out.views)
+            views[view] = dataclasses.replace(views[view], seg=self._hide(views[view].seg))
+            return dataclasses.replace(out, views=views)
+        return out
+
+
+class HiddenInView(SimRobot):
     def __init__(self, env, view: str, at: int) -> None:
         super().__init__(env)
         self.view, self.at, self.n = view, at, 0
 
-    def _hide(self, seg: np.ndarray) -> np.ndarray:
-        return np.where(seg == 0, -1, seg) if self.n >= self.at else seg  # 0: the target
+    def oracles(self, enabled):
+        return HiddenOracles(self, self._env, self.judge, lambda: self._raw, tuple(enabled))
 
     def apply(self, action):
         self.n += 1
         return super().apply(action)
 
-    def observe(self):
-        obs = dict(super().observe())
-        if "head_seg" in obs:
-            seg = np.array(obs["head_seg"])
-            i = ("left", "front", "right").index(self.view)
-            seg[i] = self._hide(seg[i])
-            obs["head_seg"] = seg
-        return obs
-
-    def scene_truth(self):
-        import dataclasses
-
-        truth = super().scene_truth()
-        views = dict(truth.views)
-        views[self.view] = dataclasses.replace(
-            views[self.view], seg=self._hide(views[self.view].seg)
-        )
-        return dataclasses.replace(truth, views=views)
-
 
 def test_a_target_hidden_in_its_planned_view_is_relocated_in_another(env, policy):
-    cfg = AgentConfig(planner="cpu", remove_max_steps=4, retreat_abandoned=False)
+    # No back-off: the random policy's jerks read as a push on the sensed efforts (12.0 N at
+    # step 8, nothing touched), a recovery this test is not about.
+    cfg = AgentConfig(planner="cpu", remove_max_steps=4, retreat_abandoned=False, max_backoffs=0)
     robot = SimRobot(env)
     robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
-    planned = SpaceDexAgent(policy, cfg).run(robot, seed=1).chosen_view
+    planned = run(SpaceDexAgent(policy, cfg), robot, seed=1).chosen_view
 
-    def run(relocate: bool):
+    def run_hidden(relocate: bool):
         hidden = HiddenInView(env, planned, at=2)  # during the removal
         hidden.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
         agent = SpaceDexAgent(policy, cfg.override(relocate_lost_target=relocate))
-        return agent.run(hidden, seed=1)
+        return run(agent, hidden, seed=1)
 
-    off, on = run(False), run(True)
+    off, on = run_hidden(False), run_hidden(True)
     assert off.chosen_view == on.chosen_view == planned
     assert off.subtasks[-1].outcome == "mask_lost" and off.recoveries == []
     target = on.subtasks[-1]
@@ -501,6 +607,12 @@ class Lifter:
         return np.tile(q, (16, 1))
 
 
+# The Lifter's 6 cm under an injected hold is what the agent's own RemovalDetector reads as a
+# blocker lifted and held (removal_lift_m = 3 cm): the tests of the lift hold below ask for
+# 10 cm, so that only the mechanisms they test end the removal.
+NO_SENSED_REMOVAL = 0.1
+
+
 def _lift_at_home(cfg: AgentConfig, max_steps: int):
     """Run the agent on SPEC with a ``Lifter`` between home and 6 cm above it, the fingertips
     reporting a three-finger hold throughout: (result, robot, lifter)."""
@@ -513,7 +625,7 @@ def _lift_at_home(cfg: AgentConfig, max_steps: int):
         robot = InjectedHold(e, at=0)
         robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
         lifter = Lifter(home, high)
-        result = SpaceDexAgent(lifter, cfg).run(robot, seed=0)
+        result = run(SpaceDexAgent(lifter, cfg), robot, seed=0)
     finally:
         e.close()
     return result, robot, lifter
@@ -524,20 +636,20 @@ def test_hold_lift_holds_the_command_once_the_hand_has_risen_while_touching():
     home = home_qpos()
     pos = ik.site_poses(home)[0]
 
-    def run(hold_lift_m: float):
-        cfg = AgentConfig(planner="cpu", hold_lift_m=hold_lift_m)
+    def lift(hold_lift_m: float):
+        cfg = AgentConfig(planner="cpu", hold_lift_m=hold_lift_m, removal_lift_m=NO_SENSED_REMOVAL)
         result, robot, lifter = _lift_at_home(cfg, max_steps=80)
         end = ik.site_poses(robot.observe()["proprio"])[0]
         return result.subtasks[0], np.stack(robot.actions), lifter, end
 
-    task, actions, lifter, end = run(0.045)
+    task, actions, lifter, end = lift(0.045)
     calls, high = lifter.calls, lifter.poses[1]
     assert task.lift_held_from is not None and 16 < task.lift_held_from <= 32  # the 2nd chunk
     np.testing.assert_array_equal(actions[task.lift_held_from - 1 :], np.broadcast_to(
         high, actions[task.lift_held_from - 1 :].shape))  # fmt: skip
     assert calls == 2 and len(actions) == 80  # the policy was not asked again
     assert end[2] - pos[2] > 0.045  # and the hand stayed up
-    task, actions, lifter, end = run(0.0)
+    task, actions, lifter, end = lift(0.0)
     assert task.lift_held_from is None and lifter.calls == 5 and end[2] - pos[2] < 0.045
     np.testing.assert_array_equal(actions[32:48], np.broadcast_to(home, (16, len(home))))
 
@@ -545,23 +657,39 @@ def test_hold_lift_holds_the_command_once_the_hand_has_risen_while_touching():
 def test_aside_on_hold_carries_a_lifted_blocker_out_at_once():
     home = home_qpos()
 
-    def run(aside_on_hold: bool):
+    def carry(aside_on_hold: bool):
         cfg = AgentConfig(
-            planner="cpu", hold_lift_m=0.045, remove_max_steps=60, aside_on_hold=aside_on_hold
-        )
+            planner="cpu", hold_lift_m=0.045, remove_max_steps=60, aside_on_hold=aside_on_hold,
+            removal_lift_m=NO_SENSED_REMOVAL,
+        )  # fmt: skip
         result, robot, _ = _lift_at_home(cfg, max_steps=200)
         return result.subtasks, np.stack(robot.actions)
 
-    (removal, target), actions = run(True)
+    (removal, target), actions = carry(True)
     assert removal.outcome == "done_on_hold" and removal.lift_held_from is not None
     # The place-aside starts on the step the hold engaged (no held steps before it), ends at
     # home, and leaves the target's grasp more of the trial than waiting for the limit does.
     assert not np.allclose(actions[removal.lift_held_from], actions[removal.lift_held_from - 1])
     np.testing.assert_allclose(actions[removal.steps - 1], home, atol=1e-9)
     assert target.outcome not in ("not_started", "skipped")
-    (waited, _), _ = run(False)
+    (waited, _), _ = carry(False)
     assert waited.outcome == "done_at_limit" and waited.lift_held_from == removal.lift_held_from
     assert removal.steps < waited.steps - 20
+
+
+def test_the_sensed_removal_ends_on_a_hold_lifted_by_the_hand():
+    # Without the oracle "removal", the agent's RemovalDetector ends the removal once the hold
+    # has risen removal_lift_m for removal_hold_steps steps: long before its budget, in the
+    # Lifter's second chunk (16 steps at home, then up 6 cm); the place-aside then runs.
+    cfg = AgentConfig(planner="cpu", max_backoffs=0)
+    assert "removal" not in cfg.oracles
+    result, robot, lifter = _lift_at_home(cfg, max_steps=60)
+    removal, target = result.subtasks
+    assert removal.outcome == "aside_failed", removal  # the 60 steps end in the place-aside
+    policy_steps = removal.steps - removal.scripted_steps
+    assert 16 + cfg.removal_hold_steps <= policy_steps <= 32 and lifter.calls == 2
+    assert robot.judge.moved_at_mark(0, PLACE_ASIDE_MARK) is not None
+    assert target.outcome == "skipped"
 
 
 def test_aside_on_hold_needs_the_lift_hold():
@@ -573,12 +701,15 @@ def test_behind_the_shelf_guard_the_place_aside_still_ends_at_home():
     # The guard's rate limit (0.1 rad per step) once clipped the 20-step blend home, and the
     # target's grasp started with the arm up to 3.4 rad from home.
     home = home_qpos()
-    cfg = AgentConfig(planner="cpu", hold_lift_m=0.045, remove_max_steps=60, shelf_guard=True)
+    cfg = AgentConfig(
+        planner="cpu", hold_lift_m=0.045, remove_max_steps=60, shelf_guard=True,
+        removal_lift_m=NO_SENSED_REMOVAL,
+    )  # fmt: skip
     result, robot, _ = _lift_at_home(cfg, max_steps=220)
     removal, target = result.subtasks
     assert removal.outcome == "done_at_limit" and target.outcome not in ("not_started", "skipped")
-    name = robot.unwrapped.world.scene.objects[0].name
-    assert robot.moved_at_mark(name, PLACE_ASIDE_MARK) is not None  # marked as the carry began
+    # Marked as the carry began (object 0: the target).
+    assert robot.judge.moved_at_mark(0, PLACE_ASIDE_MARK) is not None
     actions = np.stack(robot.actions)
     np.testing.assert_allclose(actions[removal.steps - 1, :7], home[:7], atol=1e-3)
     blend = actions[removal.steps - cfg.aside_segment_steps : removal.steps, :7]
@@ -590,22 +721,26 @@ def test_sim_robot_reports_how_a_target_was_disturbed_before_its_grasp(env):
 
     robot = SimRobot(env)
     robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
-    u = robot.unwrapped
-    target = u.world.scene.subtasks[-1]  # its body; the agent names it as the planner does
-    assert robot.moved_before_its_subtask(target) is None  # its grasp has not begun
-    # Tip the target onto its side in place, as a removal that knocks it over would.
-    body = u.world.object_body_ids[u.world.object_bodies.index(target)]
+    judge, u = robot.judge, env.unwrapped
+    assert judge.moved_at_mark(0, "subtask_1") is None  # its grasp has not begun
+    # Tip the target (object 0) onto its side in place, as a removal that knocks it over would.
+    body = u.world.object_body_ids[0]
     adr = u.model.jnt_qposadr[u.model.body_jntadr[body]]
     u.data.qpos[adr + 3 : adr + 7] = [np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0]
     mujoco.mj_forward(u.model, u.data)
-    assert robot.moved_at_mark(target, "aside") is None  # never marked
-    robot.mark("aside")
-    robot.set_goal(u.world.scene.objects[0].name, final=True)
-    moved, tipped = robot.moved_before_its_subtask(target)
+    assert judge.moved_at_mark(0, "aside") is None  # never marked
+    robot.mark("aside")  # the agent's phase mark reaches the judge
+    robot.mark("subtask_1")
+    moved, tipped = judge.moved_at_mark(0, "subtask_1")
     assert tipped == pytest.approx(90.0, abs=2.0) and moved < 0.1
+    assert judge.moved_at_mark(0, "aside") == pytest.approx((moved, tipped))
     # A mark keeps the poses of its first call: a second one, after the target is put back
     # upright and shifted 5 cm, changes nothing.
     u.data.qpos[adr : adr + 7] = [*(u.data.qpos[adr : adr + 3] + [0.05, 0, 0]), 1, 0, 0, 0]
     mujoco.mj_forward(u.model, u.data)
-    robot.mark("aside")
-    assert robot.moved_at_mark(target, "aside") == pytest.approx((moved, tipped))
+    judge.mark("aside")
+    assert judge.moved_at_mark(0, "aside") == pytest.approx((moved, tipped))
+    # A mark made now sees the shift and no tip.
+    judge.mark("later")
+    shifted, upright = judge.moved_at_mark(0, "later")
+    assert shifted == pytest.approx(0.05, abs=0.01) and upright < 2.0
