@@ -96,17 +96,25 @@ class AgentConfig(Config):
     # The shelf the guard and the place-aside plan against when oracle "shelf" is off: a
     # description a user measures once (a JSON file), or "nominal", a generic tiered shelf.
     shelf_description: str = "nominal"
-    # Removal done (RemovalDetector, without oracle "removal"): a hold (>= hold_min_fingers
-    # fingertips, or with removal_grip_effort_nm > 0 the hand's summed |effort| at least that)
-    # with the grasp site risen removal_lift_m since it began, for removal_hold_steps steps;
-    # a hold survives removal_gap_steps steps without contact.
+    # Removal done (RemovalDetector, without oracle "removal"): a hold (at least
+    # removal_min_fingers fingertips over contact_force_n, or the hand's summed |effort| at
+    # least removal_grip_effort_nm; 0 = fingertips only) with the grasp site risen
+    # removal_lift_m since it began, for removal_hold_steps steps. Chosen on train-split
+    # removals of the scripted expert against the simulator's held event (tools/
+    # calibrate_detectors.py: 27 of 27 detected, none falsely, median 2 steps early).
     removal_lift_m: float = 0.03
-    removal_hold_steps: int = 10
-    removal_grip_effort_nm: float = 0.0
+    removal_hold_steps: int = 20
+    removal_min_fingers: int = 1
+    removal_grip_effort_nm: float = 1.5
     removal_gap_steps: int = 0
     # Back-off (EffortCollisionDetector, without oracle "contact"): the push at the hand (N)
-    # that the arm's efforts show beyond what the commanded motion needs, for this many steps.
-    backoff_push_n: float = 12.0
+    # that the arm's efforts show beyond what the commanded motion needs, for this many steps;
+    # backoff_touch_push_n while a fingertip touches (a held object weighs on the arm). 20/30 N
+    # on train rollouts: precision 0.78, recall 0.62 of contacts over 10 N, false alarms in 2
+    # of 32 contact-free runs; 12 N caught 0.95 but falsely in 5 of 32, and a false back-off
+    # under the scripted expert lost a trial.
+    backoff_push_n: float = 20.0
+    backoff_touch_push_n: float = 30.0
     backoff_push_steps: int = 1
 
     def validate(self) -> None:
@@ -139,6 +147,8 @@ class AgentConfig(Config):
         check_range("removal_hold_steps", self.removal_hold_steps, 1)
         check_range("removal_grip_effort_nm", self.removal_grip_effort_nm, 0.0)
         check_range("removal_gap_steps", self.removal_gap_steps, 0)
+        check_range("removal_min_fingers", self.removal_min_fingers, 1, 5)
+        check_range("backoff_touch_push_n", self.backoff_touch_push_n, 1e-3)
         check_range("backoff_push_n", self.backoff_push_n, 1e-3)
         check_range("backoff_push_steps", self.backoff_push_steps, 1)
         unknown = sorted(set(self.oracles) - set(ORACLES))

@@ -34,7 +34,7 @@ class RemovalSignal:
                 lift_m=cfg.removal_lift_m,
                 hold_steps=cfg.removal_hold_steps,
                 contact_force_n=cfg.contact_force_n,
-                min_fingers=cfg.hold_min_fingers,
+                min_fingers=cfg.removal_min_fingers,
                 grip_effort_nm=cfg.removal_grip_effort_nm or None,
                 gap_steps=cfg.removal_gap_steps,
                 site_height=shelf.site_height,
@@ -65,7 +65,10 @@ class CollisionSignal:
             from spacedex.detectors import EffortCollisionDetector
 
             self._detector = EffortCollisionDetector(
-                threshold=cfg.backoff_push_n, persist_steps=cfg.backoff_push_steps
+                threshold=cfg.backoff_push_n,
+                persist_steps=cfg.backoff_push_steps,
+                touch_threshold=cfg.backoff_touch_push_n,
+                contact_force_n=cfg.contact_force_n,
             )
 
     def update(self, obs: dict[str, Any], command: np.ndarray) -> bool:
