@@ -108,3 +108,39 @@ def test_braking_holds_a_fast_arm_further_from_the_board(ram):
     for _ in range(30):  # the request stays inside the board: the arm slows, the margin shrinks
         now_b = braking.filter(inside, now_b)
     assert shelf.shelf_distance_at(now_b) == pytest.approx(0.004, abs=1e-3)
+
+
+# -- with a described shelf instead of the scene's variant ---------------------------------------
+
+
+def test_arm_ik_and_the_guard_take_a_description_or_a_variant(ram):
+    from spacedex.sim.shelf import get_variant, load_shelf_description
+
+    shelf, start, inside = ram
+    nominal = load_shelf_description("nominal")
+    ik = ArmIK(nominal)
+    assert ik.front_x == nominal.front_x
+    assert ik.shelf_distance_at(inside) < 0 < ik.shelf_distance_at(start)
+    # A variant object is the same model as its name.
+    assert ArmIK(get_variant(VARIANT)).shelf_distance_at(inside) == pytest.approx(
+        shelf.shelf_distance_at(inside)
+    )
+    guard = ShelfGuard(nominal, clearance=0.004)
+    guard.reset(start)
+    for u in np.linspace(0.0, 1.0, 25)[1:]:
+        out = guard.filter((1 - u) * start + u * inside)
+    # Held off the nominal board, which is at least as thick as the exact one: off both.
+    assert ik.shelf_distance_at(out) == pytest.approx(0.004, abs=5e-4)
+    assert shelf.shelf_distance_at(out) >= 0.004 - 5e-4
+
+
+def test_a_description_brings_its_own_front_edge(ram):
+    import dataclasses
+
+    from spacedex.sim.shelf import load_shelf_description
+
+    _, _, inside = ram  # the grasp site 10 cm into the shelf, 3 cm into board 2
+    nominal = load_shelf_description("nominal")
+    moved = dataclasses.replace(nominal, front_x=nominal.front_x + 0.3)
+    assert ArmIK(moved).front_x == pytest.approx(nominal.front_x + 0.3)
+    assert ArmIK(nominal).shelf_distance_at(inside) < 0 < ArmIK(moved).shelf_distance_at(inside)

@@ -9,14 +9,18 @@ import numpy as np
 import pytest
 
 from spacedex.errors import InputError
+from spacedex.sim.config import SimConfig
 from spacedex.sim.shelf import (
     BOARD_TOPS,
     DEPTH,
     LAYER_SPACING,
     SHELF_VARIANTS,
+    SHELVES_DIR,
     TOP_BOARD_Z,
+    ShelfDescription,
     add_shelf,
     get_variant,
+    load_shelf_description,
     variants_for,
 )
 
@@ -109,3 +113,89 @@ def test_bad_variant_and_split_are_named() -> None:
         get_variant("nope")
     with pytest.raises(InputError, match="unseen"):
         variants_for("val")
+
+
+# -- shelf descriptions ------------------------------------------------------------------------
+
+
+def _description(**changes) -> dict:
+    base = json.loads((SHELVES_DIR / "nominal.json").read_text())
+    base.update(changes)
+    return {k: v for k, v in base.items() if v is not None}
+
+
+def test_the_nominal_description_loads_and_builds() -> None:
+    d = load_shelf_description("nominal")
+    assert isinstance(d, ShelfDescription) and d.name == "nominal" and not d.divider
+    assert d.board_tops == BOARD_TOPS and d.depth == DEPTH and d.top_z == TOP_BOARD_Z
+    assert d.front_x == SimConfig().shelf_front_x
+    spec = mujoco.MjSpec()
+    layout = add_shelf(spec, d, d.front_x)
+    model = spec.compile()
+    tops = [_box(model, f"shelf/board{i}")[1][2] for i in (1, 2, 3)]
+    np.testing.assert_allclose(tops, BOARD_TOPS, atol=1e-9)
+    assert layout.to_dict() == d.layout().to_dict()
+    assert layout.layer(3).ceiling_bottom_z == pytest.approx(TOP_BOARD_Z - d.board_thickness)
+
+
+def test_the_nominal_shelf_encloses_every_train_shelf() -> None:
+    """Every solid of a train variant lies inside the nominal's (the guard's safe side), but
+    for the legs (under the bottom board) and the divider, which the nominal leaves out."""
+    d = load_shelf_description("nominal")
+    spec = mujoco.MjSpec()
+    add_shelf(spec, d, FRONT_X)
+    m = spec.compile()
+    boxes = [_box(m, m.geom(g).name) for g in range(m.ngeom)]
+    skipped = ("leg_", "divider")
+    for v in variants_for("train"):
+        model, _ = _compiled(v.name)
+        for g in range(model.ngeom):
+            name = model.geom(g).name
+            if name.removeprefix("shelf/").startswith(skipped):
+                continue
+            lo, hi = _box(model, name)
+            # Sample the box's corners and centre: each point must be inside some nominal box.
+            corners = [np.where([a, b, c], hi, lo) for a in (0, 1) for b in (0, 1) for c in (0, 1)]
+            for p in [*corners, (lo + hi) / 2]:
+                inside = [np.all(p >= a - 1e-9) and np.all(p <= b + 1e-9) for a, b in boxes]
+                assert any(inside), (v.name, name, p)
+
+
+def test_a_description_file_round_trips(tmp_path) -> None:
+    path = tmp_path / "my_shelf.json"
+    path.write_text(json.dumps(_description(name=None, front_x=0.5, divider=True)))
+    d = load_shelf_description(path)
+    assert d.name == "my_shelf" and d.front_x == 0.5 and d.divider
+    assert ShelfDescription.from_dict(d.to_dict()) == d
+    assert len(d.layout().layer(2).compartments) == 2
+
+
+@pytest.mark.parametrize(
+    ("changes", "field"),
+    [
+        ({"depth": None}, "depth"),  # missing
+        ({"width": "wide"}, "width"),  # not a number
+        ({"board_thickness": True}, "board_thickness"),  # a bool is not a number
+        ({"lip_height": float("nan")}, "lip_height"),
+        ({"board_tops": [0.3, 0.55]}, "board_tops"),
+        ({"board_tops": [0.3, 0.25, 0.8]}, "board_tops"),  # not rising
+        ({"divider": "no"}, "divider"),
+        ({"wall_thickness": 0.5}, "wall_thickness"),
+        ({"colour": "red"}, "colour"),  # unknown: a typo is not silently ignored
+    ],
+)
+def test_a_malformed_description_names_the_field(tmp_path, changes, field) -> None:
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(_description(**changes)))
+    with pytest.raises(InputError, match=field) as e:
+        load_shelf_description(path)
+    assert str(path) in str(e.value)
+
+
+def test_a_description_that_is_not_there_or_not_json_is_named(tmp_path) -> None:
+    with pytest.raises(InputError, match="nominal"):
+        load_shelf_description(tmp_path / "missing.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(InputError, match="not JSON"):
+        load_shelf_description(bad)

@@ -1,7 +1,9 @@
 """Arm inverse kinematics for the hand's grasp site, with mink (differential IK on MuJoCo).
 
-The IK runs on a kinematic copy of the robot and the scene's shelf (no free objects), so the
-solver never moves scene objects and can keep the arm clear of the boards.
+The IK runs on a kinematic copy of the robot and a shelf (no free objects), so the solver never
+moves scene objects and can keep the arm clear of the boards. The shelf is a variant name (the
+scene's exact model, the simulator's truth), a ``ShelfVariant``, or a ``ShelfDescription`` a
+user measured (``sim.shelf.load_shelf_description``; ``"nominal"`` ships).
 """
 
 from __future__ import annotations
@@ -15,7 +17,9 @@ import numpy as np
 
 from spacedex.sim.config import SimConfig
 from spacedex.sim.robot import N_ARM, RobotIndex, add_robot
-from spacedex.sim.shelf import add_shelf, get_variant
+from spacedex.sim.shelf import ShelfDescription, ShelfVariant, add_shelf, as_variant
+
+Shelf = str | ShelfVariant | ShelfDescription  # what ArmIK and ShelfGuard take
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,14 +36,24 @@ class IKResult:
 
 @functools.lru_cache(maxsize=8)
 def _ik_model(
-    shelf_variant: str | None, shelf_front_x: float, base: tuple[float, float, float]
+    variant: ShelfVariant | None, shelf_front_x: float, base: tuple[float, float, float]
 ) -> mujoco.MjModel:
     spec = mujoco.MjSpec()
     spec.compiler.degree = False
     add_robot(spec, base)
-    if shelf_variant is not None:
-        add_shelf(spec, get_variant(shelf_variant), shelf_front_x)
+    if variant is not None:
+        add_shelf(spec, variant, shelf_front_x)
     return spec.compile()
+
+
+def shelf_model(shelf: Shelf | None, cfg: SimConfig) -> tuple[ShelfVariant | None, float]:
+    """(variant, x of its open front) for a shelf argument: a description brings its own front
+    edge, a variant or name stands at ``cfg.shelf_front_x``."""
+    if shelf is None:
+        return None, cfg.shelf_front_x
+    if isinstance(shelf, ShelfDescription):
+        return shelf.variant(), shelf.front_x
+    return as_variant(shelf), cfg.shelf_front_x
 
 
 class ArmIK:
@@ -47,16 +61,18 @@ class ArmIK:
 
     def __init__(
         self,
-        shelf_variant: str | None = None,
+        shelf_variant: Shelf | None = None,
         cfg: SimConfig | None = None,
         *,
         posture_cost: float = 1e-2,
         shelf_clearance: float = 0.01,
         first_guarded_link: str = "arm_link3",
     ) -> None:
+        """``shelf_variant``: a variant name, a ShelfVariant, a ShelfDescription, or None (no
+        shelf: forward kinematics and free IK)."""
         cfg = cfg or SimConfig()
-        self.front_x = cfg.shelf_front_x
-        self.model = _ik_model(shelf_variant, cfg.shelf_front_x, tuple(cfg.robot_base))
+        variant, self.front_x = shelf_model(shelf_variant, cfg)
+        self.model = _ik_model(variant, self.front_x, tuple(cfg.robot_base))
         self.robot = RobotIndex.from_model(self.model)
         self.configuration = mink.Configuration(self.model)
         self.task = mink.FrameTask("grasp_site", "site", position_cost=1.0, orientation_cost=0.3)
@@ -245,7 +261,8 @@ def solve_path(
 
 
 class ShelfGuard:
-    """Keeps commanded arm poses clear of a known shelf, for any controller.
+    """Keeps commanded arm poses clear of a known shelf, for any controller: a variant name
+    (the scene's exact model), a ShelfVariant or a ShelfDescription (what a user measured).
 
     ``filter(q, q_now)`` returns the arm joints nearest ``q`` that the collision limit allows,
     reached from the measured joints ``q_now`` (or, without them, from the last command it
@@ -263,7 +280,7 @@ class ShelfGuard:
 
     def __init__(
         self,
-        shelf_variant: str,
+        shelf_variant: Shelf,
         cfg: SimConfig | None = None,
         *,
         clearance: float = 0.002,
