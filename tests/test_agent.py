@@ -386,23 +386,20 @@ def test_agent_with_the_expert_removes_the_blocker_then_grasps_the_target():
     assert robot.judge.info["is_success"] is True
 
 
-def test_the_experts_trial_with_every_control_signal_sensed_is_lost_to_a_false_back_off():
-    """What the fully sensed run of the test above gives (no oracle "contact" either): the
-    sensed removal still ends ``done``, but the effort-based collision detector fires in the
-    target's grasp on a step with no robot-shelf contact (estimated push ~13 N over the 12 N
-    threshold from the expert's own fast approach), and the back-off's replay under the
-    stepwise expert leads into a real strike. Documents a known gap of
-    EffortCollisionDetector's calibration; when it is closed this test should be updated
-    to expect the success above."""
+def test_the_experts_trial_succeeds_with_every_control_signal_sensed():
+    """The test above without oracle "contact" either: the sensed removal ends ``done`` and no
+    back-off fires on a step without robot-shelf contact (at 12 N the effort detector fired
+    in the target's grasp on such a step, and the replay under the stepwise expert led into
+    a real strike; the agent's 20/30 N defaults do not)."""
     result, robot = _expert_run((*DEFAULT_ORACLES, "policy"))
     assert [(s["kind"], s["outcome"]) for s in result["subtasks"]] == [
         ("remove", "done"),
         ("grasp", "ended"),
     ]
-    first = next(r for r in result["recoveries"] if r["kind"] == "backoff")
-    assert first["subtask"] == 1 and "force_n" in first["trigger"]
-    assert robot.judge.steps[first["step"] - 1]["shelf_force"] == 0.0  # nothing struck
-    assert robot.judge.info["is_success"] is False
+    for r in result["recoveries"]:
+        if r["kind"] == "backoff":
+            assert robot.judge.steps[r["step"] - 1]["shelf_force"] > 0.0, r  # a real contact
+    assert robot.judge.info["is_success"] is True
 
 
 class RamPolicy:
@@ -681,7 +678,8 @@ def test_the_sensed_removal_ends_on_a_hold_lifted_by_the_hand():
     # Without the oracle "removal", the agent's RemovalDetector ends the removal once the hold
     # has risen removal_lift_m for removal_hold_steps steps: long before its budget, in the
     # Lifter's second chunk (16 steps at home, then up 6 cm); the place-aside then runs.
-    cfg = AgentConfig(planner="cpu", max_backoffs=0)
+    # 10 steps risen: the Lifter holds each height for one 16-step chunk.
+    cfg = AgentConfig(planner="cpu", max_backoffs=0, removal_hold_steps=10)
     assert "removal" not in cfg.oracles
     result, robot, lifter = _lift_at_home(cfg, max_steps=60)
     removal, target = result.subtasks
