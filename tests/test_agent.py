@@ -303,10 +303,10 @@ class HitOracles(SimOracles):
         super().__init__(*args)
         self._robot = robot
 
-    def _get(self, what, *args):
-        if what.startswith("the shelf contact force") and self._robot.n == self._robot.at:
+    def _get(self, name, *args):
+        if name == "contact" and self._robot.n == self._robot.at:
             return 40.0, True
-        return super()._get(what, *args)
+        return super()._get(name, *args)
 
 
 class InjectedHit(SimRobot):
@@ -539,14 +539,14 @@ class HiddenOracles(SimOracles):
     def _hide(self, seg: np.ndarray) -> np.ndarray:
         return np.where(seg == 0, -1, seg) if self._robot.n >= self._robot.at else seg
 
-    def _get(self, what, *args):
+    def _get(self, name, *args):
         import dataclasses
 
-        out = super()._get(what, *args)
+        out = super()._get(name, *args)
         view = self._robot.view
-        if what.startswith("the renderer's segmentation") and args[0] == view:
+        if name == "masks" and args[0] == view:
             return self._hide(np.asarray(out))
-        if what.startswith("the scene's objects"):
+        if name == "planner":
             views = dict(out.views)
             views[view] = dataclasses.replace(views[view], seg=self._hide(views[view].seg))
             return dataclasses.replace(out, views=views)

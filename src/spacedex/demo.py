@@ -131,7 +131,7 @@ def run_agent_demo(
     trial ``trial`` of unseen-100; writes demo.mp4 (unless ``video`` is False), plan_overlay.png
     and summary.json. ``agent_overrides`` change ``AgentConfig`` fields (e.g.
     ``{"policy_seed": 1}``)."""
-    from spacedex.agent import AgentConfig, SpaceDexAgent
+    from spacedex.agent import AgentConfig, SpaceDexAgent, with_policy_oracle
     from spacedex.errors import InputError
     from spacedex.evaluation.policies import agent_settings, check_loaded_policy, load_eval_policy
     from spacedex.evaluation.seeds import SEED_SETS, trial_spec
@@ -162,8 +162,7 @@ def run_agent_demo(
     try:
         controller = load_eval_policy(name, env=env)
         check_loaded_policy(name, controller, env)
-        if callable(getattr(controller, "reset", None)) and "policy" not in agent_cfg.oracles:
-            agent_cfg = agent_cfg.override(oracles=[*agent_cfg.oracles, "policy"])  # the expert
+        agent_cfg = with_policy_oracle(agent_cfg, callable(getattr(controller, "reset", None)))
         agent = SpaceDexAgent(controller, agent_cfg)
         agent.check_oracles()
         robot = SimRobot(env, record_frames=video)

@@ -41,7 +41,13 @@ evaluator's; the agent may borrow a part of it only as a named oracle
 (``AgentConfig.oracles``, ``spacedex.agent.oracles``), and every result says which it used.
 """
 
-from spacedex.agent.config import PLACE_ASIDE_MARK, REMOVED, AgentConfig, takes_seed
+from spacedex.agent.config import (
+    PLACE_ASIDE_MARK,
+    REMOVED,
+    AgentConfig,
+    takes_seed,
+    with_policy_oracle,
+)
 from spacedex.agent.core import SpaceDexAgent
 from spacedex.agent.oracles import DEFAULT_ORACLES, ORACLES, Oracles, PrivilegeError
 from spacedex.agent.results import AgentResult, Recovery, SubTaskResult
@@ -61,4 +67,5 @@ __all__ = [
     "SpaceDexAgent",
     "SubTaskResult",
     "takes_seed",
+    "with_policy_oracle",
 ]

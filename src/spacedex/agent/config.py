@@ -165,3 +165,11 @@ def takes_seed(policy: Any) -> bool:
     """Whether ``policy.predict_chunk`` accepts ``seed=`` (a diffusion policy's initial noise);
     scripted and state policies are deterministic and do not."""
     return "seed" in inspect.signature(policy.predict_chunk).parameters
+
+
+def with_policy_oracle(cfg: AgentConfig, privileged: bool) -> AgentConfig:
+    """A privileged controller (the scripted expert, the state policy) reads the scene, so it
+    brings oracle ``policy`` with it, named in every record as any other oracle."""
+    if privileged and "policy" not in cfg.oracles:
+        return cfg.override(oracles=[*cfg.oracles, "policy"])
+    return cfg

@@ -40,7 +40,8 @@ class PrivilegeError(SpaceDexError):
 class Oracles:
     """The truth the evaluator lends the agent: only the parts in ``enabled``.
 
-    Subclasses (the simulator's, in ``spacedex.evaluation.sim_robot``) implement ``_get``;
+    Subclasses (the simulator's, in ``spacedex.evaluation.sim_robot``) implement ``_get(name,
+    *args)``;
     this base lends nothing, which is what a real robot gives.
     """
 
@@ -58,10 +59,11 @@ class Oracles:
                 f"on by name (--agent-set 'oracles=[..., \"{name}\"]') or use the agent's own "
                 "sensing"
             )
-        return self._get(what, *args)
+        return self._get(name, *args)
 
-    def _get(self, what: str, *args: Any) -> Any:
-        raise PrivilegeError(f"{what}: this robot lends no simulator truth")
+    def _get(self, name: str, *args: Any) -> Any:
+        """The truth oracle ``name`` stands for (``what`` only words the refusal)."""
+        raise PrivilegeError(f"oracle {name!r}: this robot lends no simulator truth")
 
 
 def describe(enabled: tuple[str, ...]) -> str:

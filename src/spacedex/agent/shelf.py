@@ -20,7 +20,7 @@ class ShelfKnowledge:
 
     def __init__(self, description: str, oracles: Oracles, guard_kwargs: dict[str, Any]) -> None:
         self.exact = (
-            oracles.get("shelf", "the shelf variant", None) if "shelf" in oracles.enabled else None
+            oracles.get("shelf", "the shelf variant") if "shelf" in oracles.enabled else None
         )
         self.description = description
         self._guard_kwargs = guard_kwargs

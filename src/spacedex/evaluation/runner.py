@@ -135,12 +135,10 @@ def agent_config(cfg: EvalConfig, policy: Any) -> Any:
 
 
 def agent_config_for(cfg: EvalConfig, privileged: bool) -> Any:
-    """A privileged controller (the scripted expert, the state policy) reads the scene, so it
-    brings oracle ``policy`` with it, named in every record as any other oracle."""
-    agent = cfg.agent.override(planner=cfg.planner)
-    if privileged and "policy" not in agent.oracles:
-        agent = agent.override(oracles=[*agent.oracles, "policy"])
-    return agent
+    """The evaluation's agent settings, with oracle ``policy`` for a privileged controller."""
+    from spacedex.agent import with_policy_oracle
+
+    return with_policy_oracle(cfg.agent.override(planner=cfg.planner), privileged)
 
 
 _WORKER: TrialWorker | None = None

@@ -131,33 +131,38 @@ class SimOracles(Oracles):
             raise InputError(f"this oracle needs the simulator made with SimConfig.{flag}=True")
         return obs[key][HEAD_VIEWS.index(view)]
 
-    def _get(self, what: str, *args: Any) -> Any:
+    def _get(self, name: str, *args: Any) -> Any:
         u = getattr(self._env, "unwrapped", self._env)
-        if what.startswith("the scene's objects"):
+        if name == "planner":
             return u.scene_truth()
-        if what.startswith("the renderer's segmentation"):
+        if name == "masks":
             return self._raw_key("head_seg", args[0])
-        if what.startswith("the rendered depth"):
+        if name == "depth":
             return self._raw_key("head_depth", args[0]), u.head_camera(args[0])
-        if what.startswith("the shelf variant"):
+        if name == "shelf":
             return u.world.scene.shelf_variant
-        if what.startswith("the held event"):
-            index = self._covered(*args)
-            if index is not None and index != u.goal_index:
-                # The simulator's held clock follows its goal object: make it this one.
-                u.set_goal(u.world.scene.objects[index].body, terminate_on_success=False)
+        if name == "removal":
+            # The simulator's held clock follows its goal object: on a new one it starts over.
+            if self._point_goal_at(*args):
                 return False
             return "goal_held" in self._judge.info.get("events", ())
-        if what.startswith("the shelf contact force"):
+        if name == "contact":
             info = self._judge.info
             touching = "shelf_contact" in info.get("events", ())
             return float(info.get("shelf_contact_force", 0.0)), touching
-        if what.startswith("the scene for a privileged controller"):
-            index = self._covered(*args)
-            if index is not None and index != u.goal_index:
-                u.set_goal(u.world.scene.objects[index].body, terminate_on_success=False)
+        if name == "policy":
+            self._point_goal_at(*args)
             return u
-        raise InputError(f"the simulator has no oracle for {what!r}")
+        raise InputError(f"the simulator has no oracle {name!r}")
+
+    def _point_goal_at(self, view: str, mask: np.ndarray) -> bool:
+        """Make the object ``mask`` covers the simulator's goal; whether the goal changed."""
+        u = getattr(self._env, "unwrapped", self._env)
+        index = self._covered(view, mask)
+        if index is None or index == u.goal_index:
+            return False
+        u.set_goal(u.world.scene.objects[index].body, terminate_on_success=False)
+        return True
 
 
 class SimRobot:
