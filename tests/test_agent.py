@@ -630,6 +630,33 @@ def test_a_target_hidden_in_its_planned_view_is_relocated_in_another(env, policy
     assert on.planner_s > off.planner_s
 
 
+def test_reobserve_target_plans_again_before_the_targets_grasp(env, policy):
+    cfg = AgentConfig(
+        planner="cpu", remove_max_steps=4, retreat_abandoned=False, max_backoffs=0,
+        oracles=("planner", "masks"),
+    )  # fmt: skip
+    robot = SimRobot(env)
+
+    def go(reobserve: bool):
+        robot.reset(seed=SPEC.scene_seed, options=SPEC.reset_options())
+        agent = SpaceDexAgent(policy, cfg.override(reobserve_target=reobserve))
+        return run(agent, robot, seed=1), agent
+
+    (off, _), (on, agent) = go(False), go(True)
+    assert len(on.subtasks) >= 2  # a blocked scene: a removal, then the target
+    assert [r.kind for r in off.recoveries] == []
+    (rec,) = [r for r in on.recoveries if r.kind == "reobserve"]
+    target = on.subtasks[-1]
+    assert (rec.subtask, rec.object, rec.trigger["found"]) == (
+        len(on.subtasks) - 1,
+        target.object,
+        1.0,
+    )
+    assert rec.step == target.first_step  # before the target's first action
+    assert on.planner_s > off.planner_s
+    assert agent._trackers[-1] is not None and agent._trackers[-1].mask.any()
+
+
 class Lifter:
     """Asks for one posture, then for one 6 cm higher, chunk by chunk in turn: a lift that keeps
     dropping back, as the policy's does."""

@@ -64,6 +64,11 @@ class AgentConfig(Config):
     # it the trial ends ``mask_lost``. Only the final sub-task: a removal that starts without
     # a mask is skipped, and the target's grasp still runs.
     relocate_lost_target: bool = True
+    # After a removal, plan once more on the current frames before the target's grasp and
+    # track the target from the new plan's box: the removal may have moved the target, and the
+    # mask tracked through it (hand in view) drifts or is lost, and the goal vector is measured
+    # from that mask. Off, the target keeps the mask tracked since the planning frame.
+    reobserve_target: bool = False
     # Finish the lift (not in the paper; 0 = off): once the grasp site has risen this far (m)
     # since a fingertip touch began (any fingertip over ``contact_force_n`` on every step since),
     # the agent stops querying the policy and holds that arm-hand command. The policy's lift

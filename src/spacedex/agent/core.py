@@ -217,6 +217,9 @@ class SpaceDexAgent(MotionsMixin):
             mark(f"subtask_{i}")
         self._current = i
         tracker = self._trackers[i]
+        if final and i > 0 and cfg.reobserve_target:
+            task = self._relocate(i, task, res, "reobserve")
+            tracker = self._trackers[i]
         if final and cfg.relocate_lost_target and (tracker is None or not tracker.mask.any()):
             task = self._relocate(i, task, res)
             tracker = self._trackers[i]
@@ -328,11 +331,12 @@ class SpaceDexAgent(MotionsMixin):
                 if not final and self._steps - start >= cfg.remove_max_steps:
                     break
 
-    def _relocate(self, i: int, task: Any, res: SubTaskResult) -> Any:
+    def _relocate(self, i: int, task: Any, res: SubTaskResult, kind: str = "relocate") -> Any:
         """Plan again on the current frames and track the target from the new plan's box for
         it (its grasp sub-task: a VLM may name it differently each time). Returns the sub-task
         with that view and box, or ``task`` unchanged (its tracker too) when the new plan has
-        no target box or its box segments nothing."""
+        no target box or its box segments nothing. ``kind`` names the recovery recorded:
+        "relocate" (the mask was lost) or "reobserve" (``reobserve_target``)."""
         plan, planner_s, _ = self._plan(self._instruction, self._robot.observe())
         self._replan_s += planner_s
         found = next((t for t in getattr(plan, "subtasks", ()) if t.kind == "grasp"), None)
@@ -340,7 +344,7 @@ class SpaceDexAgent(MotionsMixin):
             None if found is None else self._start_tracker(found, HEAD_VIEWS.index(found.view))
         )
         trigger = {"found": float(tracker is not None), "planner_s": planner_s}
-        self._recoveries.append(Recovery("relocate", i, task.object, self._steps, trigger))
+        self._recoveries.append(Recovery(kind, i, task.object, self._steps, trigger))
         if tracker is None:
             return task
         self._trackers[i] = tracker

@@ -8,7 +8,7 @@ from typing import Any
 
 @dataclasses.dataclass
 class Recovery:
-    kind: str  # "regrasp" | "backoff" | "relocate"
+    kind: str  # "regrasp" | "backoff" | "relocate" | "reobserve"
     subtask: int
     object: str
     step: int  # robot step at detection

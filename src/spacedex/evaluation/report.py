@@ -251,6 +251,7 @@ def build_summary(
             "regrasp": rec_kinds.get("regrasp", 0),
             "backoff": rec_kinds.get("backoff", 0),
             "relocate": rec_kinds.get("relocate", 0),
+            "reobserve": rec_kinds.get("reobserve", 0),
             "trials_with_recovery": len(with_rec),
             "success_after_recovery": rate(r["success"] for r in with_rec).to_dict(),
         },
@@ -514,7 +515,8 @@ def render_report(
         "## Local recovery",
         "",
         f"- re-grasps after a detected slip: {rec['regrasp']}; back-offs after shelf contact: {rec['backoff']}; "
-        f"target re-located after its mask was lost: {rec.get('relocate', 0)}",
+        f"target re-located after its mask was lost: {rec.get('relocate', 0)}; "
+        f"target re-observed after a removal: {rec.get('reobserve', 0)}",
         f"- trials with at least one recovery: {rec['trials_with_recovery']}, of which successful: "
         f"{_fmt(rec['success_after_recovery'])}",
         f"- chosen views: {', '.join(f'{k}: {v}' for k, v in sorted(s['chosen_view'].items()))}",

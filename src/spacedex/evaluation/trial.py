@@ -119,7 +119,8 @@ def run_trial(
         "failure": failure,
         "env_failure": r["robot_failure"],
         "recoveries": r["recoveries"],
-        "n_recoveries": len(r["recoveries"]),
+        # A re-observation of the target is a planned step, not a recovery from a fault.
+        "n_recoveries": sum(x["kind"] != "reobserve" for x in r["recoveries"]),
         "steps": int(r["steps"]),
         "sim_time_s": float(final.get("time", 0.0)),
         "wall_time_s": time.perf_counter() - t0,
