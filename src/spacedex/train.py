@@ -81,6 +81,10 @@ class TrainConfig(Config):
     # ``spacedex dagger``); its architecture must match ``policy``. The normaliser is this
     # run's data's. Ignored when the run resumes from its own state.
     init_from: str = ""
+    # What the goal vectors are measured from (``data.goals.GOAL_INPUTS``): "exact" (the
+    # renderer's mask, exact depth) or "perceived" (the learned segmenter's mask, sensed
+    # depth: what the agent measures at run time).
+    goal_inputs: str = "exact"
 
     def validate(self) -> None:
         check_range("lr", self.lr, 0.0)
@@ -95,6 +99,7 @@ class TrainConfig(Config):
         check_range("seed", self.seed, 0, 2**32 - 1)  # numpy's seed range
         check_range("ema_decay", self.ema_decay, 0.0, 1.0)
         check_choice("mixed_precision", self.mixed_precision, list(MIXED_PRECISION))
+        check_choice("goal_inputs", self.goal_inputs, ["exact", "perceived"])
 
 
 class EpochSampler(Sampler[int]):
@@ -264,6 +269,7 @@ def _train(cfg: TrainConfig, data_dir: str | Path, out_dir: str | Path, progress
                 dataset.views,
                 progress and main_proc,
                 shelf=cfg.policy.goal_shelf,
+                inputs=cfg.goal_inputs,
             )
         dataset.set_goals(goals)
         stats = {

@@ -285,17 +285,26 @@ def test_removed_from_seed_leaves_the_seeds_below_it_plain(tmp_path) -> None:
 
 
 def test_first_frame_goals_are_the_measured_goal_of_each_visible_view() -> None:
-    from spacedex.data.goals import first_frame_goals, measure_goal
+    from spacedex.data.goals import (
+        first_frame_goals,
+        measure_goal,
+        perceived_goal,
+        perceived_segmenter,
+    )  # fmt: skip
 
     env = C._env(32, 12)
     obs = C.start_first_subtask(env, BLOCKED_SEEDS[0], "train", cleared=True)
     goals = first_frame_goals(env, obs["head_mask"])
     visible = [v for v in range(3) if obs["head_mask"][v].any()]
-    assert visible and sorted(goals) == sorted([f"{v}" for v in visible] + [f"{v}/shelf" for v in visible])  # fmt: skip
+    keys = [f"{v}{suffix}" for v in visible for suffix in ("", "/shelf", "/perceived")]
+    assert visible and sorted(goals) == sorted(keys)
+    segmenter = perceived_segmenter()
     for v in visible:
         for shelf in (False, True):
             want = measure_goal(env, v, 32, obs["head_mask"][v], shelf=shelf)
             np.testing.assert_array_equal(goals[f"{v}/shelf" if shelf else f"{v}"], want)
+        seen = perceived_goal(env, v, 32, obs["head_mask"][v], segmenter)
+        np.testing.assert_array_equal(goals[f"{v}/perceived"], seen)
 
 
 def test_action_noise_moves_the_arm_but_stores_the_experts_targets() -> None:

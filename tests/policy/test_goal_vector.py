@@ -88,6 +88,28 @@ def test_episode_goals_are_measured_once_per_episode_and_view(demos, monkeypatch
         G.episode_goals(reader, episodes, views, shelf=True)  # a longer vector: measured anew
 
 
+def test_perceived_goals_are_the_agents_measurement_and_cached_apart(demos, monkeypatch) -> None:
+    reader = DatasetReader(demos)
+    episodes, views = np.array([0, 1]), np.array([1, 1])
+    exact = G.episode_goals(reader, episodes, views)
+    seen = G.episode_goals(reader, episodes, views, inputs="perceived")
+    assert seen.shape == exact.shape and np.isfinite(seen).all()
+    assert not np.array_equal(seen, exact)  # sensor noise and another mask
+    # The same object: the category, and the point within a few centimetres.
+    np.testing.assert_array_equal(seen[:, -len(CATEGORIES) :], exact[:, -len(CATEGORIES) :])
+    assert np.abs(seen[:, :3] - exact[:, :3]).max() < 0.05
+    cached = json.loads((demos / G.GOALS_NAME).read_text())["goals"]
+    assert {k.endswith("/perceived") for k in cached} == {True, False}
+    monkeypatch.setattr(G, "_rebuild_env", lambda: pytest.fail("rebuilt a cached scene"))
+    np.testing.assert_array_equal(
+        G.episode_goals(reader, episodes, views, inputs="perceived"), seen
+    )
+    with pytest.raises(InputError, match="goal inputs 'learned'"):
+        G.episode_goals(reader, episodes, views, inputs="learned")
+    with pytest.raises(InputError, match="no shelf fields"):
+        G.episode_goals(reader, episodes, views, shelf=True, inputs="perceived")
+
+
 def test_samples_carry_their_episodes_goal_and_stats_use_its_point(demos) -> None:
     ds = SequenceDataset(demos, horizon=8, include_failures=True)
     goals = G.episode_goals(ds.reader, ds.episode_ids, ds.views)

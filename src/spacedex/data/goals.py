@@ -8,6 +8,10 @@ for that view (what the policy sees), and the goal's name. The vectors are kept 
 ending in ``/shelf`` holds a vector with the ``SHELF_FIELDS`` appended to the ``goal_fields``.
 A demo that starts after a real removal (``removed``) cannot be rebuilt from its seed: its
 vectors were measured while it was collected and are stored with the episode.
+
+``inputs="perceived"`` measures the vector as the agent does at run time instead: the learned
+segmenter's mask from the box around the stored mask (the box the ``sim`` planner gives), on
+depth through the default depth sensor model. Keys end in ``/perceived``.
 """
 
 from __future__ import annotations
@@ -25,6 +29,10 @@ from spacedex.io import atomic_write_json
 
 GOALS_NAME = "goal_vectors.json"
 SAVE_EVERY = 50  # episodes measured between writes of the cache
+# "exact": the renderer's mask and exact depth (what the demos record); "perceived": the
+# learned segmenter's mask and sensed depth (what the agent measures at run time).
+GOAL_INPUTS = ("exact", "perceived")
+_PERCEIVED_NOISE = 0x60A1  # salt of the sensor noise drawn for a perceived goal vector
 
 
 def _load(path: Path) -> dict[str, list[float]]:
@@ -40,38 +48,49 @@ def episode_goals(
     views: np.ndarray,
     progress: bool = False,
     shelf: bool = False,
+    inputs: str = "exact",
 ) -> np.ndarray:
     """(len(episodes), goal_dim(shelf)) float32: the goal vector of each episode's first frame
-    in its view ``views[k]`` (an index of HEAD_CAMERAS), with the shelf fields if ``shelf``."""
+    in its view ``views[k]`` (an index of HEAD_CAMERAS), with the shelf fields if ``shelf``,
+    measured from ``inputs`` (one of GOAL_INPUTS)."""
     from tqdm import tqdm
 
     from spacedex.perception.goal import GOAL_DIM
 
+    if inputs not in GOAL_INPUTS:
+        raise InputError(f"goal inputs {inputs!r}; expected one of {list(GOAL_INPUTS)}")
+    if inputs == "perceived" and shelf:
+        raise InputError("perceived goal vectors have no shelf fields (they need the exact shelf)")
     r = reader if isinstance(reader, DatasetReader) else DatasetReader(reader)
     path = r.directory / GOALS_NAME
     known = _load(path)
+    suffix = "/shelf" if shelf else "/perceived" if inputs == "perceived" else ""
 
     def key(e: int, v: int) -> str:  # the seed too: a recollected dataset misses the cache
-        return f"{int(e)}/{int(v)}/{r.episodes[int(e)]['seed']}" + ("/shelf" if shelf else "")
+        return f"{int(e)}/{int(v)}/{r.episodes[int(e)]['seed']}{suffix}"
 
     for e, v in zip(episodes, views, strict=True):
         stored = r.episodes[int(e)].get("goal_vectors")
         if stored is None:
             continue
-        name = f"{int(v)}/shelf" if shelf else f"{int(v)}"
+        name = f"{int(v)}{suffix}"
         if name not in stored:
-            raise InputError(f"{r.directory}: episode {int(e)}'s first frame shows no goal in head view {int(v)}: no goal vector")  # fmt: skip
+            raise InputError(f"{r.directory}: episode {int(e)} (a demo after a real removal) stores no goal vector {name!r} for head view {int(v)}: its first frame shows no goal there, or it was collected before such vectors were stored")  # fmt: skip
         known[key(e, v)] = stored[name]
     todo = [(e, v) for e, v in zip(episodes, views, strict=True) if key(e, v) not in known]
     if todo:
         env = _rebuild_env()
+        segmenter = perceived_segmenter() if inputs == "perceived" else None
         try:
             for i, (e, v) in enumerate(
                 tqdm(todo, desc="goal vectors", unit="ep", disable=not progress), 1
             ):
                 rebuild_first_frame(env, r, int(e))
                 mask = r.read("head_mask", (r.episode_range(int(e))[0], int(v)), int(e))
-                goal = measure_goal(env, int(v), r.image_size, mask, shelf=shelf)
+                if segmenter is None:
+                    goal = measure_goal(env, int(v), r.image_size, mask, shelf=shelf)
+                else:
+                    goal = perceived_goal(env, int(v), r.image_size, mask, segmenter)
                 known[key(e, v)] = goal.tolist()
                 if i % SAVE_EVERY == 0 or i == len(todo):  # a killed run keeps what it measured
                     atomic_write_json(path, {"goal_fields": GOAL_DIM, "goals": known})
@@ -110,10 +129,55 @@ def measure_goal(
     return goal_vector(depth, mask, u.head_camera(cam), u.goal, shelf=bay)
 
 
+def perceived_segmenter():
+    """The default learned segmenter (``MaskConfig().learned_model``), as the agent loads it."""
+    from spacedex.perception.config import MaskConfig
+    from spacedex.perception.segmentation import make_segmenter
+
+    return make_segmenter(MaskConfig(segmenter="learned"))
+
+
+def perceived_goal(env, view: int, size: int, prompt: np.ndarray, segmenter) -> np.ndarray:
+    """The goal vector of ``env``'s current goal in head view ``view`` as the agent measures
+    it: ``segmenter``'s mask from the box around ``prompt`` (the goal's mask, so the box the
+    ``sim`` planner gives) on the view's RGB, on the rendered depth through the env's depth
+    sensor model (noise drawn from the scene's seed and the view), at ``size`` pixels. When
+    the segmenter's mask is empty or the sensor leaves none of its pixels valid, the vector of
+    the prompt mask on the exact depth (the agent would have ended the sub-task instead)."""
+    from spacedex.perception.depth import NoValidDepth
+    from spacedex.perception.goal import goal_vector
+    from spacedex.perception.masks import mask_box
+    from spacedex.sim.cameras import CameraRig
+    from spacedex.sim.config import HEAD_CAMERAS
+    from spacedex.sim.depth_sensor import sense_depth
+
+    u = getattr(env, "unwrapped", env)
+    cam, box = HEAD_CAMERAS[view], mask_box(prompt)
+    if box is None:
+        raise InputError(
+            f"goal {u.goal!r} has an empty mask in head view {view}: no box to segment"
+        )
+    rig = CameraRig(u.model, size, u.world.seg_lookup)
+    try:
+        rgb, depth = rig.rgb(u.data, cam).copy(), rig.depth(u.data, cam).copy()
+    finally:
+        rig.close()
+    rng = np.random.default_rng([_PERCEIVED_NOISE, int(u.world.scene.seed), view])
+    sensed = sense_depth(depth, float(u.model.camera(cam).fovy[0]), u.cfg.depth_sensor, rng)
+    mask = np.asarray(segmenter.segment(rgb, box), bool)
+    try:
+        if mask.any():
+            return goal_vector(sensed, mask, u.head_camera(cam), u.goal)
+    except NoValidDepth:
+        pass
+    return goal_vector(depth, np.asarray(prompt, bool), u.head_camera(cam), u.goal)
+
+
 def first_frame_goals(env, masks: np.ndarray) -> dict[str, list[float]]:
     """The goal vector of ``env``'s goal now in each head view where its mask shows it, with
-    (key ``"v/shelf"``) and without (``"v"``) the shelf fields, on depth at the masks' size;
-    ``masks`` (views, H, W) as observed. For an episode's meta where its first frame cannot be
+    (key ``"v/shelf"``) and without (``"v"``) the shelf fields, on depth at the masks' size,
+    and as the agent perceives it (``"v/perceived"``, :func:`perceived_goal`); ``masks``
+    (views, H, W) as observed. For an episode's meta where its first frame cannot be
     rebuilt."""
     from spacedex.perception.goal import goal_vector
     from spacedex.sim.cameras import CameraRig
@@ -134,6 +198,10 @@ def first_frame_goals(env, masks: np.ndarray) -> dict[str, list[float]]:
                 out[key] = goal.tolist()
     finally:
         rig.close()
+    segmenter = perceived_segmenter()
+    for v in range(len(HEAD_CAMERAS)):
+        if masks[v].any():
+            out[f"{v}/perceived"] = perceived_goal(env, v, masks.shape[-1], masks[v], segmenter).tolist()  # fmt: skip
     return out
 
 
