@@ -85,6 +85,9 @@ class TrainConfig(Config):
     # renderer's mask, exact depth) or "perceived" (the learned segmenter's mask, sensed
     # depth: what the agent measures at run time).
     goal_inputs: str = "exact"
+    # The head masks shown in training: "exact" (the renderer's, as stored) or "perceived"
+    # (the learned segmenter and tracker along each demo, as the agent is shown them).
+    mask_inputs: str = "exact"
 
     def validate(self) -> None:
         check_range("lr", self.lr, 0.0)
@@ -100,6 +103,7 @@ class TrainConfig(Config):
         check_range("ema_decay", self.ema_decay, 0.0, 1.0)
         check_choice("mixed_precision", self.mixed_precision, list(MIXED_PRECISION))
         check_choice("goal_inputs", self.goal_inputs, ["exact", "perceived"])
+        check_choice("mask_inputs", self.mask_inputs, ["exact", "perceived"])
 
 
 class EpochSampler(Sampler[int]):
@@ -276,6 +280,11 @@ def _train(cfg: TrainConfig, data_dir: str | Path, out_dir: str | Path, progress
             **stats,
             **goal_stats(dataset.reader, dataset.episode_ids, goals, cfg.policy.horizon),
         }
+    if cfg.mask_inputs == "perceived":
+        from spacedex.perception.dataset_masks import perceived_masks
+
+        with accelerator.main_process_first():  # the main process tracks, the others read
+            dataset.set_masks(perceived_masks(dataset, progress and main_proc))
     rgb_size = cfg.policy.image_size
     if 0 < dataset.image_nbytes(rgb_size) <= cfg.cache_images_gb * 1e9:
         dataset.cache_images(rgb_size)

@@ -93,6 +93,7 @@ class SequenceDataset(Dataset):
         self._low = r.low_dim  # actions / proprio / tactile in memory
         self._images: dict[str, np.ndarray] | None = None
         self._goals: np.ndarray | None = None
+        self._masks: np.ndarray | None = None
 
     def set_goals(self, goals: np.ndarray) -> None:
         """Give every sample its episode's goal vector: (len(episode_ids), GOAL_DIM), row k for
@@ -104,6 +105,21 @@ class SequenceDataset(Dataset):
                 "one row per kept episode"
             )
         self._goals = goals
+
+    def set_masks(self, masks: np.ndarray) -> None:
+        """Show every sample other head masks of its training view than the stored ones:
+        (len(self), H, W) uint8, row j sample j's frame (the agent's own segmenter and
+        tracker along the demo: ``spacedex.perception.dataset_masks``)."""
+        masks = np.asarray(masks)
+        size = self.reader.image_size
+        if masks.shape != (len(self), size, size) or masks.dtype != np.uint8:
+            raise InputError(
+                f"masks are {masks.dtype} {masks.shape}; expected uint8 ({len(self)}, {size}, "
+                f"{size}), one per sample"
+            )
+        if self._images is not None:  # the cache holds sample j's frame in row j too
+            self._images["head_mask"] = masks
+        self._masks = masks
 
     def image_nbytes(self, rgb_size: int | None = None) -> int:
         """Bytes the images this dataset reads take decoded: one head view, its mask, the wrist
@@ -131,6 +147,8 @@ class SequenceDataset(Dataset):
                     part[key] = resize_rgb_uint8(part[key], size)
             parts.append(part)
         self._images = {key: np.concatenate([p[key] for p in parts]) for key in IMAGE_KEYS}
+        if self._masks is not None:
+            self._images["head_mask"] = self._masks
 
     def _read_images(self, episode: int, view: int, rows: slice) -> dict[str, np.ndarray]:
         """``rows`` of the head view ``view``, its mask and the wrist image, from zarr."""
@@ -200,6 +218,9 @@ class SequenceDataset(Dataset):
             images = {key: a[base + lo - s : base + hi - s] for key, a in self._images.items()}
         else:
             images = self._read_images(ep, view, slice(lo, hi))
+            if self._masks is not None:
+                base = i - (t - s)
+                images["head_mask"] = self._masks[base + lo - s : base + hi - s]
         sample = {
             **{key: torch.from_numpy(a[sel]) for key, a in images.items()},
             "proprio": torch.from_numpy(self._low["proprio"][obs_rows]),
