@@ -72,8 +72,8 @@ KNOWN = {
     "resize (policy.vision.resize_uint8) so cached frames match what the policy sees",
     ("spacedex.data.stats", "spacedex.policy"): "action statistics in the policy's site frame "
     "(policy.site_frame.SiteFrame)",
-    ("spacedex.expert.collect", "spacedex.agent"): "remove_for_real drops blockers where the "
-    "agent's AgentConfig.aside_release says",
+    ("spacedex.expert.real_removal", "spacedex.agent"): "remove_for_real drops blockers "
+    "where the agent's AgentConfig.aside_release says",
     ("spacedex.expert.dagger", "spacedex.agent"): "agent.takes_seed, to call a policy as the "
     "agent does",
     ("spacedex.expert.dagger", "spacedex.evaluation"): "DAgger loads the policy it corrects "
@@ -254,5 +254,5 @@ def test_no_import_circles():
 
 def test_the_checker_sees_imports_inside_functions():
     assert "spacedex.evaluation.runner" in GRAPH["spacedex.evaluation.pooled"]
-    assert "spacedex.agent" in GRAPH["spacedex.expert.collect"]  # only inside functions there
+    assert "spacedex.agent" in GRAPH["spacedex.expert.real_removal"]  # only inside functions
     assert layer_of("spacedex.scripted_paths") == 2 and layer_of("spacedex.errors") == 0
