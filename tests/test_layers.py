@@ -39,6 +39,7 @@ LAYERS = {
     "demo": 5,
     "cli": 6,
     "train": 6,
+    "train_config": 6,
     "training_setup": 6,
     "run_state": 6,
     "reproduce": 6,
