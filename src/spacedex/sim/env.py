@@ -47,7 +47,6 @@ import numpy as np
 from gymnasium import spaces
 
 from spacedex.errors import InputError
-from spacedex.sim import objects as objects_lib
 from spacedex.sim.config import HEAD_CAMERAS, SPLITS, SimConfig
 from spacedex.sim.env_inputs import (
     RESET_OPTIONS,
@@ -66,10 +65,9 @@ from spacedex.sim.obs_modes import (
 )
 from spacedex.sim.registration import ENV_ID, episode_step_limit
 from spacedex.sim.robot import home_qpos
-from spacedex.sim.scene import SceneSpec, approach_region, sample_scene
+from spacedex.sim.scene import SceneSpec, sample_scene
+from spacedex.sim.scene_loading import _SETTLE_S, SceneLoading
 from spacedex.sim.sensing import Sensing
-from spacedex.sim.tactile import TactileSensor
-from spacedex.sim.world import World, build_world
 
 # Re-exported: these names were defined here before the env was split into modules.
 __all__ = [
@@ -77,20 +75,12 @@ __all__ = [
     "EnvSnapshot", "TieredShelfGraspEnv", "episode_step_limit",
 ]  # fmt: skip
 
-_INSTRUCTIONS = (
-    "grasp the {name}",
-    "pick up the {name}",
-    "get the {name} from the {layer} shelf",
-    "take the {name} off the shelf",
-)
-_LAYER_WORDS = {1: "bottom", 2: "middle", 3: "top"}
 _CHECKS_PER_CONTROL_STEP = 5  # contact checks per control period (every 10 ms at 20 Hz)
 _WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQACC,
     mujoco.mjtWarning.mjWARN_BADQPOS,
     mujoco.mjtWarning.mjWARN_BADQVEL,
 )
-_SETTLE_S = 0.3
 # Everything mj_step reads or integrates (qpos, qvel, act, ctrl, warm start, mocap, time, ...).
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 # Python-side episode state that decides outcomes: a snapshot carries it with the physics.
@@ -111,7 +101,7 @@ class EnvSnapshot:
     rng_state: dict[str, Any]
 
 
-class TieredShelfGraspEnv(EpisodeJudge, Sensing, gym.Env):
+class TieredShelfGraspEnv(SceneLoading, EpisodeJudge, Sensing, gym.Env):
     """The tiered-shelf grasping task (see the module docstring; ``docs/environment.md``).
 
     ``obs_mode`` picks the observation's keys (``spacedex.sim.obs_modes``): ``rgb``, ``rgbd``
@@ -340,78 +330,6 @@ class TieredShelfGraspEnv(EpisodeJudge, Sensing, gym.Env):
         # After the observation's noise draw: the steps that follow draw what they drew before.
         self._sensor_rng.bit_generator.state = snap.rng_state
         return obs
-
-    # -- internals ---------------------------------------------------------------------------
-
-    def _load(self, scene: SceneSpec) -> None:
-        self.world: World = build_world(scene, self.cfg)
-        self.model = self.world.model
-        self.data = mujoco.MjData(self.model)
-        m, d, robot = self.model, self.data, self.world.robot
-        q = home_qpos()
-        d.qpos[robot.qpos] = q
-        d.ctrl[robot.actuators] = q
-        mujoco.mj_forward(m, d)
-        mujoco.mj_step(m, d, nstep=round(_SETTLE_S / self.cfg.physics_dt))  # objects come to rest
-        d.time = 0.0
-        if self._camera_rig is not None and self._camera_rig.model is not m:
-            self._close_rig()  # the next render opens one for this model (Sensing._rig)
-        self.tactile = TactileSensor(
-            m,
-            robot.taxel_geoms,
-            robot.taxel_sites,
-            resolution_n=self.cfg.tactile_resolution_n,
-            saturation_n=self.cfg.tactile_saturation_n,
-            noise_n=self.cfg.tactile_noise_n,
-        )
-        self._sensor_rng = np.random.default_rng(scene.seed)
-        n_obj = len(self.world.object_bodies)
-        self._obj_of_geom = np.full(m.ngeom, -1, dtype=np.int64)
-        self._obj_of_flex = np.full(max(m.nflex, 1), -1, dtype=np.int64)
-        for (objtype, objid), index in self.world.seg_lookup.items():
-            if objtype == mujoco.mjtObj.mjOBJ_GEOM:
-                self._obj_of_geom[objid] = index
-            elif objtype == mujoco.mjtObj.mjOBJ_FLEX:
-                self._obj_of_flex[objid] = index
-        self._is_robot = np.zeros(m.ngeom, dtype=bool)
-        self._is_robot[robot.geoms] = True
-        self._is_shelf = np.zeros(m.ngeom, dtype=bool)
-        self._is_shelf[self.world.shelf_geoms] = True
-        self._board_top = np.array(
-            [self.world.shelf.layer(o.layer).board_top_z for o in scene.objects]
-        )
-        blockers = dict.fromkeys(self.object_index(b) for b, _, _ in scene.blockers)
-        self._blockers = tuple(blockers)
-        # Objects whose lift and hold is a failure: neither the target nor one of its blockers.
-        self._foreign = np.ones(n_obj, dtype=bool)
-        self._foreign[[0, *self._blockers]] = False
-        # Deformables whose crushing ends the episode besides the goal: the target, its blockers.
-        self._judged_deformables = tuple(
-            i
-            for i in (0, *self._blockers)
-            if objects_lib.get_object(scene.objects[i].key).deformable
-        )
-        self._approach = tuple(np.asarray(v) for v in approach_region(scene, self.world.shelf))
-        self._flex_verts: dict[int, tuple[int, int, float]] = {}
-        for i, body in enumerate(self.world.object_bodies):
-            f = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_FLEX, f"{body}/flex")
-            if f >= 0:
-                adr, num = int(m.flex_vertadr[f]), int(m.flex_vertnum[f])
-                self._flex_verts[i] = (adr, num, float(m.flex_radius[f]))
-        self._goal = 0
-        self._handled: set[int] = set()
-        self._terminate_on_success = True
-        self._start_goal()
-        self._start_judging()
-        self._steps = 0
-        self.max_steps = self.cfg.max_steps + self.cfg.steps_per_blocker * len(scene.blockers)
-        self._failure: str | None = None
-        self._success = False
-        self._visibility: dict[str, float] | None = None
-        self._instruction = _INSTRUCTIONS[scene.seed % len(_INSTRUCTIONS)].format(
-            name=scene.objects[0].name, layer=_LAYER_WORDS[scene.objects[0].layer]
-        )
-        assert n_obj <= MAX_OBJECTS
 
     # The two hand-outs of perception's types (tests/test_layers.py KNOWN names this module).
 
