@@ -87,6 +87,48 @@ def test_the_carry_reaches_the_release_point_and_the_line_home_ends_at_home():
     np.testing.assert_allclose(ik.site_poses(back[-1])[0], ik.site_poses(home)[0], atol=5e-3)
 
 
+# The arm and hand as the expert held a blocker when val-100 trial 60's place-aside began
+# (layer 1, walnut_divided): the carry's sideways line falls short of its corner there.
+HELD_LOW = np.array(
+    [
+        2.6336,
+        -2.0713,
+        -1.7139,
+        1.3814,
+        2.518,
+        0.9782,
+        -2.8816,
+        0.0,
+        0.8187,
+        0.8691,
+        1.239,
+        1.2138,
+        1.3025,
+        1.2849,
+        1.2533,
+        1.3736,
+        1.2362,
+        1.213,
+        1.3025,
+        0.4521,
+        0.4737,
+        0.488,
+    ]
+)
+
+
+def test_each_carry_line_starts_where_the_last_one_ended():
+    ik = ArmIK("walnut_divided")
+    pos, rot = ik.site_poses(HELD_LOW)
+    out = pullout_point(pos, ik.front_x, AgentConfig().aside_pullout_x)
+    release = release_point(AgentConfig().aside_release, pos)
+    carry = carry_aside(ik, HELD_LOW, pos, rot, out, release, STEP)
+    sites = ik.site_poses(np.stack(carry))[0]
+    # Started from the unreached corner instead, the next line's first step was 13 cm.
+    assert np.linalg.norm(np.diff(sites, axis=0), axis=1).max() < 2 * STEP
+    assert min(ik.shelf_distance_at(q) for q in carry) > 0.0
+
+
 def test_pulled_toward_home_the_line_home_ends_on_homes_joints_not_only_its_site():
     ik = ArmIK("oak_plain")
     home = home_qpos()

@@ -125,5 +125,8 @@ def carry_aside(
     seed, start = q, pos
     for point in (out, beside, release):
         waypoints += ik_path(ik, seed, straight_line(start, point, step_m), rot)
-        seed, start = waypoints[-1], point
+        # The next line starts where this one ended, not where it was asked to end: from an
+        # unreached corner the next line's first point lay 15 cm from the hand, and the IK's
+        # jump toward it swung the fingertips into a board (val-100 trials 37, 50, 60).
+        seed, start = waypoints[-1], ik.site_poses(waypoints[-1])[0]
     return waypoints
