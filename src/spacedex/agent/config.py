@@ -37,17 +37,18 @@ class AgentConfig(Config):
     aside_segment_steps: int = 20  # control steps of the joint moves (home, no IK)
     aside_step_m: float = 0.02  # Cartesian step per control step while pulling out and aside
     aside_open_steps: int = 10
-    # Both off by default, as the shipped model's figures were measured: on the 19 unseen
-    # trials whose removal lifted the blocker, the turn, with or without the cap, removed one
-    # scripted strike (trial 56, whose wrist the IK turned by 5 rad in one step) and lost 1 to 3
-    # of 6 successes to the marginal grasp after it (docs/reproduce.md, "Sixteenth run"). A
-    # real arm wants both on.
-    # The hand turns from its held orientation to home's along the line home (else home's
-    # orientation is asked for from the line's first point).
-    aside_turn_home: bool = False
+    # Both on by default since 2026-12-25, chosen on val-100 (with the lines of the carry and
+    # of the way home starting where the last motion ended): the scripted expert 55 -> 71
+    # (blocked 21 -> 37 of 60, 17 / 1 discordant), the shipped controller 32 -> 36
+    # (docs/evaluation.md). Without the turn the IK is asked for home's orientation from the
+    # line's first point and can turn the wrist by 5 rad in one step; without the posture the
+    # arm reaches home's site on another elbow branch, and the joint blend home from there
+    # swings the hand through the space in front of the boards.
+    # The hand turns from its held orientation to home's along the line home.
+    aside_turn_home: bool = True
     # Along the line home (place-aside and retreat) the IK's null space is pulled toward
     # home's joints, so the arm arrives on home's elbow branch and the blend home is short.
-    line_home_posture: bool = False
+    line_home_posture: bool = True
     # rad per control step and arm joint along the place-aside's IK lines; 0 = no cap (the
     # expert's cap is 0.1).
     aside_max_joint_step: float = 0.0
