@@ -81,7 +81,7 @@ def test_the_carry_reaches_the_release_point_and_the_line_home_ends_at_home():
     first_out = int(np.argmin(np.abs(sites[:, 0] - out[0])))
     np.testing.assert_allclose(sites[: first_out + 1, 1], pos[1], atol=5e-3)
     assert np.abs(np.diff(sites, axis=0)).max() <= STEP + 5e-3
-    back = line_home(ik, carry[-1], release, rot, STEP, turning=True)
+    back = line_home(ik, carry[-1], STEP, turning=True)
     # Home's site, not necessarily its joints (another elbow branch: the agent's joint blend
     # home follows).
     np.testing.assert_allclose(ik.site_poses(back[-1])[0], ik.site_poses(home)[0], atol=5e-3)
@@ -140,7 +140,7 @@ def test_pulled_toward_home_the_line_home_ends_on_homes_joints_not_only_its_site
     carry = carry_aside(ik, held, pos, rot, out, release, STEP)
     gaps = {}
     for pulled in (False, True):
-        back = line_home(ik, carry[-1], release, rot, STEP, turning=True, toward_home=pulled)
+        back = line_home(ik, carry[-1], STEP, turning=True, toward_home=pulled)
         np.testing.assert_allclose(ik.site_poses(back[-1])[0], ik.site_poses(home)[0], atol=5e-3)
         gaps[pulled] = float(np.abs(back[-1][:7] - home[:7]).max())
     assert gaps[True] < 0.5 < gaps[False], gaps

@@ -84,21 +84,19 @@ def ik_path(
 
 
 def line_home(
-    ik: Any,
-    q: np.ndarray,
-    start: np.ndarray,
-    rot: np.ndarray,
-    step_m: float,
-    turning: bool,
-    toward_home: bool = False,
+    ik: Any, q: np.ndarray, step_m: float, turning: bool, toward_home: bool = False
 ) -> list[np.ndarray]:
-    """From joints ``q`` (site at ``start``, rotation ``rot``) along a line to home's site, the
-    hand as it is in ``q``: a joint blend from outside the shelf swept the fingertips into the
+    """From joints ``q`` along a line to home's site, the hand as it is in ``q``. The line
+    starts at ``q``'s own site pose (by the kinematic model), not at a point a previous motion
+    was asked to reach: from an unreached corner that point lay up to 13 cm from the hand, and
+    the IK's jump toward it swung the fingertips into a board (val-100 trials 37, 50, 60). A
+    joint blend from outside the shelf swept the fingertips into the
     boards' front edges (unseen trials 3, 11, 13 and 24). With ``turning`` the hand turns to
     home's orientation along the way; asked for it at the first point, the IK can turn the
     wrist by 5 rad in one step. With ``toward_home`` the IK's null space is pulled toward
     home's joints, so the line ends on home's elbow branch, not only at its site: from another
     branch the rate-limited joint blend home took 39 steps instead of 20."""
+    start, rot = ik.site_poses(q)
     home = home_posture(len(q))
     home_pos, home_rot = ik.site_poses(home)
     line = straight_line(start, home_pos, step_m)
@@ -125,8 +123,7 @@ def carry_aside(
     seed, start = q, pos
     for point in (out, beside, release):
         waypoints += ik_path(ik, seed, straight_line(start, point, step_m), rot)
-        # The next line starts where this one ended, not where it was asked to end: from an
-        # unreached corner the next line's first point lay 15 cm from the hand, and the IK's
-        # jump toward it swung the fingertips into a board (val-100 trials 37, 50, 60).
+        # The next line starts where this one ended, not where it was asked to end (as the
+        # line home does; see line_home).
         seed, start = waypoints[-1], ik.site_poses(waypoints[-1])[0]
     return waypoints

@@ -110,12 +110,7 @@ class MotionsMixin:
         self._follow(waypoints, res)
         opened = with_hand(waypoints[-1], open_hand(len(q_now)))
         self._move(opened, cfg.aside_open_steps, res, record=False)
-        # From where the carry ended (it may fall short of ``release``), as carry_aside does.
-        reached, rot_reached = ik.site_poses(opened)
-        home = line_home(
-            ik, opened, reached, rot_reached, cfg.aside_step_m, cfg.aside_turn_home,
-            cfg.line_home_posture,
-        )  # fmt: skip
+        home = line_home(ik, opened, cfg.aside_step_m, cfg.aside_turn_home, cfg.line_home_posture)
         self._follow(home, res)
         self._blend_home(res)
 
@@ -138,12 +133,8 @@ class MotionsMixin:
             out = pullout_point(pos, self._shelf.front_x, cfg.aside_pullout_x)
             path = ik_path(ik, opened, straight_line(pos, out, cfg.aside_step_m), rot)
             # Always turning: 12 cm out, the fingertips are still at the boards' front
-            # edges, and a wrist turned at once struck them (unseen trial 0). From where the
-            # pull-out ended, which may fall short of ``out``.
-            reached, rot_reached = ik.site_poses(path[-1])
-            path += line_home(
-                ik, path[-1], reached, rot_reached, cfg.aside_step_m, True, cfg.line_home_posture
-            )
+            # edges, and a wrist turned at once struck them (unseen trial 0).
+            path += line_home(ik, path[-1], cfg.aside_step_m, True, cfg.line_home_posture)
             self._follow(path, res)
             self._blend_home(res)
 

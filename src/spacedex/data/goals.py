@@ -144,24 +144,32 @@ def perceived_goal(env, view: int, size: int, prompt: np.ndarray, segmenter) -> 
     sensor model (noise drawn from the scene's seed and the view), at ``size`` pixels. When
     the segmenter's mask is empty or the sensor leaves none of its pixels valid, the vector of
     the prompt mask on the exact depth (the agent would have ended the sub-task instead)."""
-    from spacedex.perception.depth import NoValidDepth
-    from spacedex.perception.goal import goal_vector
-    from spacedex.perception.masks import mask_box
     from spacedex.sim.cameras import CameraRig
     from spacedex.sim.config import HEAD_CAMERAS
-    from spacedex.sim.depth_sensor import sense_depth
 
     u = getattr(env, "unwrapped", env)
-    cam, box = HEAD_CAMERAS[view], mask_box(prompt)
-    if box is None:
-        raise InputError(
-            f"goal {u.goal!r} has an empty mask in head view {view}: no box to segment"
-        )
+    cam = HEAD_CAMERAS[view]
     rig = CameraRig(u.model, size, u.world.seg_lookup)
     try:
         rgb, depth = rig.rgb(u.data, cam).copy(), rig.depth(u.data, cam).copy()
     finally:
         rig.close()
+    return _perceived_vector(u, view, rgb, depth, prompt, segmenter)
+
+
+def _perceived_vector(u, view: int, rgb, depth, prompt, segmenter) -> np.ndarray:
+    """:func:`perceived_goal` on the view's rendered ``rgb`` and exact ``depth``."""
+    from spacedex.perception.depth import NoValidDepth
+    from spacedex.perception.goal import goal_vector
+    from spacedex.perception.masks import mask_box
+    from spacedex.sim.config import HEAD_CAMERAS
+    from spacedex.sim.depth_sensor import sense_depth
+
+    cam, box = HEAD_CAMERAS[view], mask_box(prompt)
+    if box is None:
+        raise InputError(
+            f"goal {u.goal!r} has an empty mask in head view {view}: no box to segment"
+        )
     rng = np.random.default_rng([_PERCEIVED_NOISE, int(u.world.scene.seed), view])
     sensed = sense_depth(depth, float(u.model.camera(cam).fovy[0]), u.cfg.depth_sensor, rng)
     mask = np.asarray(segmenter.segment(rgb, box), bool)
@@ -187,22 +195,22 @@ def first_frame_goals(env, masks: np.ndarray) -> dict[str, list[float]]:
     masks = np.asarray(masks)
     bay = (u.world.scene.shelf_variant, float(u.cfg.shelf_front_x))
     rig = CameraRig(u.model, masks.shape[-1], u.world.seg_lookup)
+    segmenter = perceived_segmenter()
     out: dict[str, list[float]] = {}
+    seen: dict[str, list[float]] = {}
     try:
         for v, cam in enumerate(HEAD_CAMERAS):
             if not masks[v].any():
                 continue
-            depth, camera = rig.depth(u.data, cam), u.head_camera(cam)
+            depth, camera = rig.depth(u.data, cam).copy(), u.head_camera(cam)
             for key, shelf in ((f"{v}", None), (f"{v}/shelf", bay)):
                 goal = goal_vector(depth, masks[v], camera, u.goal, shelf=shelf)
                 out[key] = goal.tolist()
+            rgb = rig.rgb(u.data, cam).copy()
+            seen[f"{v}/perceived"] = _perceived_vector(u, v, rgb, depth, masks[v], segmenter).tolist()  # fmt: skip
     finally:
         rig.close()
-    segmenter = perceived_segmenter()
-    for v in range(len(HEAD_CAMERAS)):
-        if masks[v].any():
-            out[f"{v}/perceived"] = perceived_goal(env, v, masks.shape[-1], masks[v], segmenter).tolist()  # fmt: skip
-    return out
+    return {**out, **seen}  # the exact vectors first, as stored before the perceived ones
 
 
 def _rebuild_env():

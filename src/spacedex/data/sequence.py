@@ -213,13 +213,12 @@ class SequenceDataset(Dataset):
         lo, hi = int(obs_rows[0]), int(obs_rows[-1]) + 1
         sel = obs_rows - lo  # contiguous read, then repeat clamped rows
         ep = int(self.episode_ids[k])
+        base = i - (t - s)  # cache row (and mask row) of the episode's first frame
         if self._images is not None:
-            base = i - (t - s)  # cache row of the episode's first frame
             images = {key: a[base + lo - s : base + hi - s] for key, a in self._images.items()}
         else:
             images = self._read_images(ep, view, slice(lo, hi))
             if self._masks is not None:
-                base = i - (t - s)
                 images["head_mask"] = self._masks[base + lo - s : base + hi - s]
         sample = {
             **{key: torch.from_numpy(a[sel]) for key, a in images.items()},

@@ -13,14 +13,14 @@ a rerun tracks only what is missing.
 
 from __future__ import annotations
 
-import hashlib
-import os
+import io
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from spacedex.errors import InputError
+from spacedex.io import atomic_write_bytes
 from spacedex.perception.config import MaskConfig
 from spacedex.perception.masks import mask_box
 
@@ -29,10 +29,9 @@ MASKS_DIR = "perceived_masks"
 
 def _model_tag(cfg: MaskConfig) -> str:
     """A short digest of the learned weights, so masks of other weights are never reused."""
-    from spacedex.perception.learned import resolve_model
+    from spacedex.perception.learned import weights_identity
 
-    weights = resolve_model(cfg.learned_model) / "model.safetensors"
-    return hashlib.sha256(weights.read_bytes()).hexdigest()[:10]
+    return weights_identity(cfg.learned_model)["sha256"][:10]
 
 
 def track_episode(
@@ -66,7 +65,7 @@ def perceived_masks(
     from spacedex.perception.tracking import make_tracker
 
     cfg = cfg or MaskConfig(segmenter="learned", tracker="learned")
-    if not cfg.uses_learned or "sim" in (cfg.segmenter, cfg.tracker):
+    if (cfg.segmenter, cfg.tracker) != ("learned", "learned"):
         raise InputError(f"perceived masks need the learned segmenter and tracker, got {cfg.segmenter!r}/{cfg.tracker!r}")  # fmt: skip
     r = dataset.reader
     folder = Path(r.directory) / MASKS_DIR
@@ -89,10 +88,9 @@ def perceived_masks(
             masks = track_episode(
                 images, r.read("head_mask", (rows.start, v), e), segmenter, tracker
             )
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-            with open(tmp, "wb") as f:
-                np.save(f, np.packbits(masks.astype(bool), axis=-1), allow_pickle=False)
-            os.replace(tmp, path)  # whole or absent: a killed run leaves no half file
+            buffer = io.BytesIO()
+            np.save(buffer, np.packbits(masks.astype(bool), axis=-1), allow_pickle=False)
+            atomic_write_bytes(path, buffer.getvalue())  # a killed run leaves no half file
         if masks.shape != (len(rows), size, size):
             raise InputError(f"{path}: masks of shape {masks.shape}, expected {(len(rows), size, size)}; delete it to track again")  # fmt: skip
         parts.append(masks)
