@@ -148,15 +148,23 @@ def test_blocker_along_moves_only_the_blockers_grasp() -> None:
         blocker, target = u.world.scene.subtasks[0], u.world.scene.subtasks[-1]
         assert blocker != target
         grasps = {}
-        for overrides in ({}, {"blocker_along": 0.01}):
+        moved = {"along": {"blocker_along": 0.01}, "gap": {"blocker_palm_gap": 0.0}}
+        for name, overrides in {"none": {}, **moved}.items():
             expert = C.make_expert(0, None, 0.0, overrides)
             for goal in (blocker, target):
                 u.set_goal(goal)
-                grasps[goal, bool(overrides)] = expert.plan(u).waypoints[-1][1]
+                grasps[goal, name] = expert.plan(u).waypoints[-1][1]
+            u.set_goal(blocker)
+            side = -1 if expert.plan(u).family == "side" else 1
     finally:
         env.close()
-    assert grasps[blocker, False][0] - grasps[blocker, True][0] == pytest.approx(0.025, abs=1e-9)
-    np.testing.assert_array_equal(grasps[target, False], grasps[target, True])
+    shift = grasps[blocker, "none"] - grasps[blocker, "along"]
+    np.testing.assert_allclose(shift, [0.025, 0.0, 0.0], atol=1e-9)
+    # A larger palm gap keeps the palm further out on the blocker's grasp side: 8 mm here.
+    shift = grasps[blocker, "gap"] - grasps[blocker, "none"]
+    np.testing.assert_allclose(shift, [0.0, side * 0.008, 0.0], atol=1e-9)
+    for name in moved:
+        np.testing.assert_array_equal(grasps[target, "none"], grasps[target, name])
     with pytest.raises(InputError, match="blocker_along='x' has type str; expected float or None"):
         C.expert_config(0.0, {"blocker_along": "x"})
 

@@ -54,6 +54,9 @@ class SideGraspConfig(Config):
     # blocker and the target behind it, and the fingertips, 10 cm past grasp_site, pushed that
     # target in 20 of 49 blocked trials at -0.015; at 0.01 for every grasp, in 12 of 52.
     blocker_along: float | None = None
+    # ``palm_gap`` for a blocker's grasp (None: the same). Driven 8 mm into a blocker's side,
+    # the palm shoved it 2 cm across into the target beside it, which slid or toppled.
+    blocker_palm_gap: float | None = None
     lateral: float = 0.04  # m: enter this far off the target's side, then close in
     # Thumb-down family (targets too short for the thumb-up palm, ``scene.grasp_side``).
     low_min_height: float = 0.05  # m: the palm's lower edge, now on the thumb side, stays clear
@@ -196,8 +199,9 @@ class SideGrasp:
             family, rotation = "side", SIDE_ROTATION
         blocker = env.goal_index != 0  # scene object 0 is the target
         along = cfg.blocker_along if blocker and cfg.blocker_along is not None else cfg.along
+        gap = cfg.blocker_palm_gap if blocker and cfg.blocker_palm_gap is not None else cfg.palm_gap
         x = centre[0] - along
-        y = centre[1] + side * (half_y + cfg.palm_gap - PALM_FACE_TO_SITE)
+        y = centre[1] + side * (half_y + gap - PALM_FACE_TO_SITE)
         pitch, z = self._wrist_pitch(env, x, z, max(z, highest), floor)
         grasp = np.array([x, y, z])
         if pitch:
