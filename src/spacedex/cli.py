@@ -49,6 +49,10 @@ _DELEGATED = {
         "spacedex.perception.train_cli",
         "train the learned segmenter and tracker on train-split renders (resumable)",
     ),
+    "pretrain-encoder": (
+        "spacedex.policy.encoder_pretrain",
+        "pretrain the policy's vision backbone on a dataset's renders (masked images, resumable)",
+    ),
     "eval": (
         "spacedex.evaluation.cli",
         "evaluate a policy on paired trials: report, plots, videos",

@@ -78,18 +78,23 @@ def loss_terms(
     return {"loss": bce + dice + 0.5 * p_bce, "mask_bce": bce, "dice": dice, "presence_bce": p_bce}
 
 
+def warmup_cosine_lr(lr: float, step: int, warmup: int, steps: int) -> float:
+    """Linear warm-up over ``warmup`` steps, then cosine decay to 1 % at ``steps`` (a pure
+    function of the step, so a resume needs no scheduler state)."""
+    if step < warmup:
+        return lr * (step + 1) / warmup
+    t = (step - warmup) / max(1, steps - warmup)
+    return lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))
+
+
 def lr_at(cfg: PerceptionTrainConfig, step: int) -> float:
-    """Linear warm-up over the first 5 % of steps, then cosine decay to 1 % (a pure function of
-    the step, so a resume needs no scheduler state)."""
-    warm = max(1, cfg.steps // 20)
-    if step < warm:
-        return cfg.lr * (step + 1) / warm
-    t = (step - warm) / max(1, cfg.steps - warm)
-    return cfg.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))
+    """:func:`warmup_cosine_lr` with the warm-up over the first 5 % of the steps."""
+    return warmup_cosine_lr(cfg.lr, step, max(1, cfg.steps // 20), cfg.steps)
 
 
-def _save_state(out: Path, step: int, net: MaskNet, opt: torch.optim.Optimizer) -> None:
-    """Weights and AdamW moments as safetensors, the optimizer's numbers as JSON (no pickle)."""
+def save_state(out: Path, step: int, net: torch.nn.Module, opt: torch.optim.Optimizer) -> None:
+    """Weights and AdamW moments as safetensors, the optimizer's numbers as JSON (no pickle), in
+    ``out/state/step_N/``; ``out/state/latest.json`` names it once written (one state kept)."""
     from safetensors.torch import save
 
     d = out / STATE_DIR / f"step_{step:07d}"
@@ -101,13 +106,13 @@ def _save_state(out: Path, step: int, net: MaskNet, opt: torch.optim.Optimizer) 
             tensors[f"opt.{pid}.{k}"] = torch.as_tensor(v).detach().clone()
     atomic_write_bytes(d / "state.safetensors", save(tensors))
     atomic_write_json(d / "optimizer.json", osd["param_groups"])
-    old = _latest(out)
+    old = latest_state(out)
     atomic_write_json(out / STATE_DIR / LATEST, {"step": step, "dir": d.name})
     if old is not None and old[1] != d.name:  # keep one state: the last
         shutil.rmtree(out / STATE_DIR / old[1], ignore_errors=True)
 
 
-def _load_state(d: Path, net: MaskNet, opt: torch.optim.Optimizer) -> None:
+def load_state(d: Path, net: torch.nn.Module, opt: torch.optim.Optimizer) -> None:
     from safetensors.torch import load_file
 
     try:
@@ -124,7 +129,18 @@ def _load_state(d: Path, net: MaskNet, opt: torch.optim.Optimizer) -> None:
         raise InputError(f"{d} cannot be resumed from ({str(e)[:200]}); use a new --out") from None
 
 
-def _latest(out: Path) -> tuple[int, str] | None:
+def resume_state(out: Path, net: torch.nn.Module, opt: torch.optim.Optimizer) -> int:
+    """Load ``out``'s last saved state into ``net`` and ``opt``; the step it was saved at (0
+    when there is none)."""
+    latest = latest_state(out)
+    if latest is None:
+        return 0
+    load_state(out / STATE_DIR / latest[1], net, opt)
+    return latest[0]
+
+
+def latest_state(out: Path) -> tuple[int, str] | None:
+    """(step, directory name) of ``out``'s last saved state, or None."""
     p = out / STATE_DIR / LATEST
     if not p.is_file():
         return None
@@ -163,11 +179,7 @@ def train(cfg: PerceptionTrainConfig, out: str | Path, progress: bool = True) ->
     torch.manual_seed(cfg.seed)
     net = MaskNet(cfg.net)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    start = 0
-    latest = _latest(out)
-    if latest is not None:
-        start = latest[0]
-        _load_state(out / STATE_DIR / latest[1], net, opt)
+    start = resume_state(out, net, opt)
     net.train()
     q = _prefetch(sampler, cfg, start)
     bar = tqdm(total=cfg.steps, initial=start, desc="train-perception", disable=not progress)
@@ -188,10 +200,10 @@ def train(cfg: PerceptionTrainConfig, out: str | Path, progress: bool = True) ->
             append_jsonl(out / LOG, rec)
             bar.set_postfix(loss=rec["loss"])
         if done % cfg.save_every == 0 and done < cfg.steps:
-            _save_state(out, done, net, opt)
+            save_state(out, done, net, opt)
     bar.close()
     if start < cfg.steps or not (out / MODEL_DIR).is_dir():
-        _save_state(out, cfg.steps, net, opt)
+        save_state(out, cfg.steps, net, opt)
         net.eval().save_pretrained(
             out / MODEL_DIR,
             extra={"trained_on": {"episodes": cfg.episodes, "images": len(sampler.rgb),
