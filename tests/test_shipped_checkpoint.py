@@ -68,6 +68,25 @@ def test_shipped_checkpoint_produces_a_chunk_the_arm_can_follow(shipped) -> None
     assert (hand <= stats["action.max"].numpy()[9:] + 1e-4).all()
 
 
+def test_the_shipped_baseline_is_the_dexgraspvla_variant_of_the_cpu_preset() -> None:
+    from spacedex.checkpoints import shipped_checkpoint
+    from spacedex.policy.config import ABLATIONS
+
+    path = shipped_checkpoint("dexgraspvla-cpu")
+    baseline = load_policy(path)
+    preset = cpu_config()
+    for field in SHAPE_FIELDS:
+        if field not in ABLATIONS["dexgraspvla"]:
+            assert getattr(baseline.cfg, field) == getattr(preset, field), field
+    for field, value in ABLATIONS["dexgraspvla"].items():
+        assert getattr(baseline.cfg, field) == value, field
+    assert baseline.cfg.goal_vector and baseline.cfg.action_frame == "site"
+    assert json.loads((path / "agent.json").read_text()) == {
+        "hold_lift_m": 0.045,
+        "shelf_guard": True,
+    }
+
+
 @pytest.mark.slow
 def test_demo_scene_is_solved_at_most_sampling_seeds(tmp_path) -> None:
     # One sampling seed's outcome hangs on the machine's last float bits (a different CPU's

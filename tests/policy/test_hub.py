@@ -180,10 +180,12 @@ def test_card_header_keeps_the_cards_own_fields_and_merges_tags():
         card_with_metadata("---\n[unclosed\n---\n# card\n")
 
 
-def test_the_shipped_card_has_the_hub_header():
+@pytest.mark.parametrize("name", ["spacedex-cpu", "dexgraspvla-cpu"])
+def test_the_shipped_card_has_the_hub_header(name):
     from spacedex.checkpoints import shipped_checkpoint
 
-    meta = read_card_metadata((shipped_checkpoint("spacedex-cpu") / "README.md").read_text())
+    meta = read_card_metadata((shipped_checkpoint(name) / "README.md").read_text())
+    assert meta["model-index"][0]["name"] == name
     assert meta["license"] == "apache-2.0" and meta["library_name"] == "spacedex"
     assert {"robotics", "dexterous-grasping", "diffusion-policy"} <= set(meta["tags"])
     (unseen, val) = meta["model-index"][0]["results"]
