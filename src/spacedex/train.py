@@ -110,6 +110,19 @@ def _init_weights(policy: torch.nn.Module, init_from: str) -> None:
         print(f"init_from: {len(result.missing_keys)} tensors start fresh, in {modules}")
 
 
+def _cache_features(dataset, policy, cfg, accelerator, progress: bool) -> None:
+    """Train a frozen backbone's policy on its tokens, encoded once per frame, when they fit."""
+    from spacedex.policy.feature_cache import dataset_features, feature_nbytes
+
+    need = feature_nbytes(dataset, cfg.policy)
+    if need > cfg.cache_features_gb * 1e9:
+        print(f"backbone features would take {need / 1e9:.1f} GB > cache_features_gb="
+              f"{cfg.cache_features_gb}: encoding the images every step", file=sys.stderr)  # fmt: skip
+        return
+    with accelerator.main_process_first():  # the main process encodes, the others read
+        dataset.set_features(*dataset_features(dataset, policy.obs_encoder.vision, progress))
+
+
 def train(
     cfg: TrainConfig, data_dir: str | Path, out_dir: str | Path, progress: bool = True
 ) -> dict:
@@ -208,6 +221,8 @@ def _train(cfg: TrainConfig, data_dir: str | Path, out_dir: str | Path, progress
     if cfg.init_from and not pointer.is_file():
         _init_weights(policy, cfg.init_from)
     policy.set_normalization(stats)
+    if cfg.policy.freeze_backbone and cfg.cache_features_gb > 0:
+        _cache_features(dataset, policy, cfg, accelerator, progress and main_proc)
     params = [p for p in policy.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     # The prepared scheduler advances num_processes times per optimizer step (Accelerate's

@@ -17,7 +17,8 @@ from spacedex.policy.config import PolicyConfig
 from spacedex.training_setup import MIXED_PRECISION, comparable_mixed_precision
 
 # Fields that change how long or how fast a run goes, never what it computes.
-RESUMABLE_CHANGES = ("max_steps", "epochs", "cache_images_gb", "num_workers", "num_threads")
+RESUMABLE_CHANGES = ("max_steps", "epochs", "cache_images_gb", "cache_features_gb", "num_workers",
+                     "num_threads")  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +48,9 @@ class TrainConfig(Config):
     # Decode the training images into RAM once when they take at most this many GB (one
     # process's copy); 0 reads them from zarr every step.
     cache_images_gb: float = 4.0
+    # With policy.freeze_backbone: encode every frame's images once (policy.feature_cache) and
+    # train on the tokens when they take at most this many GB; 0 encodes them every step.
+    cache_features_gb: float = 8.0
     # A checkpoint whose weights start a new run (fine-tuning on a grown dataset, e.g. after
     # ``spacedex dagger``); its architecture must match ``policy``. The normaliser is this
     # run's data's. Ignored when the run resumes from its own state.
@@ -69,6 +73,7 @@ class TrainConfig(Config):
             check_range(f, getattr(self, f), 0)
         check_range("grad_clip", self.grad_clip, 0.0)
         check_range("cache_images_gb", self.cache_images_gb, 0.0)
+        check_range("cache_features_gb", self.cache_features_gb, 0.0)
         check_range("seed", self.seed, 0, 2**32 - 1)  # numpy's seed range
         check_range("ema_decay", self.ema_decay, 0.0, 1.0)
         check_choice("mixed_precision", self.mixed_precision, list(MIXED_PRECISION))

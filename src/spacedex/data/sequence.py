@@ -94,6 +94,7 @@ class SequenceDataset(Dataset):
         self._images: dict[str, np.ndarray] | None = None
         self._goals: np.ndarray | None = None
         self._masks: np.ndarray | None = None
+        self._features: dict[str, np.ndarray] | None = None
 
     def set_goals(self, goals: np.ndarray) -> None:
         """Give every sample its episode's goal vector: (len(episode_ids), GOAL_DIM), row k for
@@ -120,6 +121,31 @@ class SequenceDataset(Dataset):
         if self._images is not None:  # the cache holds sample j's frame in row j too
             self._images["head_mask"] = masks
         self._masks = masks
+
+    def set_features(self, head_tokens: np.ndarray, wrist_tokens: np.ndarray) -> None:
+        """Give every sample its frame's head and wrist tokens from a frozen backbone in place
+        of the two RGB images: (len(self), P, W) each, row j sample j's frame
+        (``spacedex.policy.feature_cache.dataset_features``). Samples then carry
+        ``head_tokens``/``wrist_tokens`` and no ``head_rgb``/``wrist_rgb``."""
+        for name, a in (("head_tokens", head_tokens), ("wrist_tokens", wrist_tokens)):
+            if a.ndim != 3 or len(a) != len(self):
+                raise InputError(
+                    f"{name} has shape {a.shape}; expected ({len(self)}, n_patches, width), "
+                    "one row per sample"
+                )
+        self._features = {"head_tokens": head_tokens, "wrist_tokens": wrist_tokens}
+        if self._images is not None:  # the images the tokens replace are not read again
+            for key in ("head_rgb", "wrist_rgb"):
+                self._images.pop(key, None)
+
+    def episode_images(self, k: int) -> dict[str, np.ndarray]:
+        """Kept episode ``k``'s head images of its training view, their masks and its wrist
+        images, one row per frame (from the in-memory cache when there is one)."""
+        if self._images is not None and "head_rgb" in self._images:
+            rows = self.episode_samples(k)
+            return {key: a[rows.start : rows.stop] for key, a in self._images.items()}
+        e = self.episode_rows(k)
+        return self._read_images(int(self.episode_ids[k]), int(self.views[k]), slice(e.start, e.stop))  # fmt: skip
 
     def image_nbytes(self, rgb_size: int | None = None) -> int:
         """Bytes the images this dataset reads take decoded: one head view, its mask, the wrist
@@ -150,14 +176,17 @@ class SequenceDataset(Dataset):
         if self._masks is not None:
             self._images["head_mask"] = self._masks
 
-    def _read_images(self, episode: int, view: int, rows: slice) -> dict[str, np.ndarray]:
-        """``rows`` of the head view ``view``, its mask and the wrist image, from zarr."""
+    def _read_images(
+        self, episode: int, view: int, rows: slice, rgb: bool = True
+    ) -> dict[str, np.ndarray]:
+        """``rows`` of the head view ``view``, its mask and the wrist image (only the mask
+        without ``rgb``), from zarr."""
         read = self.reader.read
-        return {
-            "head_rgb": read("head_rgb", (rows, view), episode),
-            "head_mask": read("head_mask", (rows, view), episode),
-            "wrist_rgb": read("wrist_rgb", rows, episode),
-        }
+        out = {"head_mask": read("head_mask", (rows, view), episode)}
+        if rgb:
+            out["head_rgb"] = read("head_rgb", (rows, view), episode)
+            out["wrist_rgb"] = read("wrist_rgb", rows, episode)
+        return out
 
     @classmethod
     def from_config(
@@ -217,9 +246,11 @@ class SequenceDataset(Dataset):
         if self._images is not None:
             images = {key: a[base + lo - s : base + hi - s] for key, a in self._images.items()}
         else:
-            images = self._read_images(ep, view, slice(lo, hi))
+            images = self._read_images(ep, view, slice(lo, hi), rgb=self._features is None)
             if self._masks is not None:
                 images["head_mask"] = self._masks[base + lo - s : base + hi - s]
+        if self._features is not None:
+            images.update({k: a[base + lo - s : base + hi - s] for k, a in self._features.items()})
         sample = {
             **{key: torch.from_numpy(a[sel]) for key, a in images.items()},
             "proprio": torch.from_numpy(self._low["proprio"][obs_rows]),

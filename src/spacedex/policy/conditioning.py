@@ -98,7 +98,8 @@ class ObservationEncoder(nn.Module):
         return int(self.token_types.numel())
 
     def forward(self, obs: dict[str, torch.Tensor], head_keep: torch.Tensor) -> ObsEncoding:
-        """obs: head_rgb/wrist_rgb (B, T, H, W, 3) uint8, head_mask (B, T, H, W) uint8,
+        """obs: head_rgb/wrist_rgb (B, T, H, W, 3) uint8 (or head_tokens/wrist_tokens (B, T, P,
+        vision_width), a frozen backbone's cached tokens), head_mask (B, T, H, W) uint8,
         proprio (B, T, P), tactile (B, T, 5) and goal (B, T, cfg.goal_dim, goal_vector only)
         normalised, view (B,) long.
         head_keep: (B,) bool, False where the external camera is dropped."""
@@ -106,7 +107,11 @@ class ObservationEncoder(nn.Module):
         b, t = obs["proprio"].shape[:2]
         flat = lambda x: x.flatten(0, 1)  # noqa: E731 - (B, T, ...) -> (B*T, ...)
         mask = flat(obs["head_mask"]) if cfg.use_mask else None
-        f_head, f_wrist = self.vision(flat(obs["head_rgb"]), mask, flat(obs["wrist_rgb"]))
+        if "head_tokens" in obs:  # a frozen backbone's cached tokens (policy.feature_cache)
+            tokens = {"head_tokens": flat(obs["head_tokens"]), "wrist_tokens": flat(obs["wrist_tokens"])}  # fmt: skip
+            f_head, f_wrist = self.vision(None, mask, None, **tokens)
+        else:
+            f_head, f_wrist = self.vision(flat(obs["head_rgb"]), mask, flat(obs["wrist_rgb"]))
         geometry = mask_geometry(mask) if self.geometry_proj is not None else None
         if geometry is not None:
             # The centroid means a different place in each view, so it gets the view embedding.

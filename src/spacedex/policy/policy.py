@@ -140,10 +140,10 @@ class SpaceDexPolicy(nn.Module):
         b = batch["proprio"].shape[0]
         if head_keep is None:
             head_keep = torch.ones(b, dtype=torch.bool, device=batch["proprio"].device)
+        images = ("head_tokens", "wrist_tokens") if "head_tokens" in batch else ("head_rgb", "wrist_rgb")  # fmt: skip
         obs = {
-            "head_rgb": batch["head_rgb"],
+            **{k: batch[k] for k in images},
             "head_mask": batch["head_mask"],
-            "wrist_rgb": batch["wrist_rgb"],
             "view": batch["view"],
             "proprio": n.normalize("proprio", batch["proprio"].float()),
             "tactile": n.normalize("tactile", batch["tactile"].float()),

@@ -228,20 +228,35 @@ class VisionEncoder(nn.Module):
         self.wrist_refiner = WristRefiner(cfg)
 
     def backbone_parameters(self) -> list[nn.Parameter]:
-        mods = [self.head_backbone] + (
+        return [p for m in self._backbones() for p in m.parameters()]
+
+    def _backbones(self) -> list[Dinov2Model]:
+        return [self.head_backbone] + (
             [self.wrist_backbone] if self.wrist_backbone is not None else []
         )
-        return [p for m in mods for p in m.parameters()]
+
+    def backbone_state(self) -> dict[str, torch.Tensor]:
+        """The backbones' weights by name (what a feature cache's digest is taken of)."""
+        return {f"{i}.{k}": v for i, m in enumerate(self._backbones()) for k, v in m.state_dict().items()}  # fmt: skip
+
+    def train(self, mode: bool = True) -> VisionEncoder:
+        super().train(mode)
+        if self.cfg.freeze_backbone:
+            # A frozen backbone is a fixed function of the image (what lets its tokens be
+            # cached per frame), so it never runs in training mode.
+            for m in self._backbones():
+                m.eval()
+        return self
 
     def _patch_tokens(self, backbone: Dinov2Model, x: torch.Tensor) -> torch.Tensor:
         with torch.set_grad_enabled(torch.is_grad_enabled() and not self.cfg.freeze_backbone):
             out = backbone(pixel_values=x).last_hidden_state
         return out[:, 1:, :]  # drop CLS: one token per patch, aligned with the mask tokens
 
-    def forward(
-        self, head_rgb: torch.Tensor, head_mask: torch.Tensor | None, wrist_rgb: torch.Tensor
+    def patch_tokens(
+        self, head_rgb: torch.Tensor, wrist_rgb: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """head_rgb, wrist_rgb: (N, H, W, 3) uint8; head_mask: (N, H, W) uint8 or None."""
+        """(N, H, W, 3) uint8 head and wrist images -> their (N, P, vision_width) patch tokens."""
         s = self.cfg.image_size
         h = resize_images(head_rgb, s)
         w = resize_images(wrist_rgb, s)
@@ -249,8 +264,23 @@ class VisionEncoder(nn.Module):
             # One batched call is faster than two on CPU and identical in result.
             tokens = self._patch_tokens(self.head_backbone, torch.cat([h, w], dim=0))
             head_tok, wrist_tok = tokens.split([h.shape[0], w.shape[0]], dim=0)
+            return head_tok, wrist_tok
+        return self._patch_tokens(self.head_backbone, h), self._patch_tokens(self.wrist_backbone, w)
+
+    def forward(
+        self,
+        head_rgb: torch.Tensor | None,
+        head_mask: torch.Tensor | None,
+        wrist_rgb: torch.Tensor | None,
+        head_tokens: torch.Tensor | None = None,
+        wrist_tokens: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """head_rgb, wrist_rgb: (N, H, W, 3) uint8; head_mask: (N, H, W) uint8 or None. Or,
+        for a frozen backbone, its (N, P, vision_width) ``head_tokens`` and ``wrist_tokens``
+        computed beforehand (``policy.feature_cache``) in place of the two images."""
+        if head_tokens is None:
+            head_tok, wrist_tok = self.patch_tokens(head_rgb, wrist_rgb)
         else:
-            head_tok = self._patch_tokens(self.head_backbone, h)
-            wrist_tok = self._patch_tokens(self.wrist_backbone, w)
-        mask = resize_masks(head_mask, s) if self.cfg.use_mask else None
+            head_tok, wrist_tok = head_tokens.float(), wrist_tokens.float()
+        mask = resize_masks(head_mask, self.cfg.image_size) if self.cfg.use_mask else None
         return self.head_fusion(head_tok, mask), self.wrist_refiner(wrist_tok)
