@@ -22,25 +22,11 @@ import time
 import numpy as np
 import torch
 
+from bench_policy import _batch  # the same synthetic batch (benchmarks/ is on sys.path)
 from spacedex.config import get_preset, parse_overrides
 from spacedex.policy import SpaceDexPolicy
 from spacedex.policy.feature_cache import STORE_DTYPE, encode_frames
 from spacedex.policy.normalizer import unit_stats
-
-
-def _batch(cfg, b: int, src: int) -> dict[str, torch.Tensor]:
-    g = torch.Generator().manual_seed(0)
-    t = cfg.n_obs_steps
-    return {
-        "head_rgb": torch.randint(0, 256, (b, t, src, src, 3), dtype=torch.uint8, generator=g),
-        "head_mask": (torch.rand(b, t, src, src, generator=g) > 0.8).to(torch.uint8),
-        "wrist_rgb": torch.randint(0, 256, (b, t, src, src, 3), dtype=torch.uint8, generator=g),
-        "proprio": torch.rand(b, t, cfg.proprio_dim, generator=g) * 2 - 1,
-        "tactile": torch.rand(b, t, cfg.tactile_dim, generator=g),
-        "view": torch.ones(b, dtype=torch.long),
-        "action": torch.rand(b, cfg.horizon, cfg.action_dim, generator=g) * 2 - 1,
-        "goal": torch.rand(b, t, cfg.goal_dim, generator=g),
-    }
 
 
 def _tokens(policy: SpaceDexPolicy, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
