@@ -42,3 +42,14 @@ def run_job(
     except KeyboardInterrupt:
         print(f"{prog}: interrupted; {interrupted}", file=sys.stderr)
         return 130, None
+
+
+def run_json_job(prog: str, work: Callable[[], Any]) -> int:
+    """``run_job`` for a command whose result is its summary: printed as one JSON line on
+    success; the exit code."""
+    import json
+
+    rc, summary = run_job(prog, work)
+    if not rc:
+        print(json.dumps(summary))
+    return rc

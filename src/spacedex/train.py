@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import os
 import statistics
@@ -49,6 +50,8 @@ from spacedex.training_setup import (
     make_accelerator,
     resolve_mixed_precision,
 )
+
+log = logging.getLogger(__name__)
 
 # Re-exported: these names were defined here before the run's settings moved to train_config,
 # and are imported from here.
@@ -107,7 +110,7 @@ def _init_weights(policy: torch.nn.Module, init_from: str) -> None:
         )
     if result.missing_keys:
         modules = sorted({k.rsplit(".", 2)[0] for k in result.missing_keys})
-        print(f"init_from: {len(result.missing_keys)} tensors start fresh, in {modules}")
+        log.info("init_from: %d tensors start fresh, in %s", len(result.missing_keys), modules)
 
 
 def _cache_features(dataset, policy, cfg, accelerator, progress: bool) -> None:
@@ -116,8 +119,8 @@ def _cache_features(dataset, policy, cfg, accelerator, progress: bool) -> None:
 
     need = feature_nbytes(dataset, cfg.policy)
     if need > cfg.cache_features_gb * 1e9:
-        print(f"backbone features would take {need / 1e9:.1f} GB > cache_features_gb="
-              f"{cfg.cache_features_gb}: encoding the images every step", file=sys.stderr)  # fmt: skip
+        log.warning("backbone features would take %.1f GB > cache_features_gb=%s: encoding the "
+                    "images every step", need / 1e9, cfg.cache_features_gb)  # fmt: skip
         return
     with accelerator.main_process_first():  # the main process encodes, the others read
         dataset.set_features(*dataset_features(dataset, policy.obs_encoder.vision, progress))

@@ -111,6 +111,38 @@ def test_the_simulator_takes_the_base_datasets_overrides(tmp_path, checkpoint) -
         D.run(_cfg(checkpoint, tmp_path / "d"), progress=False)
 
 
+def test_the_takeover_expert_is_the_base_demos_expert(tmp_path, checkpoint, monkeypatch) -> None:
+    """Takeovers are labelled by the expert the demos were collected with (its entry rise and
+    overrides from collect_config.json), pinned for a resume; a bad base setting is named."""
+    import json
+
+    from spacedex.expert import side_grasp
+
+    base = write_synthetic_dataset(tmp_path / "base", n_episodes=1, length=10, image_size=32)
+    (base / "collect_config.json").write_text(
+        json.dumps({"entry_rise": 0.03, "expert_overrides": {"blocker_along": 0.01}})
+    )
+    args = ["--policy", str(checkpoint), "--out", str(tmp_path / "d"), "--seeds", "3:4"]
+    cfg, _ = D.parse_args([*args, "--base", str(base)])
+    assert (cfg.entry_rise, cfg.expert_overrides) == (0.03, {"blocker_along": 0.01})
+    seen = []
+    real_init = side_grasp.SideGrasp.__init__
+
+    def spy(self, config=None):
+        seen.append(config)
+        real_init(self, config)
+
+    monkeypatch.setattr(side_grasp.SideGrasp, "__init__", spy)
+    D.run(_cfg(checkpoint, tmp_path / "d", base=base, entry_rise=0.03,
+               expert_overrides={"blocker_along": 0.01}), progress=False)  # fmt: skip
+    assert seen and all(c.entry_rise == 0.03 and c.blocker_along == 0.01 for c in seen)
+    with pytest.raises(InputError, match="entry_rise"):  # pinned: a resume must match
+        D.run(_cfg(checkpoint, tmp_path / "d", base=base), progress=False)
+    (base / "collect_config.json").write_text(json.dumps({"expert_overrides": {"nope": 1}}))
+    with pytest.raises(SpaceDexError, match="nope"):
+        D.parse_args([*args, "--base", str(base)])
+
+
 def test_a_missing_checkpoint_or_base_is_named(tmp_path, checkpoint) -> None:
     with pytest.raises(InputError, match="nope"):
         D.run(_cfg(tmp_path / "nope", tmp_path / "a"), progress=False)

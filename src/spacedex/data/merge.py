@@ -27,7 +27,7 @@ from typing import Any
 
 from spacedex.data.reader import DatasetReader
 from spacedex.data.schema import describe_robot
-from spacedex.errors import InputError, run_job
+from spacedex.errors import InputError, run_json_job
 from spacedex.io import append_jsonl, atomic_write_text, pin_settings, read_jsonl
 
 COMMAND = "merge-datasets"
@@ -187,10 +187,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     a = build_parser().parse_args(argv)
-    rc, summary = run_job(
+    return run_json_job(
         "spacedex merge-datasets", lambda: merge_datasets(a.datasets, a.out, not a.no_progress)
     )
-    if rc:
-        return rc
-    print(json.dumps(summary))
-    return 0

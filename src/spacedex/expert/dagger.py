@@ -13,8 +13,9 @@ alone. Training on the grown dataset (``spacedex train --set init_from=CKPT``) c
 
 ``--base DIR`` first copies an existing dataset (the demos) into ``--out``, so that ``--out`` is
 the aggregate to train on; the simulator takes the base's ``sim_overrides`` (its
-``collect_config.json``, e.g. a painted shelf), so that the takeovers look like the demos, and
-``--sim-set`` adds to them. Every seed is logged to ``DIR/dagger_log.jsonl`` after its episodes
+``collect_config.json``, e.g. a painted shelf) and the expert the base's ``entry_rise`` and
+``expert_overrides``, so that the takeovers look and move like the demos; ``--sim-set`` adds to
+the simulator's. Every seed is logged to ``DIR/dagger_log.jsonl`` after its episodes
 are committed; a re-run with the same arguments skips logged seeds. The settings that change
 what is stored are kept in ``DIR/dagger_config.json``; a resume with other values is refused.
 """
@@ -24,7 +25,6 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
-import json
 import shutil
 import sys
 import time
@@ -36,7 +36,7 @@ import numpy as np
 
 from spacedex.agent import takes_seed
 from spacedex.data.schema import largest_mask_view
-from spacedex.errors import InputError, run_job
+from spacedex.errors import InputError, run_json_job
 from spacedex.expert.collect import (
     _env,
     _parse_seeds,
@@ -44,7 +44,8 @@ from spacedex.expert.collect import (
     roll_expert,
     start_first_subtask,
 )
-from spacedex.expert.collect import read_settings as read_collect_settings
+from spacedex.expert.collect_args import expert_config
+from spacedex.expert.collect_args import read_settings as read_collect_settings
 from spacedex.io import append_jsonl, pin_settings, read_jsonl
 from spacedex.workers import check_workers, spawn_pool
 
@@ -68,6 +69,9 @@ class DaggerConfig:
     workers: int = 1
     keep_failures: bool = False
     sim_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)  # SimConfig
+    # The base demos' expert (collect_config.json): takeovers are labelled the way they were.
+    entry_rise: float = 0.0
+    expert_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)  # SideGraspConfig
 
     def settings(self) -> dict[str, Any]:
         """What a resume must match: everything that changes a stored episode."""
@@ -80,6 +84,8 @@ class DaggerConfig:
             "expert_steps": self.expert_steps,
             "keep_failures": self.keep_failures,
             "sim_overrides": dict(self.sim_overrides),
+            "entry_rise": self.entry_rise,
+            "expert_overrides": dict(self.expert_overrides),
         }
 
 
@@ -134,12 +140,13 @@ def rollout(env, policy, seed: int, split: str, max_steps: int) -> tuple[dict, l
     return record, snaps
 
 
-def takeover(env, snap, max_steps: int) -> tuple[dict, dict | None]:
-    """Restore ``snap`` and let the expert finish: (outcome, frames from the restored state)."""
+def takeover(env, snap, max_steps: int, expert_cfg=None) -> tuple[dict, dict | None]:
+    """Restore ``snap`` and let the expert (``SideGraspConfig``, default if None) finish:
+    (outcome, frames from the restored state)."""
     from spacedex.expert.side_grasp import SideGrasp
 
     obs = env.unwrapped.restore(snap)
-    expert = SideGrasp()
+    expert = SideGrasp(expert_cfg)
     # The script ran out without a success (phase done): it stays so, the frames end there.
     run = roll_expert(env, expert, obs, max_steps=max_steps, stop_when_done=True)
     if run.error is not None:  # the script found no plan from here: a failed takeover
@@ -176,8 +183,9 @@ def relabel_seed(env, policy, cfg: DaggerConfig, seed: int) -> tuple[dict, list]
     episodes = []
     if not record["policy_success"]:
         starts = sorted({max(0, len(snaps) - b) for b in cfg.backs})
+        expert_cfg = expert_config(cfg.entry_rise, cfg.expert_overrides)
         for start in starts:
-            outcome, frames = takeover(env, snaps[start], cfg.expert_steps)
+            outcome, frames = takeover(env, snaps[start], cfg.expert_steps, expert_cfg)
             kept = outcome["success"] or cfg.keep_failures
             store = frames is not None and outcome["steps"] > 0 and kept
             record["takeovers"].append({"step": start, **outcome, "stored": store})
@@ -224,7 +232,8 @@ def _prepare(cfg: DaggerConfig) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
         shutil.copytree(src, tmp)
         tmp.rename(cfg.out / ZARR_NAME)
-    pin_settings(cfg.out / CONFIG_NAME, cfg.settings(), defaults={"sim_overrides": {}})
+    defaults = {"sim_overrides": {}, "entry_rise": 0.0, "expert_overrides": {}}
+    pin_settings(cfg.out / CONFIG_NAME, cfg.settings(), defaults=defaults)
 
 
 def run(cfg: DaggerConfig, progress: bool = True) -> dict[str, Any]:
@@ -353,21 +362,24 @@ def parse_args(argv: list[str]) -> tuple[DaggerConfig, bool]:
     if not 16 <= a.resolution <= 2048:
         raise InputError(f"--resolution {a.resolution}: expected 16..2048 pixels")
     base = Path(a.base) if a.base else None
-    sim = {**base_sim_overrides(base), **parse_sim_set(a.sim_set, job="dagger")}
+    settings = base_settings(base)
+    sim = {**settings.get("sim_overrides", {}), **parse_sim_set(a.sim_set, job="dagger")}
     cfg = DaggerConfig(
         a.policy, Path(a.out), start, stop, base, a.split, backs, a.resolution,
         a.policy_steps, a.expert_steps, a.workers, a.keep_failures, sim,
+        float(settings.get("entry_rise", 0.0)), dict(settings.get("expert_overrides", {})),
     )  # fmt: skip
+    expert_config(cfg.entry_rise, cfg.expert_overrides)  # a bad base setting is named here
     return cfg, not a.no_progress
 
 
-def base_sim_overrides(base: Path | None) -> dict[str, Any]:
-    """The SimConfig overrides the base dataset was collected with ({} without a base, or for
-    a dataset from before they were recorded)."""
+def base_settings(base: Path | None) -> dict[str, Any]:
+    """The collection settings of the base dataset ({} without a base); a key a dataset from
+    before it was recorded lacks is absent, and the default applies."""
     if base is None:
         return {}
     try:
-        return dict(read_collect_settings(base).get("sim_overrides", {}))
+        return dict(read_collect_settings(base))
     except InputError as e:
         raise InputError(f"--base {base}: {e}") from e
 
@@ -379,11 +391,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg, progress = parse_args(argv)
         return run(cfg, progress=progress)
 
-    rc, summary = run_job("spacedex dagger", work)
-    if rc:
-        return rc
-    print(json.dumps(summary))
-    return 0
+    return run_json_job("spacedex dagger", work)
 
 
 if __name__ == "__main__":

@@ -11,10 +11,9 @@ by printing one JSON line; the network is ``OUT/model`` (ship it with ``cp -r``)
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
-from spacedex.errors import ConfigError, InputError, run_job
+from spacedex.errors import ConfigError, InputError, run_json_job
 
 COMMAND = "train-perception"
 
@@ -73,11 +72,7 @@ def main(argv: list[str] | None = None) -> int:
         with output_directory(out, COMMAND, legacy=("train_config.json",)) as path:
             return train(cfg, path, progress=progress)
 
-    rc, summary = run_job(f"spacedex {COMMAND}", work)
-    if rc:
-        return rc
-    print(json.dumps(summary))
-    return 0
+    return run_json_job(f"spacedex {COMMAND}", work)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
@@ -321,7 +320,7 @@ def parse_args(argv: list[str]) -> tuple[EncoderPretrainConfig, str, bool]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from spacedex.errors import run_job
+    from spacedex.errors import run_json_job
 
     argv = sys.argv[1:] if argv is None else list(argv)
 
@@ -336,11 +335,7 @@ def main(argv: list[str] | None = None) -> int:
         with output_directory(out, COMMAND, legacy=("pretrain_config.json",)) as path:
             return pretrain(cfg, path, progress=progress)
 
-    rc, summary = run_job(f"spacedex {COMMAND}", work)
-    if rc:
-        return rc
-    print(json.dumps(summary))
-    return 0
+    return run_json_job(f"spacedex {COMMAND}", work)
 
 
 if __name__ == "__main__":
