@@ -88,6 +88,36 @@ def test_episode_goals_are_measured_once_per_episode_and_view(demos, monkeypatch
         G.episode_goals(reader, episodes, views, shelf=True)  # a longer vector: measured anew
 
 
+def test_a_dagger_corrections_goal_is_measured_when_its_subtask_began(
+    demos, tmp_path, monkeypatch
+) -> None:
+    """A takeover starts where its policy failed, often with the hand over the goal: its goal
+    vector is the one that policy was told, from the rebuilt first frame and the goal's rendered
+    mask there, not from the takeover's own first mask (here hidden)."""
+    import shutil
+
+    shutil.copytree(demos, tmp_path / "d")
+    (tmp_path / "d" / G.GOALS_NAME).unlink(missing_ok=True)  # measured anew
+    reader = DatasetReader(tmp_path / "d")
+    take = {"step": 9, "policy_failure": "timeout", "policy_steps": 12}
+    reader.episodes[1] = {**reader.episodes[1], "takeover": take}
+    size = reader.image_size
+    monkeypatch.setattr(
+        reader, "read", lambda key, rows, episode=None: np.zeros((size, size), bool)
+    )
+    with pytest.raises(InputError, match="mask is empty"):  # a demo is measured on its own mask
+        G.episode_goals(reader, np.array([0]), np.array([1]))
+    goal = G.episode_goals(reader, np.array([1]), np.array([1]))[0]
+    env = G._rebuild_env()
+    try:
+        G.rebuild_first_frame(env, reader, 1)
+        np.testing.assert_array_equal(goal, G.measure_goal(env, 1, size).astype(np.float32))
+    finally:
+        env.close()
+    cached = json.loads((tmp_path / "d" / G.GOALS_NAME).read_text())["goals"]
+    assert [k for k in cached if "/start" in k] == [f"1/1/{reader.episodes[1]['seed']}/start"]
+
+
 def test_perceived_goals_are_the_agents_measurement_and_cached_apart(demos, monkeypatch) -> None:
     reader = DatasetReader(demos)
     episodes, views = np.array([0, 1]), np.array([1, 1])

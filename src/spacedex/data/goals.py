@@ -7,7 +7,9 @@ for that view (what the policy sees), and the goal's name. The vectors are kept 
 ``DIR/goal_vectors.json`` by (episode, view, seed) and only missing ones are measured; a key
 ending in ``/shelf`` holds a vector with the ``SHELF_FIELDS`` appended to the ``goal_fields``.
 A demo that starts after a real removal (``removed``) cannot be rebuilt from its seed: its
-vectors were measured while it was collected and are stored with the episode.
+vectors were measured while it was collected and are stored with the episode. A DAgger
+correction (``takeover``) starts where its policy failed; its vector is the one that policy was
+told, measured on the rebuilt first frame with the goal's rendered mask there.
 
 ``inputs="perceived"`` measures the vector as the agent does at run time instead: the learned
 segmenter's mask from the box around the stored mask (the box the ``sim`` planner gives), on
@@ -67,7 +69,8 @@ def episode_goals(
     suffix = "/shelf" if shelf else "/perceived" if inputs == "perceived" else ""
 
     def key(e: int, v: int) -> str:  # the seed too: a recollected dataset misses the cache
-        return f"{int(e)}/{int(v)}/{r.episodes[int(e)]['seed']}{suffix}"
+        start = "/start" if "takeover" in r.episodes[int(e)] else ""
+        return f"{int(e)}/{int(v)}/{r.episodes[int(e)]['seed']}{start}{suffix}"
 
     for e, v in zip(episodes, views, strict=True):
         stored = r.episodes[int(e)].get("goal_vectors")
@@ -86,7 +89,13 @@ def episode_goals(
                 tqdm(todo, desc="goal vectors", unit="ep", disable=not progress), 1
             ):
                 rebuild_first_frame(env, r, int(e))
-                mask = r.read("head_mask", (r.episode_range(int(e))[0], int(v)), int(e))
+                if "takeover" in r.episodes[int(e)]:
+                    # A DAgger correction starts where its policy failed, often with the hand
+                    # over the goal; its goal is the one that policy was told, measured when
+                    # the sub-task began (the rebuilt first frame), as the agent keeps it.
+                    mask = goal_segmentation(env, int(v), r.image_size)
+                else:
+                    mask = r.read("head_mask", (r.episode_range(int(e))[0], int(v)), int(e))
                 if segmenter is None:
                     goal = measure_goal(env, int(v), r.image_size, mask, shelf=shelf)
                 else:
@@ -127,6 +136,19 @@ def measure_goal(
         rig.close()
     bay = (u.world.scene.shelf_variant, float(u.cfg.shelf_front_x)) if shelf else None
     return goal_vector(depth, mask, u.head_camera(cam), u.goal, shelf=bay)
+
+
+def goal_segmentation(env, view: int, size: int) -> np.ndarray:
+    """(size, size) bool: ``env``'s current goal in head view ``view``, rendered now."""
+    from spacedex.sim.cameras import CameraRig
+    from spacedex.sim.config import HEAD_CAMERAS
+
+    u = getattr(env, "unwrapped", env)
+    rig = CameraRig(u.model, size, u.world.seg_lookup)
+    try:
+        return rig.segmentation(u.data, HEAD_CAMERAS[view]) == u.goal_index
+    finally:
+        rig.close()
 
 
 def perceived_segmenter():
