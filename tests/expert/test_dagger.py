@@ -38,8 +38,11 @@ def _cfg(checkpoint: Path, out: Path, **kw) -> D.DaggerConfig:
 
 def test_takeovers_start_at_the_policys_states_and_resume(tmp_path, checkpoint) -> None:
     base = write_synthetic_dataset(tmp_path / "base", n_episodes=2, length=10, image_size=32)
+    (base / D.GOALS_NAME).write_text('{"goal_fields": 11, "goals": {"0/1/0": [0.5]}}')
     cfg = _cfg(checkpoint, tmp_path / "d", base=base)
     summary = D.run(cfg, progress=False)
+    # The demos' measured goal vectors come along: they keep their episode indices.
+    assert (tmp_path / "d" / D.GOALS_NAME).read_text() == (base / D.GOALS_NAME).read_text()
     (record,) = read_jsonl(tmp_path / "d" / D.LOG_NAME)
     assert not record["policy_success"] and summary["takeovers"] == 2
     t = record["policy_steps"]

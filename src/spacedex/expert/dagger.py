@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from spacedex.agent import takes_seed
+from spacedex.data.goals import GOALS_NAME
 from spacedex.data.schema import largest_mask_view
 from spacedex.errors import InputError, run_json_job
 from spacedex.expert.collect import (
@@ -232,6 +233,11 @@ def _prepare(cfg: DaggerConfig) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
         shutil.copytree(src, tmp)
         tmp.rename(cfg.out / ZARR_NAME)
+        # The demos' measured goal vectors stay valid: they come first, with their indices.
+        goals = cfg.base / GOALS_NAME
+        if goals.is_file():
+            shutil.copyfile(goals, cfg.out / (GOALS_NAME + ".copying"))
+            (cfg.out / (GOALS_NAME + ".copying")).rename(cfg.out / GOALS_NAME)
     defaults = {"sim_overrides": {}, "entry_rise": 0.0, "expert_overrides": {}}
     pin_settings(cfg.out / CONFIG_NAME, cfg.settings(), defaults=defaults)
 
