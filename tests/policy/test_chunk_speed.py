@@ -129,3 +129,24 @@ def test_fused_weights_are_rebuilt_after_the_session() -> None:
         again = fused.linear(x, a, b)
     assert torch.allclose(again, torch.cat([a(x), b(x)], -1))
     assert not torch.allclose(first, again)
+
+
+def test_a_lower_initial_noise_scale_narrows_the_chunks_it_samples(shipped, scene_obs) -> None:
+    """init_noise_scale (run time) scales the DDIM start: at 1 the chunk is the default's bit
+    for bit; below 1 chunks from different seeds lie closer together; at 0 every seed gives
+    the same chunk."""
+    from spacedex.errors import ConfigError
+
+    obs = scene_obs[0]
+
+    def spread(scale: float) -> float:
+        policy = load_policy(SHIPPED_CHECKPOINT, init_noise_scale=scale)
+        chunks = np.stack([policy.predict_chunk(obs, seed=k) for k in range(4)])
+        if scale == 1.0:
+            np.testing.assert_array_equal(chunks[0], shipped.predict_chunk(obs, seed=0))
+        return float(chunks.std(axis=0).mean())
+
+    full, half, none = spread(1.0), spread(0.5), spread(0.0)
+    assert none < 1e-6 < half < 0.7 * full
+    with pytest.raises(ConfigError, match="init_noise_scale"):
+        load_policy(SHIPPED_CHECKPOINT, init_noise_scale=1.5)

@@ -103,6 +103,10 @@ class PolicyConfig(Config):
     # -- diffusion ------------------------------------------------------------------------
     num_train_timesteps: int = 50
     num_inference_steps: int = 16
+    # Run time: the initial DDIM noise is drawn at this scale (1 = the trained distribution).
+    # Below 1 the deterministic sampler starts nearer the chunk distribution's centre, a
+    # lower-temperature sample; training never reads it.
+    init_noise_scale: float = 1.0
     beta_schedule: str = "squaredcos_cap_v2"
     # "sample" (predict the clean chunk): a tiny overfit run samples its training chunks to
     # 0.01-0.02 normalised error where "epsilon" stays at ~0.5 (docs/policy.md, Sampling).
@@ -179,6 +183,7 @@ class PolicyConfig(Config):
         check_range("lambda_ah", self.lambda_ah, 0.0)
         check_range("num_train_timesteps", self.num_train_timesteps, 2)
         check_range("num_inference_steps", self.num_inference_steps, 1, self.num_train_timesteps)
+        check_range("init_noise_scale", self.init_noise_scale, 0.0, 1.0)
         check_choice(
             "beta_schedule", self.beta_schedule, ["linear", "scaled_linear", "squaredcos_cap_v2"]
         )

@@ -212,7 +212,9 @@ class SpaceDexPolicy(nn.Module):
     ) -> torch.Tensor:
         gen_device = generator.device if generator is not None else device
         shape = (b, self.cfg.horizon, self.cfg.chunk_dim)
-        return torch.randn(shape, generator=generator, device=gen_device).to(device)
+        noise = torch.randn(shape, generator=generator, device=gen_device).to(device)
+        scale = self.cfg.init_noise_scale
+        return noise if scale == 1.0 else noise * scale
 
     def _sample_reference(
         self, batch: dict[str, torch.Tensor], generator: torch.Generator | None, cache_kv: bool
