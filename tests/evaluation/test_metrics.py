@@ -113,3 +113,17 @@ def test_the_pooled_test_counts_every_pair_and_names_unpaired_seeds():
     assert t.p_value == mcnemar_exact(sum(a, []), sum(b, []))[2]
     with pytest.raises(InputError, match="same seeds"):
         pooled_paired_test(a, b[:1])
+
+
+def test_trial_coverage_counts_trials_won_in_every_some_and_no_run() -> None:
+    from spacedex.evaluation.metrics import coverage_line, trial_coverage
+
+    runs = [[True, True, False, False, True], [True, False, False, True, False]]
+    c = trial_coverage(runs)
+    assert c == {"runs": 2, "trials": 5, "every_run": 1, "some_run": 4, "no_run": 1}
+    assert coverage_line(c) == (
+        "Across all 2 runs: 1 of 5 trials succeed in every run, 4 in at least one, 1 in none."
+    )
+    assert trial_coverage([runs[0]])["every_run"] == trial_coverage([runs[0]])["some_run"] == 3
+    with pytest.raises(InputError, match="runs x trials"):
+        trial_coverage([True, False])

@@ -64,6 +64,15 @@ def test_two_methods_at_two_seeds_are_pooled_scene_by_scene(runs, tmp_path, caps
     seeds = [s["tests_vs_reference"]["Base"] for s in result["per_seed"]]
     assert [(t["a_only"], t["b_only"]) for t in seeds] == [(4, 1), (2, 1)]
     assert "| Base | 2 | 3 | 31.2 | -25.0 |" in text
+    # Every trial is won somewhere, none in all four runs (a method's seeds and the other's).
+    assert result["coverage"] == {
+        "runs": 4,
+        "trials": 8,
+        "every_run": 0,
+        "some_run": 8,
+        "no_run": 0,
+    }
+    assert "Across all 4 runs: 0 of 8 trials succeed in every run, 8 in at least one" in text
     assert "| Rigid Cuboids | 4 |" in text  # pooled per category: 2 scenes x 2 seeds
     # Layer 1 holds trials 0, 3, 6: Full wins 0, 3 at seed 0 and 0 at seed 1, 3 of 6.
     assert "| 1 (bottom) | 6 | 50.0 [18.8, 81.2] |" in text

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from spacedex.errors import InputError
-from spacedex.evaluation.metrics import paired_test
+from spacedex.evaluation.metrics import coverage_line, paired_test, trial_coverage
 from spacedex.evaluation.pairing import (  # also importable from here, as before
     check_paired,
     errored_warning,
@@ -58,6 +58,7 @@ def compare_runs(runs: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
         "overall": {n: runs[n]["overall"] for n in names},
         "oracles": {n: runs[n].get("oracles") or ["(all: pre-boundary)"] for n in names},
         "tests_vs_reference": tests,
+        "coverage": trial_coverage([[bool(runs[n]["outcomes"][t]) for t in ids] for n in names]),
         "machine_differences": machine_differences(
             {n: runs[n].get("provenance") or [] for n in names}
         ),
@@ -93,6 +94,7 @@ def render_comparison(runs: Mapping[str, Mapping[str, Any]], result: Mapping[str
             f"| {n} | {100 * runs[n]['overall']['rate']:.1f} | {paired_cells(t)} | "
             f"{'yes' if t['significant'] else 'no'} |"
         )
+    L += ["", coverage_line(result["coverage"])]
     mixed = result["machine_differences"]
     if mixed:
         L += [

@@ -154,3 +154,27 @@ def group_rates(records: Sequence[dict], key: str, order: Sequence[Any]) -> dict
 def mean_or_nan(values: Iterable[float]) -> float:
     v = [float(x) for x in values]
     return sum(v) / len(v) if v else math.nan
+
+
+def trial_coverage(runs: Sequence[Sequence[bool]]) -> dict[str, int]:
+    """Several runs of the same trials (``runs[r][t]``): how many trials succeed in every run,
+    in at least one, and in none. A gap between the two first is the runs' spread (sampling,
+    training), not what the methods can reach."""
+    grid = np.asarray(runs, dtype=bool)
+    if grid.ndim != 2 or grid.shape[0] < 1:
+        raise InputError(f"coverage needs runs x trials outcomes, got shape {grid.shape}")
+    return {
+        "runs": int(grid.shape[0]),
+        "trials": int(grid.shape[1]),
+        "every_run": int(grid.all(axis=0).sum()),
+        "some_run": int(grid.any(axis=0).sum()),
+        "no_run": int((~grid.any(axis=0)).sum()),
+    }
+
+
+def coverage_line(c: dict[str, int]) -> str:
+    """:func:`trial_coverage` as one sentence of a report."""
+    return (
+        f"Across all {c['runs']} runs: {c['every_run']} of {c['trials']} trials succeed in every "
+        f"run, {c['some_run']} in at least one, {c['no_run']} in none."
+    )

@@ -29,7 +29,14 @@ from pathlib import Path
 from typing import Any
 
 from spacedex.errors import InputError
-from spacedex.evaluation.metrics import Rate, paired_test, pooled_paired_test, wilson_interval
+from spacedex.evaluation.metrics import (
+    Rate,
+    coverage_line,
+    paired_test,
+    pooled_paired_test,
+    trial_coverage,
+    wilson_interval,
+)
 from spacedex.evaluation.pairing import (
     check_paired,
     errored_warning,
@@ -227,6 +234,7 @@ def pooled_comparison(
         "pooled_tests_vs_reference": {
             n: pooled_paired_test(outcomes(ref), outcomes(n)).to_dict() for n in names[1:]
         },
+        "coverage": trial_coverage([row for n in names for row in outcomes(n)]),
     }
 
 
@@ -278,7 +286,7 @@ def render_pooled(pooled: Mapping[str, Mapping[str, Any]], result: Mapping[str, 
     for run, s in zip(runs, result["per_seed"], strict=True):
         for name, t in s["tests_vs_reference"].items():
             L.append(f"| {name} | {run} | {paired_cells(t)} |")
-    L.append("")
+    L += ["", coverage_line(result["coverage"]), ""]
     return "\n".join(L)
 
 
