@@ -47,7 +47,7 @@ from spacedex.expert.collect import (
 )
 from spacedex.expert.collect_args import expert_config
 from spacedex.expert.collect_args import read_settings as read_collect_settings
-from spacedex.io import append_jsonl, pin_settings, read_jsonl
+from spacedex.io import append_jsonl, atomic_write_bytes, pin_settings, read_jsonl
 from spacedex.workers import check_workers, spawn_pool
 
 LOG_NAME = "dagger_log.jsonl"
@@ -236,8 +236,7 @@ def _prepare(cfg: DaggerConfig) -> None:
         # The demos' measured goal vectors stay valid: they come first, with their indices.
         goals = cfg.base / GOALS_NAME
         if goals.is_file():
-            shutil.copyfile(goals, cfg.out / (GOALS_NAME + ".copying"))
-            (cfg.out / (GOALS_NAME + ".copying")).rename(cfg.out / GOALS_NAME)
+            atomic_write_bytes(cfg.out / GOALS_NAME, goals.read_bytes())
     defaults = {"sim_overrides": {}, "entry_rise": 0.0, "expert_overrides": {}}
     pin_settings(cfg.out / CONFIG_NAME, cfg.settings(), defaults=defaults)
 

@@ -213,8 +213,7 @@ class SpaceDexPolicy(nn.Module):
         gen_device = generator.device if generator is not None else device
         shape = (b, self.cfg.horizon, self.cfg.chunk_dim)
         noise = torch.randn(shape, generator=generator, device=gen_device).to(device)
-        scale = self.cfg.init_noise_scale
-        return noise if scale == 1.0 else noise * scale
+        return noise * self.cfg.init_noise_scale  # x 1.0 is exact: the default is unchanged
 
     def _sample_reference(
         self, batch: dict[str, torch.Tensor], generator: torch.Generator | None, cache_kv: bool
